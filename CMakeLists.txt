@@ -1,0 +1,62 @@
+cmake_minimum_required(VERSION 3.22)
+project(ar3l VERSION 0.1.0 LANGUAGES C CXX)
+
+# ---- toolchain and flags --------------------------------------------------------------------
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+find_program(CCACHE_PROGRAM ccache)
+if(CCACHE_PROGRAM)
+  set(CMAKE_C_COMPILER_LAUNCHER "${CCACHE_PROGRAM}")
+  set(CMAKE_CXX_COMPILER_LAUNCHER "${CCACHE_PROGRAM}")
+endif()
+
+# AR3L_SANITIZE=address,undefined (or thread) builds everything with those sanitizers.
+set(AR3L_SANITIZE "" CACHE STRING "Comma-separated -fsanitize= list, empty for none")
+if(AR3L_SANITIZE)
+  add_compile_options(-fsanitize=${AR3L_SANITIZE} -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=${AR3L_SANITIZE})
+endif()
+
+add_compile_options(-Wall -Wextra -Wno-unused-parameter)
+
+# ---- dependencies (all Debian packages, see scripts/packages.txt) ---------------------------
+find_package(Threads REQUIRED)
+find_package(Torch REQUIRED)
+find_package(SQLite3 REQUIRED)
+find_package(CURL REQUIRED)
+find_package(GTest REQUIRED)
+find_package(benchmark REQUIRED)
+
+# Debian splits OpenCV into per-module -dev packages; only the umbrella one ships a CMake
+# config, so find the three modules we use directly.
+find_path(OPENCV_INCLUDE_DIR opencv2/core.hpp PATH_SUFFIXES opencv4 REQUIRED)
+foreach(module core imgproc imgcodecs)
+  find_library(OPENCV_${module}_LIBRARY opencv_${module} REQUIRED)
+endforeach()
+add_library(ar3l_opencv INTERFACE)
+target_include_directories(ar3l_opencv SYSTEM INTERFACE ${OPENCV_INCLUDE_DIR})
+target_link_libraries(ar3l_opencv INTERFACE
+  ${OPENCV_core_LIBRARY} ${OPENCV_imgproc_LIBRARY} ${OPENCV_imgcodecs_LIBRARY})
+
+# LibTorch as one interface target; only the model translation units link it.
+add_library(ar3l_torch INTERFACE)
+target_link_libraries(ar3l_torch INTERFACE ${TORCH_LIBRARIES})
+target_include_directories(ar3l_torch SYSTEM INTERFACE ${TORCH_INCLUDE_DIRS})
+
+# Where the read-only shared datasets live (tests skip when absent).
+set(AR3L_SHARED_DIR "${CMAKE_SOURCE_DIR}/../shared" CACHE PATH "Path of the shared/ folder")
+
+# ---- the rooms --------------------------------------------------------------------------------
+enable_testing()
+add_subdirectory(services/common)
+add_subdirectory(storage)
+add_subdirectory(services/reward)
+add_subdirectory(tests)
+add_subdirectory(bench)
+add_subdirectory(examples)

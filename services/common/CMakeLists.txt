@@ -1,0 +1,7 @@
+# Image decode/resize and error values: everything below the network front ends uses these.
+add_library(ar3l_common
+  status.cc
+  image.cc
+)
+target_include_directories(ar3l_common PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(ar3l_common PUBLIC ar3l_opencv)
