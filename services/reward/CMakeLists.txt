@@ -1,1 +1,21 @@
-# filled in by its owner
+# Reward models: networks, the dual rule, training and checkpoints. No gRPC in here.
+# Torch-free pieces (config, rule) form their own library so that callers which only need them
+# do not link or compile against LibTorch.
+add_library(ar3l_reward_rules
+  model_config.cc
+  dual_rule.cc
+)
+target_include_directories(ar3l_reward_rules PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(ar3l_reward_rules PUBLIC ar3l_common)
+
+# The only translation units that include LibTorch headers.
+add_library(ar3l_reward_models
+  nn/encoders.cc
+  nn/reward_nets.cc
+  reward_models.cc
+  trainer.cc
+)
+target_include_directories(ar3l_reward_models PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(ar3l_reward_models
+  PUBLIC ar3l_reward_rules
+  PRIVATE ar3l_torch ${CMAKE_DL_LIBS})

@@ -1,1 +1,4 @@
-# filled in by its owner
+# Shared test helpers: synthetic frames with known ground truth.
+add_library(ar3l_test_support synthetic_frames.cc)
+target_include_directories(ar3l_test_support PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(ar3l_test_support PUBLIC ar3l_common)

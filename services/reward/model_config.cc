@@ -1,0 +1,154 @@
+#include "services/reward/model_config.h"
+
+#include <map>
+#include <sstream>
+
+namespace ar3l::reward {
+namespace {
+
+constexpr int kMaxInputSide = 1024;
+constexpr int kMaxEnsemble = 32;
+
+using FieldMap = std::map<std::string, std::string>;
+
+FieldMap ArchitectureFields(const ModelConfig& c) {
+  return {{"backbone", BackboneName(c.backbone)},
+          {"input_width", std::to_string(c.input_width)},
+          {"input_height", std::to_string(c.input_height)},
+          {"ensemble_size", std::to_string(c.ensemble_size)},
+          {"embedding_dim", std::to_string(c.embedding_dim)},
+          {"head_hidden", std::to_string(c.head_hidden)}};
+}
+
+std::string Join(const FieldMap& fields) {
+  std::string out;
+  for (const auto& [key, value] : fields) {
+    if (!out.empty()) out += ';';
+    out += key + '=' + value;
+  }
+  return out;
+}
+
+StatusOr<long long> ParseInt(const std::string& key, const std::string& value) {
+  try {
+    size_t used = 0;
+    long long parsed = std::stoll(value, &used);
+    if (used == value.size()) return parsed;
+  } catch (const std::exception&) {
+  }
+  return InvalidArgumentError("model config: " + key + "='" + value + "' is not an integer");
+}
+
+}  // namespace
+
+const char* BackboneName(Backbone backbone) {
+  return backbone == Backbone::kResNet18 ? "resnet18" : "cnn";
+}
+
+StatusOr<Backbone> ParseBackbone(const std::string& name) {
+  if (name == "cnn" || name.empty()) return Backbone::kCnn;
+  if (name == "resnet18") return Backbone::kResNet18;
+  return InvalidArgumentError("backbone '" + name + "' is unknown (expected cnn or resnet18)");
+}
+
+int CnnOutputSide(int side) {
+  // Conv(k5, s3), then three Conv(k3, s2), no padding.
+  side = (side - 5) / 3 + 1;
+  for (int i = 0; i < 3 && side > 0; ++i) side = side < 3 ? 0 : (side - 3) / 2 + 1;
+  return side;
+}
+
+Status ModelConfig::Validate() const {
+  auto side_ok = [](int s) { return s > 0 && s <= kMaxInputSide; };
+  if (!side_ok(input_width) || !side_ok(input_height)) {
+    return InvalidArgumentError("model input " + std::to_string(input_width) + "x" +
+                                std::to_string(input_height) + " is outside 1.." +
+                                std::to_string(kMaxInputSide));
+  }
+  if (backbone == Backbone::kCnn &&
+      (CnnOutputSide(input_width) <= 0 || CnnOutputSide(input_height) <= 0)) {
+    return InvalidArgumentError("model input " + std::to_string(input_width) + "x" +
+                                std::to_string(input_height) +
+                                " is too small for the cnn backbone (each side must be >= 47)");
+  }
+  if (backbone == Backbone::kResNet18 && (input_width < 32 || input_height < 32)) {
+    return InvalidArgumentError("resnet18 needs a model input of at least 32x32");
+  }
+  if (ensemble_size < 1 || ensemble_size > kMaxEnsemble) {
+    return InvalidArgumentError("ensemble_size " + std::to_string(ensemble_size) +
+                                " is outside 1.." + std::to_string(kMaxEnsemble));
+  }
+  if (embedding_dim < 1 || embedding_dim > 4096 || head_hidden < 1 || head_hidden > 4096) {
+    return InvalidArgumentError("embedding_dim and head_hidden must be in 1..4096");
+  }
+  if (!(learning_rate > 0.0 && learning_rate < 1.0)) {
+    return InvalidArgumentError("learning_rate " + std::to_string(learning_rate) +
+                                " must be in (0, 1)");
+  }
+  if (batch_size < 1 || batch_size > 4096) {
+    return InvalidArgumentError("batch_size " + std::to_string(batch_size) +
+                                " is outside 1..4096");
+  }
+  return Status::Ok();
+}
+
+std::string ModelConfig::ArchitectureKey() const { return Join(ArchitectureFields(*this)); }
+
+std::string ModelConfig::ToText() const {
+  FieldMap fields = ArchitectureFields(*this);
+  std::ostringstream lr;
+  lr.precision(17);
+  lr << learning_rate;
+  fields["learning_rate"] = lr.str();
+  fields["batch_size"] = std::to_string(batch_size);
+  fields["seed"] = std::to_string(seed);
+  return Join(fields);
+}
+
+StatusOr<ModelConfig> ModelConfig::FromText(const std::string& text) {
+  ModelConfig config;
+  std::istringstream in(text);
+  std::string item;
+  while (std::getline(in, item, ';')) {
+    const size_t eq = item.find('=');
+    if (eq == std::string::npos) return InvalidArgumentError("model config: '" + item + "' has no '='");
+    const std::string key = item.substr(0, eq);
+    const std::string value = item.substr(eq + 1);
+    if (key == "backbone") {
+      auto backbone = ParseBackbone(value);
+      if (!backbone.ok()) return backbone.status();
+      config.backbone = *backbone;
+    } else if (key == "learning_rate") {
+      try {
+        config.learning_rate = std::stod(value);
+      } catch (const std::exception&) {
+        return InvalidArgumentError("model config: learning_rate='" + value + "' is not a number");
+      }
+    } else {
+      auto number = ParseInt(key, value);
+      if (!number.ok()) return number.status();
+      if (key == "input_width") config.input_width = static_cast<int>(*number);
+      else if (key == "input_height") config.input_height = static_cast<int>(*number);
+      else if (key == "ensemble_size") config.ensemble_size = static_cast<int>(*number);
+      else if (key == "embedding_dim") config.embedding_dim = static_cast<int>(*number);
+      else if (key == "head_hidden") config.head_hidden = static_cast<int>(*number);
+      else if (key == "batch_size") config.batch_size = static_cast<int>(*number);
+      else if (key == "seed") config.seed = static_cast<uint64_t>(*number);
+      else return InvalidArgumentError("model config: unknown key '" + key + "'");
+    }
+  }
+  AR3L_RETURN_IF_ERROR(config.Validate());
+  return config;
+}
+
+std::string ModelConfig::ArchitectureMismatch(const ModelConfig& other) const {
+  const FieldMap mine = ArchitectureFields(*this);
+  const FieldMap theirs = ArchitectureFields(other);
+  for (const auto& [key, value] : mine) {
+    const std::string& other_value = theirs.at(key);
+    if (value != other_value) return key + " is " + value + " here but " + other_value + " there";
+  }
+  return {};
+}
+
+}  // namespace ar3l::reward

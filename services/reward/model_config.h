@@ -1,0 +1,43 @@
+// The shape and training settings of one session's reward models. Torch-free so that the
+// service layer, storage and checkpoints can carry it without LibTorch headers.
+#pragma once
+
+#include <cstdint>
+#include <string>
+
+#include "services/common/status.h"
+
+namespace ar3l::reward {
+
+enum class Backbone { kCnn, kResNet18 };
+const char* BackboneName(Backbone backbone);  // "cnn" | "resnet18"
+StatusOr<Backbone> ParseBackbone(const std::string& name);
+
+struct ModelConfig {
+  // Architecture: a checkpoint only loads into a model whose architecture fields match.
+  Backbone backbone = Backbone::kCnn;
+  int input_width = 84;
+  int input_height = 84;
+  int ensemble_size = 3;
+  int embedding_dim = 128;  // relative (Siamese) embedding width
+  int head_hidden = 64;     // relative comparison head: 2*embedding_dim -> head_hidden -> 2
+
+  // Training.
+  double learning_rate = 3e-4;
+  int batch_size = 32;  // pairs per gradient update, per ensemble member
+  uint64_t seed = 0;
+
+  Status Validate() const;
+  // Canonical "key=value;..." text of the architecture fields, used to check checkpoints.
+  std::string ArchitectureKey() const;
+  // Full canonical text (architecture + training) and its inverse.
+  std::string ToText() const;
+  static StatusOr<ModelConfig> FromText(const std::string& text);
+  // The first architecture field that differs, as a readable sentence; empty when they match.
+  std::string ArchitectureMismatch(const ModelConfig& other) const;
+};
+
+// Spatial output size of the paper's CNN for one input side; <= 0 when the input is too small.
+int CnnOutputSide(int input_side);
+
+}  // namespace ar3l::reward

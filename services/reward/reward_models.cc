@@ -1,0 +1,354 @@
+#include "services/reward/reward_models.h"
+
+#include <ATen/Parallel.h>
+#include <c10/core/InferenceMode.h>
+#include <dlfcn.h>
+#include <torch/serialize/archive.h>
+
+#include <cstring>
+#include <sstream>
+
+#include "services/reward/nn/model_set.h"
+
+namespace ar3l::reward {
+namespace {
+
+constexpr char kCheckpointMagic[8] = {'A', 'R', '3', 'L', 'C', 'K', 'P', '1'};
+constexpr size_t kHeaderBytes = sizeof(kCheckpointMagic) + 2 * sizeof(uint64_t);
+constexpr int kEvaluateChunk = 256;
+
+uint64_t Fnv1a64(const char* data, size_t size) {
+  uint64_t hash = 1469598103934665603ULL;
+  for (size_t i = 0; i < size; ++i) {
+    hash ^= static_cast<unsigned char>(data[i]);
+    hash *= 1099511628211ULL;
+  }
+  return hash;
+}
+
+// Member seeds differ per ensemble and per member, all derived from one session seed.
+uint64_t MemberSeed(uint64_t seed, int ensemble, int member) {
+  return seed * 1000003ULL + static_cast<uint64_t>(ensemble) * 1009ULL + member + 1;
+}
+
+torch::Tensor FramesTensor(const float* frames, int count, const ModelConfig& c) {
+  return torch::from_blob(const_cast<float*>(frames), {count, 3, c.input_height, c.input_width},
+                          torch::kFloat32);
+}
+
+// [N, M*E] frame-major embeddings -> [M, N, E] as the ensembles take them.
+torch::Tensor MemberMajor(const float* embeddings, int count, const ModelConfig& c) {
+  return torch::from_blob(const_cast<float*>(embeddings),
+                          {count, c.ensemble_size, c.embedding_dim}, torch::kFloat32)
+      .permute({1, 0, 2});
+}
+
+using ShapeList = std::vector<std::vector<int64_t>>;
+
+ShapeList StateShapes(const torch::nn::Module& module) {
+  ShapeList shapes;
+  for (const auto& p : module.named_parameters()) shapes.push_back(p.value().sizes().vec());
+  for (const auto& b : module.named_buffers()) shapes.push_back(b.value().sizes().vec());
+  return shapes;
+}
+
+// Module::load takes whatever tensors the archive holds; a checkpoint must not change shapes,
+// dtypes or smuggle in non-finite weights.
+Status CheckLoadedState(const torch::nn::Module& module, const ShapeList& expected,
+                        const std::string& what) {
+  if (StateShapes(module) != expected) {
+    return InvalidArgumentError("checkpoint: " + what + " tensors do not have the shapes its config implies");
+  }
+  for (const auto& p : module.named_parameters()) {
+    if (p.value().scalar_type() != torch::kFloat32) {
+      return InvalidArgumentError("checkpoint: " + what + " parameter " + p.key() + " is not float32");
+    }
+    if (!torch::isfinite(p.value()).all().item<bool>()) {
+      return InvalidArgumentError("checkpoint: " + what + " parameter " + p.key() + " is not finite");
+    }
+  }
+  return Status::Ok();
+}
+
+Status LoadModule(torch::serialize::InputArchive& archive, const std::string& key,
+                  torch::nn::Module& module) {
+  const ShapeList expected = StateShapes(module);
+  torch::serialize::InputArchive sub;
+  if (!archive.try_read(key, sub)) return InvalidArgumentError("checkpoint: no '" + key + "' models");
+  module.load(sub);
+  return CheckLoadedState(module, expected, key);
+}
+
+std::string ReadString(torch::serialize::InputArchive& archive, const std::string& key) {
+  c10::IValue value;
+  archive.read(key, value);
+  return value.toStringRef();
+}
+
+double ReadDouble(torch::serialize::InputArchive& archive, const std::string& key) {
+  c10::IValue value;
+  archive.read(key, value);
+  return value.toDouble();
+}
+
+int64_t ReadInt(torch::serialize::InputArchive& archive, const std::string& key) {
+  c10::IValue value;
+  archive.read(key, value);
+  return value.toInt();
+}
+
+StatusOr<std::string> CheckEnvelope(const std::string& bytes) {
+  if (bytes.size() < kHeaderBytes ||
+      std::memcmp(bytes.data(), kCheckpointMagic, sizeof(kCheckpointMagic)) != 0) {
+    return InvalidArgumentError("checkpoint: not an AR3L checkpoint (" +
+                                std::to_string(bytes.size()) + " bytes, bad magic)");
+  }
+  uint64_t size = 0, hash = 0;
+  std::memcpy(&size, bytes.data() + 8, 8);
+  std::memcpy(&hash, bytes.data() + 16, 8);
+  if (size != bytes.size() - kHeaderBytes) {
+    return InvalidArgumentError("checkpoint: payload is " +
+                                std::to_string(bytes.size() - kHeaderBytes) +
+                                " bytes, header says " + std::to_string(size) + " (truncated?)");
+  }
+  std::string payload = bytes.substr(kHeaderBytes);
+  if (Fnv1a64(payload.data(), payload.size()) != hash) {
+    return InvalidArgumentError("checkpoint: payload checksum mismatch (corrupted)");
+  }
+  return payload;
+}
+
+}  // namespace
+
+namespace nn {
+
+ModelSet::ModelSet(const ModelConfig& model_config)
+    : config(model_config), absolute(model_config), relative(model_config) {
+  for (size_t i = 0; i < absolute->size(); ++i) {
+    ResetParameters(*absolute->member(i), MemberSeed(config.seed, 0, static_cast<int>(i)));
+  }
+  for (size_t i = 0; i < relative->size(); ++i) {
+    ResetParameters(*relative->member(i), MemberSeed(config.seed, 1, static_cast<int>(i)));
+  }
+}
+
+void ModelSet::SetTraining(bool training) {
+  absolute->train(training);
+  relative->train(training);
+}
+
+}  // namespace nn
+
+std::string TrainingMetrics::ToJson() const {
+  std::ostringstream out;
+  out.precision(9);
+  out << "{\"updates\":" << updates << ",\"labels_used\":" << labels_used
+      << ",\"absolute_loss\":" << absolute_loss << ",\"absolute_accuracy\":" << absolute_accuracy
+      << ",\"relative_loss\":" << relative_loss << ",\"relative_accuracy\":" << relative_accuracy
+      << "}";
+  return out.str();
+}
+
+RewardModels::RewardModels(std::unique_ptr<nn::ModelSet> nets, uint64_t version,
+                           TrainingMetrics metrics)
+    : nets_(std::move(nets)), version_(version), metrics_(metrics) {
+  nets_->SetTraining(false);
+}
+
+RewardModels::~RewardModels() = default;
+
+StatusOr<std::unique_ptr<RewardModels>> RewardModels::Create(const ModelConfig& config) {
+  AR3L_RETURN_IF_ERROR(config.Validate());
+  try {
+    return std::unique_ptr<RewardModels>(
+        new RewardModels(std::make_unique<nn::ModelSet>(config), 0, TrainingMetrics{}));
+  } catch (const std::exception& e) {
+    return InternalError(std::string("creating reward models: ") + e.what());
+  }
+}
+
+const ModelConfig& RewardModels::config() const { return nets_->config; }
+
+int RewardModels::frame_floats() const {
+  return 3 * config().input_height * config().input_width;
+}
+
+int RewardModels::embedding_width() const {
+  return config().ensemble_size * config().embedding_dim;
+}
+
+StatusOr<EncodedFrames> RewardModels::Encode(const float* frames, int count) const {
+  if (count < 0 || (count > 0 && frames == nullptr)) {
+    return InvalidArgumentError("encode: no frames given");
+  }
+  EncodedFrames out;
+  out.count = count;
+  out.embedding_width = embedding_width();
+  if (count == 0) return out;
+  try {
+    c10::InferenceMode inference;
+    const torch::Tensor images = FramesTensor(frames, count, config());
+    const torch::Tensor absolute = nets_->absolute->forward(images).contiguous();  // [N]
+    const torch::Tensor embeddings =
+        nets_->relative->embed(images).permute({1, 0, 2}).contiguous();  // [N, M, E]
+    out.absolute.assign(absolute.data_ptr<float>(), absolute.data_ptr<float>() + count);
+    out.embeddings.assign(embeddings.data_ptr<float>(),
+                          embeddings.data_ptr<float>() + embeddings.numel());
+  } catch (const std::exception& e) {
+    return InternalError(std::string("encode: ") + e.what());
+  }
+  return out;
+}
+
+StatusOr<std::vector<Comparison>> RewardModels::Compare(const float* earlier, const float* later,
+                                                        int count) const {
+  if (count < 0 || (count > 0 && (earlier == nullptr || later == nullptr))) {
+    return InvalidArgumentError("compare: no embeddings given");
+  }
+  std::vector<Comparison> out(count);
+  if (count == 0) return out;
+  try {
+    c10::InferenceMode inference;
+    const torch::Tensor a = MemberMajor(earlier, count, config());
+    const torch::Tensor b = MemberMajor(later, count, config());
+    // Both orders in one pass: rows [0, N) are f(earlier, later), rows [N, 2N) f(later, earlier).
+    const torch::Tensor probs =
+        torch::softmax(nets_->relative->compare(torch::cat({a, b}, 1), torch::cat({b, a}, 1)), 1)
+            .contiguous();
+    const float* p = probs.data_ptr<float>();
+    for (int i = 0; i < count; ++i) {
+      out[i].forward = {p[2 * i], p[2 * i + 1]};
+      out[i].backward = {p[2 * (count + i)], p[2 * (count + i) + 1]};
+    }
+  } catch (const std::exception& e) {
+    return InternalError(std::string("compare: ") + e.what());
+  }
+  return out;
+}
+
+StatusOr<PairAccuracy> RewardModels::Evaluate(const float* first, const float* second,
+                                              const int* labels, int count) const {
+  if (count <= 0 || first == nullptr || second == nullptr || labels == nullptr) {
+    return InvalidArgumentError("evaluate: no pairs given");
+  }
+  PairAccuracy out;
+  int64_t absolute_correct = 0, relative_correct = 0;
+  try {
+    c10::InferenceMode inference;
+    for (int start = 0; start < count; start += kEvaluateChunk) {
+      const int n = std::min(kEvaluateChunk, count - start);
+      const size_t offset = size_t(start) * frame_floats();
+      const torch::Tensor x1 = FramesTensor(first + offset, n, config());
+      const torch::Tensor x2 = FramesTensor(second + offset, n, config());
+      const torch::Tensor y =
+          torch::from_blob(const_cast<int*>(labels + start), {n}, torch::kInt32).to(torch::kLong);
+      const auto absolute = nn::BradleyTerryLoss(nets_->absolute->forward(x1),
+                                                 nets_->absolute->forward(x2), y);
+      const auto relative = nn::RelativeLoss(
+          nets_->relative->compare(nets_->relative->embed(x1), nets_->relative->embed(x2)), y);
+      absolute_correct += absolute.correct;
+      out.absolute_pairs += absolute.counted;
+      relative_correct += relative.correct;
+      out.relative_pairs += relative.counted;
+    }
+  } catch (const std::exception& e) {
+    return InternalError(std::string("evaluate: ") + e.what());
+  }
+  if (out.absolute_pairs > 0) out.absolute = double(absolute_correct) / out.absolute_pairs;
+  out.relative = double(relative_correct) / out.relative_pairs;
+  return out;
+}
+
+StatusOr<std::string> RewardModels::Serialize() const {
+  try {
+    torch::serialize::OutputArchive archive;
+    archive.write("config", c10::IValue(config().ToText()));
+    archive.write("version", c10::IValue(static_cast<int64_t>(version_)));
+    archive.write("metrics.updates", c10::IValue(static_cast<int64_t>(metrics_.updates)));
+    archive.write("metrics.labels_used", c10::IValue(static_cast<int64_t>(metrics_.labels_used)));
+    archive.write("metrics.absolute_loss", c10::IValue(metrics_.absolute_loss));
+    archive.write("metrics.absolute_accuracy", c10::IValue(metrics_.absolute_accuracy));
+    archive.write("metrics.relative_loss", c10::IValue(metrics_.relative_loss));
+    archive.write("metrics.relative_accuracy", c10::IValue(metrics_.relative_accuracy));
+    torch::serialize::OutputArchive absolute, relative;
+    nets_->absolute->save(absolute);
+    nets_->relative->save(relative);
+    archive.write("absolute", absolute);
+    archive.write("relative", relative);
+    std::ostringstream payload_stream;
+    archive.save_to(payload_stream);
+    const std::string payload = payload_stream.str();
+
+    std::string bytes(kCheckpointMagic, sizeof(kCheckpointMagic));
+    const uint64_t size = payload.size();
+    const uint64_t hash = Fnv1a64(payload.data(), payload.size());
+    bytes.append(reinterpret_cast<const char*>(&size), sizeof(size));
+    bytes.append(reinterpret_cast<const char*>(&hash), sizeof(hash));
+    bytes += payload;
+    return bytes;
+  } catch (const std::exception& e) {
+    return InternalError(std::string("serialize checkpoint: ") + e.what());
+  }
+}
+
+StatusOr<std::unique_ptr<RewardModels>> RewardModels::Deserialize(const std::string& bytes,
+                                                                  const ModelConfig* expected) {
+  auto payload = CheckEnvelope(bytes);
+  if (!payload.ok()) return payload.status();
+  try {
+    torch::serialize::InputArchive archive;
+    archive.load_from(payload->data(), payload->size());
+    auto config = ModelConfig::FromText(ReadString(archive, "config"));
+    if (!config.ok()) return InvalidArgumentError("checkpoint: " + config.status().message());
+    if (expected != nullptr) {
+      const std::string mismatch = expected->ArchitectureMismatch(*config);
+      if (!mismatch.empty()) {
+        return InvalidArgumentError("checkpoint does not match the model config: " + mismatch);
+      }
+    }
+    const int64_t version = ReadInt(archive, "version");
+    TrainingMetrics metrics;
+    metrics.updates = static_cast<uint64_t>(ReadInt(archive, "metrics.updates"));
+    metrics.labels_used = static_cast<uint64_t>(ReadInt(archive, "metrics.labels_used"));
+    metrics.absolute_loss = ReadDouble(archive, "metrics.absolute_loss");
+    metrics.absolute_accuracy = ReadDouble(archive, "metrics.absolute_accuracy");
+    metrics.relative_loss = ReadDouble(archive, "metrics.relative_loss");
+    metrics.relative_accuracy = ReadDouble(archive, "metrics.relative_accuracy");
+    if (version < 0) return InvalidArgumentError("checkpoint: negative version");
+
+    ModelConfig model_config = *config;
+    if (expected != nullptr) {  // training settings follow the session, not the file
+      model_config.learning_rate = expected->learning_rate;
+      model_config.batch_size = expected->batch_size;
+      model_config.seed = expected->seed;
+    }
+    auto nets = std::make_unique<nn::ModelSet>(model_config);
+    AR3L_RETURN_IF_ERROR(LoadModule(archive, "absolute", *nets->absolute));
+    AR3L_RETURN_IF_ERROR(LoadModule(archive, "relative", *nets->relative));
+    return std::unique_ptr<RewardModels>(
+        new RewardModels(std::move(nets), static_cast<uint64_t>(version), metrics));
+  } catch (const std::exception& e) {
+    return InvalidArgumentError(std::string("checkpoint: unreadable: ") + e.what());
+  }
+}
+
+std::unique_ptr<RewardModels> RewardModels::Clone() const {
+  auto nets = std::make_unique<nn::ModelSet>(config());
+  nn::CopyState(*nets_->absolute, *nets->absolute);
+  nn::CopyState(*nets_->relative, *nets->relative);
+  return std::unique_ptr<RewardModels>(new RewardModels(std::move(nets), version_, metrics_));
+}
+
+void ConfigureComputeThreads(int intra_op_threads) {
+  // OpenBLAS is loaded by LibTorch; when present, its pool must not compete with LibTorch's.
+  using SetThreads = void (*)(int);
+  for (const char* name : {"openblas_set_num_threads", "goto_set_num_threads"}) {
+    if (auto fn = reinterpret_cast<SetThreads>(dlsym(RTLD_DEFAULT, name))) {
+      fn(1);
+      break;
+    }
+  }
+  at::set_num_threads(std::max(1, intra_op_threads));
+}
+
+}  // namespace ar3l::reward

@@ -1,0 +1,97 @@
+// Inference side of a session's reward models: an immutable snapshot of both ensembles.
+// LibTorch stays behind the pointer, so callers (the engine, the gRPC handlers) need no
+// LibTorch headers. Encode/Compare/Evaluate are safe to call from many threads at once.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "services/common/status.h"
+#include "services/reward/dual_rule.h"
+#include "services/reward/model_config.h"
+
+namespace ar3l::reward {
+
+namespace nn {
+struct ModelSet;
+}
+class PreferenceTrainer;
+
+struct TrainingMetrics {
+  uint64_t updates = 0;      // gradient updates applied so far (all members step together)
+  uint64_t labels_used = 0;  // labelled pairs in the training set at the last update
+  double absolute_loss = 0, absolute_accuracy = 0;  // means over the last Train() call
+  double relative_loss = 0, relative_accuracy = 0;
+  std::string ToJson() const;
+};
+
+// Output of one encoding pass: every frame through every member of both ensembles, once.
+struct EncodedFrames {
+  int count = 0;
+  int embedding_width = 0;        // ensemble_size * embedding_dim
+  std::vector<float> absolute;    // [count] mean of the members' tanh scores
+  std::vector<float> embeddings;  // [count, embedding_width] relative embeddings, frame-major
+  const float* embedding(int i) const { return embeddings.data() + size_t(i) * embedding_width; }
+};
+
+// Forward = softmax(f(earlier, later)), backward = softmax(f(later, earlier)).
+struct Comparison {
+  PairProbabilities forward;
+  PairProbabilities backward;
+};
+
+struct PairAccuracy {
+  double absolute = 0;  // over pairs labelled 0 or 1
+  double relative = 0;  // over all pairs, -1 counted as class 0
+  int64_t absolute_pairs = 0;
+  int64_t relative_pairs = 0;
+};
+
+class RewardModels {
+ public:
+  ~RewardModels();
+  RewardModels(const RewardModels&) = delete;
+  RewardModels& operator=(const RewardModels&) = delete;
+
+  // Freshly initialised models (version 0), seeded by config.seed.
+  static StatusOr<std::unique_ptr<RewardModels>> Create(const ModelConfig& config);
+  // Parses a checkpoint. When `expected` is given, its architecture must match the
+  // checkpoint's (INVALID_ARGUMENT naming the field otherwise).
+  static StatusOr<std::unique_ptr<RewardModels>> Deserialize(const std::string& bytes,
+                                                             const ModelConfig* expected);
+
+  const ModelConfig& config() const;
+  uint64_t version() const { return version_; }
+  const TrainingMetrics& metrics() const { return metrics_; }
+  int frame_floats() const;      // 3 * input_height * input_width
+  int embedding_width() const;   // ensemble_size * embedding_dim
+
+  // frames: [count, 3, H, W] floats in [0, 1], H x W = the model input size.
+  StatusOr<EncodedFrames> Encode(const float* frames, int count) const;
+  // earlier/later: [count, embedding_width] embeddings from Encode (any order of frames).
+  StatusOr<std::vector<Comparison>> Compare(const float* earlier, const float* later,
+                                            int count) const;
+  // Held-out accuracy on labelled pairs: first/second [count, 3, H, W], labels in {-1, 0, 1}.
+  StatusOr<PairAccuracy> Evaluate(const float* first, const float* second,
+                                  const int* labels, int count) const;
+
+  // Both ensembles, the config, the version and the metrics as bytes. Round trips exactly.
+  StatusOr<std::string> Serialize() const;
+  std::unique_ptr<RewardModels> Clone() const;
+
+ private:
+  friend class PreferenceTrainer;
+  RewardModels(std::unique_ptr<nn::ModelSet> nets, uint64_t version, TrainingMetrics metrics);
+
+  std::unique_ptr<nn::ModelSet> nets_;
+  uint64_t version_ = 0;
+  TrainingMetrics metrics_;
+};
+
+// Keeps OpenBLAS single-threaded and gives LibTorch's intra-op pool `intra_op_threads`
+// threads, so the two pools do not oversubscribe the cores. Call once at start-up.
+void ConfigureComputeThreads(int intra_op_threads);
+
+}  // namespace ar3l::reward
