@@ -1,1 +1,423 @@
 #include "services/common/image.h"
+
+#include <algorithm>
+#include <climits>
+#include <cmath>
+#include <cstring>
+#include <exception>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+#include <vector>
+
+namespace ar3l {
+namespace {
+
+// The wire format is untrusted: everything below reads bytes only after a bounds check.
+
+constexpr uint8_t kPngSignature[8] = {0x89, 'P', 'N', 'G', 0x0D, 0x0A, 0x1A, 0x0A};
+// Signature, IHDR length + type, 13 data bytes, CRC.
+constexpr size_t kPngHeaderBytes = 8 + 4 + 4 + 13 + 4;
+
+uint16_t ReadBe16(const uint8_t* p) { return static_cast<uint16_t>((p[0] << 8) | p[1]); }
+
+uint32_t ReadBe32(const uint8_t* p) {
+  return (uint32_t{p[0]} << 24) | (uint32_t{p[1]} << 16) | (uint32_t{p[2]} << 8) | p[3];
+}
+
+// Bitwise CRC-32 (PNG/zlib polynomial); it only ever runs over the 17 IHDR bytes.
+uint32_t Crc32(const uint8_t* p, size_t n) {
+  uint32_t crc = 0xFFFFFFFFu;
+  for (size_t i = 0; i < n; ++i) {
+    crc ^= p[i];
+    for (int k = 0; k < 8; ++k) crc = (crc >> 1) ^ (0xEDB88320u & (0u - (crc & 1u)));
+  }
+  return ~crc;
+}
+
+bool LooksLikePng(const uint8_t* data, size_t size) {
+  return size >= sizeof(kPngSignature) && std::memcmp(data, kPngSignature, 8) == 0;
+}
+
+bool LooksLikeJpeg(const uint8_t* data, size_t size) {
+  return size >= 3 && data[0] == 0xFF && data[1] == 0xD8 && data[2] == 0xFF;
+}
+
+// Helps the caller who mislabelled the encoding.
+std::string SniffHint(const uint8_t* data, size_t size) {
+  if (LooksLikePng(data, size)) return " (data looks like png)";
+  if (LooksLikeJpeg(data, size)) return " (data looks like jpeg)";
+  return "";
+}
+
+// Message prefix naming the input kind.
+const char* What(ImageEncoding encoding) {
+  return encoding == ImageEncoding::kRawRgb8 ? "raw frame" : ImageEncodingName(encoding);
+}
+
+std::string Dims(uint64_t width, uint64_t height) {
+  return std::to_string(width) + "x" + std::to_string(height);
+}
+
+std::string Hex(unsigned value) {
+  static constexpr char kDigits[] = "0123456789ABCDEF";
+  return std::string("0x") + kDigits[(value >> 4) & 0xF] + kDigits[value & 0xF];
+}
+
+StatusOr<ImageSize> ProbePng(const uint8_t* data, size_t size) {
+  if (!LooksLikePng(data, size)) {
+    return InvalidArgumentError("png: bad signature" + SniffHint(data, size));
+  }
+  if (size < kPngHeaderBytes) {
+    return InvalidArgumentError("png: " + std::to_string(size) +
+                                " bytes, too short for the IHDR chunk (need at least " +
+                                std::to_string(kPngHeaderBytes) + ")");
+  }
+  if (ReadBe32(data + 8) != 13 || std::memcmp(data + 12, "IHDR", 4) != 0) {
+    return InvalidArgumentError("png: first chunk is not a 13-byte IHDR");
+  }
+  if (Crc32(data + 12, 4 + 13) != ReadBe32(data + 29)) {
+    return InvalidArgumentError("png: IHDR CRC mismatch, corrupt header");
+  }
+  return ImageSize{ReadBe32(data + 16), ReadBe32(data + 20)};
+}
+
+// SOF0..SOF15 minus the markers sharing that range: DHT (C4), JPG (C8), DAC (CC).
+bool IsSof(uint8_t marker) {
+  return marker >= 0xC0 && marker <= 0xCF && marker != 0xC4 && marker != 0xC8 && marker != 0xCC;
+}
+
+StatusOr<ImageSize> ProbeJpeg(const uint8_t* data, size_t size) {
+  if (size < 2 || data[0] != 0xFF || data[1] != 0xD8) {
+    return InvalidArgumentError("jpeg: missing SOI marker" + SniffHint(data, size));
+  }
+  const std::string no_sof =
+      "jpeg: no SOF marker in " + std::to_string(size) + " bytes, truncated or not a jpeg";
+  size_t pos = 2;
+  while (true) {
+    if (pos >= size) return InvalidArgumentError(no_sof);
+    if (data[pos] != 0xFF) {
+      return InvalidArgumentError("jpeg: expected a marker at offset " + std::to_string(pos) +
+                                  ", found " + Hex(data[pos]));
+    }
+    while (pos < size && data[pos] == 0xFF) ++pos;  // Fill bytes may precede any marker.
+    if (pos >= size) return InvalidArgumentError(no_sof);
+    const size_t marker_offset = pos - 1;
+    const uint8_t marker = data[pos++];
+    // TEM and RSTn stand alone; every other marker before the SOF carries a length.
+    if (marker == 0x01 || (marker >= 0xD0 && marker <= 0xD7)) continue;
+    if (marker == 0x00 || marker == 0xD8 || marker == 0xD9 || marker == 0xDA) {
+      return InvalidArgumentError("jpeg: marker " + Hex(marker) + " at offset " +
+                                  std::to_string(marker_offset) + " before any SOF marker");
+    }
+    if (size - pos < 2 || ReadBe16(data + pos) < 2 || ReadBe16(data + pos) > size - pos) {
+      return InvalidArgumentError("jpeg: segment " + Hex(marker) + " at offset " +
+                                  std::to_string(marker_offset) + " is truncated or malformed");
+    }
+    const uint16_t length = ReadBe16(data + pos);
+    if (IsSof(marker)) {
+      // Length(2) precision(1) height(2) width(2) components(1).
+      if (length < 8) return InvalidArgumentError("jpeg: SOF segment too short");
+      const uint16_t height = ReadBe16(data + pos + 3);
+      const uint16_t width = ReadBe16(data + pos + 5);
+      // Height 0 defers it to a DNL marker, which libjpeg cannot decode either.
+      if (height == 0) return InvalidArgumentError("jpeg: SOF height 0 (DNL) is not supported");
+      return ImageSize{width, height};
+    }
+    pos += length;
+  }
+}
+
+Status CheckDims(ImageEncoding encoding, uint32_t width, uint32_t height,
+                 const DecodeLimits& limits) {
+  const char* what = What(encoding);
+  if (width == 0 || height == 0) {
+    return InvalidArgumentError(std::string(what) + ": zero dimension " + Dims(width, height));
+  }
+  // cv::Mat sizes are int, whatever the configured limit.
+  const uint32_t max_side = std::min<uint32_t>(limits.max_side, INT_MAX);
+  if (width > max_side || height > max_side) {
+    return InvalidArgumentError(std::string(what) + ": " + Dims(width, height) +
+                                " exceeds the max side of " + std::to_string(max_side));
+  }
+  const uint64_t pixels = uint64_t{width} * height;
+  if (pixels > limits.max_pixels) {
+    return InvalidArgumentError(std::string(what) + ": " + Dims(width, height) + " = " +
+                                std::to_string(pixels) + " pixels exceeds the limit of " +
+                                std::to_string(limits.max_pixels) + " pixels");
+  }
+  return Status::Ok();
+}
+
+Status CheckData(const ImageView& image) {
+  if (image.size == 0) {
+    return InvalidArgumentError(std::string(What(image.encoding)) + ": empty data");
+  }
+  if (image.data == nullptr) {
+    return InvalidArgumentError(std::string(What(image.encoding)) + ": null data pointer with " +
+                                std::to_string(image.size) + " bytes");
+  }
+  return Status::Ok();
+}
+
+Status ValidateRaw(const ImageView& image, const DecodeLimits& limits) {
+  AR3L_RETURN_IF_ERROR(CheckData(image));
+  AR3L_RETURN_IF_ERROR(CheckDims(image.encoding, image.width, image.height, limits));
+  // Cannot overflow: both sides are <= INT_MAX after CheckDims.
+  const uint64_t expected = uint64_t{image.width} * image.height * 3;
+  if (image.size != expected) {
+    return InvalidArgumentError("raw frame: " + std::to_string(image.size) + " bytes, expected " +
+                                std::to_string(expected) + " for " +
+                                Dims(image.width, image.height) + "x3");
+  }
+  return Status::Ok();
+}
+
+// Non-owning header over a validated raw frame; nothing is written through it.
+cv::Mat WrapRaw(const ImageView& image) {
+  return cv::Mat(static_cast<int>(image.height), static_cast<int>(image.width), CV_8UC3,
+                 const_cast<uint8_t*>(image.data));
+}
+
+// libjpeg only warns on a truncated stream and returns gray-filled rows, so a missing EOI is
+// the one cheap sign of truncation we get. Trailing zero padding is tolerated.
+Status CheckJpegEnd(const uint8_t* data, size_t size) {
+  size_t end = size;
+  while (end > 0 && data[end - 1] == 0x00) --end;
+  if (end < 4 || data[end - 2] != 0xFF || data[end - 1] != 0xD9) {
+    return InvalidArgumentError("jpeg: no EOI marker at the end of " + std::to_string(size) +
+                                " bytes, data truncated");
+  }
+  return Status::Ok();
+}
+
+// Any decoded PNG/JPEG layout to continuous CV_8UC3 RGB. OpenCV decodes to BGR(A).
+StatusOr<cv::Mat> ToRgb8(const cv::Mat& decoded, const char* what) {
+  cv::Mat src = decoded;
+  if (decoded.depth() == CV_16U) {
+    cv::Mat narrowed;
+    decoded.convertTo(narrowed, CV_8U, 1.0 / 257.0);  // 65535 / 257 == 255 exactly.
+    src = narrowed;
+  } else if (decoded.depth() != CV_8U) {
+    return InternalError(std::string(what) + ": unsupported decoded depth " +
+                         cv::typeToString(decoded.type()));
+  }
+  cv::Mat rgb;
+  switch (src.channels()) {
+    case 1: cv::cvtColor(src, rgb, cv::COLOR_GRAY2RGB); break;
+    case 2: {
+      cv::Mat gray;
+      cv::extractChannel(src, gray, 0);
+      cv::cvtColor(gray, rgb, cv::COLOR_GRAY2RGB);
+      break;
+    }
+    case 3: cv::cvtColor(src, rgb, cv::COLOR_BGR2RGB); break;
+    case 4: cv::cvtColor(src, rgb, cv::COLOR_BGRA2RGB); break;
+    default:
+      return InternalError(std::string(what) + ": unsupported decoded channel count " +
+                           std::to_string(src.channels()));
+  }
+  return rgb;
+}
+
+StatusOr<cv::Mat> DecodeEncoded(const ImageView& image, const DecodeLimits& limits) {
+  const char* what = What(image.encoding);
+  AR3L_RETURN_IF_ERROR(CheckData(image));
+  if (image.size > static_cast<size_t>(INT_MAX)) {
+    return InvalidArgumentError(std::string(what) + ": " + std::to_string(image.size) +
+                                " bytes, more than the decoder accepts");
+  }
+  StatusOr<ImageSize> header = ProbeImageSize(image.data, image.size, image.encoding);
+  if (!header.ok()) return header.status();
+  // Limits come from the header alone so a bomb is refused before imdecode allocates.
+  AR3L_RETURN_IF_ERROR(CheckDims(image.encoding, header->width, header->height, limits));
+  if ((image.width != 0 || image.height != 0) &&
+      (image.width != header->width || image.height != header->height)) {
+    return InvalidArgumentError(std::string(what) + ": request says " +
+                                Dims(image.width, image.height) + " but the image is " +
+                                Dims(header->width, header->height));
+  }
+  if (image.encoding == ImageEncoding::kJpeg) {
+    AR3L_RETURN_IF_ERROR(CheckJpegEnd(image.data, image.size));
+  }
+  cv::Mat decoded;
+  try {
+    const cv::Mat buffer(1, static_cast<int>(image.size), CV_8U, const_cast<uint8_t*>(image.data));
+    decoded = cv::imdecode(buffer, cv::IMREAD_UNCHANGED);
+  } catch (const std::exception& e) {  // cv::Exception included.
+    return InvalidArgumentError(std::string(what) + ": decode failed: " + e.what());
+  }
+  if (decoded.empty()) {
+    return InvalidArgumentError(std::string(what) + ": decode failed, corrupt or truncated data (" +
+                                std::to_string(image.size) + " bytes)");
+  }
+  if (static_cast<uint32_t>(decoded.cols) != header->width ||
+      static_cast<uint32_t>(decoded.rows) != header->height) {
+    return InvalidArgumentError(std::string(what) + ": header says " +
+                                Dims(header->width, header->height) + " but decoded " +
+                                Dims(decoded.cols, decoded.rows));
+  }
+  try {
+    return ToRgb8(decoded, what);
+  } catch (const std::exception& e) {
+    return InternalError(std::string(what) + ": color conversion failed: " + e.what());
+  }
+}
+
+// Area averaging avoids aliasing when shrinking; it brings nothing when enlarging.
+int ChooseInterpolation(const cv::Size& from, const cv::Size& to) {
+  return (to.width >= from.width && to.height >= from.height) ? cv::INTER_LINEAR : cv::INTER_AREA;
+}
+
+// The one pass over the output: HWC uint8 -> planar float.
+void DeinterleaveToChw(const cv::Mat& rgb, float* dst) {
+  constexpr float kScale = 1.0f / 255.0f;
+  const size_t width = static_cast<size_t>(rgb.cols);
+  const size_t plane = width * static_cast<size_t>(rgb.rows);
+  float* r = dst;
+  float* g = dst + plane;
+  float* b = dst + 2 * plane;
+  for (int y = 0; y < rgb.rows; ++y) {
+    const uint8_t* p = rgb.ptr<uint8_t>(y);  // Per row: the input may be an ROI.
+    const size_t row = static_cast<size_t>(y) * width;
+    for (size_t x = 0; x < width; ++x) {
+      r[row + x] = p[3 * x] * kScale;
+      g[row + x] = p[3 * x + 1] * kScale;
+      b[row + x] = p[3 * x + 2] * kScale;
+    }
+  }
+}
+
+}  // namespace
+
+const char* ImageEncodingName(ImageEncoding encoding) {
+  switch (encoding) {
+    case ImageEncoding::kRawRgb8: return "raw";
+    case ImageEncoding::kPng: return "png";
+    case ImageEncoding::kJpeg: return "jpeg";
+  }
+  return "unknown";
+}
+
+StatusOr<ImageSize> ProbeImageSize(const uint8_t* data, size_t size, ImageEncoding encoding) {
+  if (data == nullptr && size != 0) return InvalidArgumentError("probe: null data pointer");
+  if (data == nullptr) size = 0;
+  switch (encoding) {
+    case ImageEncoding::kPng: return ProbePng(data, size);
+    case ImageEncoding::kJpeg: return ProbeJpeg(data, size);
+    case ImageEncoding::kRawRgb8:
+      return InvalidArgumentError("raw frame: no header to probe, width and height must be given");
+  }
+  return InvalidArgumentError("unknown image encoding " +
+                              std::to_string(static_cast<int>(encoding)));
+}
+
+StatusOr<cv::Mat> DecodeRgb(const ImageView& image, const DecodeLimits& limits) {
+  switch (image.encoding) {
+    case ImageEncoding::kRawRgb8: {
+      AR3L_RETURN_IF_ERROR(ValidateRaw(image, limits));
+      try {
+        return WrapRaw(image).clone();  // The caller's buffer may not outlive the Mat.
+      } catch (const std::exception& e) {
+        return InternalError(std::string("raw frame: copy failed: ") + e.what());
+      }
+    }
+    case ImageEncoding::kPng:
+    case ImageEncoding::kJpeg: return DecodeEncoded(image, limits);
+  }
+  return InvalidArgumentError("unknown image encoding " +
+                              std::to_string(static_cast<int>(image.encoding)));
+}
+
+Status RgbToChwFloat(const cv::Mat& rgb, int out_width, int out_height, float* dst) {
+  if (rgb.empty() || rgb.type() != CV_8UC3) {
+    return InvalidArgumentError("rgb to chw: expected a non-empty 8UC3 image, got " +
+                                cv::typeToString(rgb.type()) + " " + Dims(rgb.cols, rgb.rows));
+  }
+  if (out_width <= 0 || out_height <= 0) {
+    return InvalidArgumentError("rgb to chw: output size " + std::to_string(out_width) + "x" +
+                                std::to_string(out_height) + " must be positive");
+  }
+  if (dst == nullptr) return InvalidArgumentError("rgb to chw: null output buffer");
+  const cv::Size out(out_width, out_height);
+  if (rgb.size() == out) {
+    DeinterleaveToChw(rgb, dst);
+    return Status::Ok();
+  }
+  try {
+    // Reused across calls: at a fixed model size the resize allocates once per thread.
+    thread_local cv::Mat resized;
+    cv::resize(rgb, resized, out, 0, 0, ChooseInterpolation(rgb.size(), out));
+    DeinterleaveToChw(resized, dst);
+  } catch (const std::exception& e) {
+    return InternalError(std::string("rgb to chw: resize failed: ") + e.what());
+  }
+  return Status::Ok();
+}
+
+Status PrepareFrame(const ImageView& image, const DecodeLimits& limits, int out_width,
+                    int out_height, float* dst) {
+  if (image.encoding == ImageEncoding::kRawRgb8) {
+    AR3L_RETURN_IF_ERROR(ValidateRaw(image, limits));
+    return RgbToChwFloat(WrapRaw(image), out_width, out_height, dst);
+  }
+  StatusOr<cv::Mat> rgb = DecodeRgb(image, limits);
+  if (!rgb.ok()) return rgb.status();
+  return RgbToChwFloat(*rgb, out_width, out_height, dst);
+}
+
+StatusOr<std::string> EncodeRgb(const cv::Mat& rgb, ImageEncoding encoding, int jpeg_quality,
+                                uint32_t max_side) {
+  if (rgb.empty() || rgb.type() != CV_8UC3) {
+    return InvalidArgumentError("encode: expected a non-empty 8UC3 image, got " +
+                                cv::typeToString(rgb.type()) + " " + Dims(rgb.cols, rgb.rows));
+  }
+  std::vector<int> params;
+  const char* extension = nullptr;
+  switch (encoding) {
+    case ImageEncoding::kPng: extension = ".png"; break;
+    case ImageEncoding::kJpeg:
+      if (jpeg_quality < 1 || jpeg_quality > 100) {
+        return InvalidArgumentError("encode: jpeg quality " + std::to_string(jpeg_quality) +
+                                    " is outside 1..100");
+      }
+      extension = ".jpg";
+      params = {cv::IMWRITE_JPEG_QUALITY, jpeg_quality};
+      break;
+    case ImageEncoding::kRawRgb8:
+      return InvalidArgumentError("encode: raw is not an encoded format, use png or jpeg");
+  }
+  if (extension == nullptr) {
+    return InvalidArgumentError("encode: unknown image encoding " +
+                                std::to_string(static_cast<int>(encoding)));
+  }
+  try {
+    cv::Mat src = rgb;  // Shares rgb's pixels unless shrunk below.
+    const int longer = std::max(rgb.cols, rgb.rows);
+    if (max_side > 0 && static_cast<uint32_t>(longer) > max_side) {
+      const double scale = static_cast<double>(max_side) / longer;
+      const auto scaled = [&](int side) {
+        return std::max(1, static_cast<int>(std::lround(side * scale)));
+      };
+      // The longer side gets max_side exactly, not a rounded product.
+      const cv::Size size = rgb.cols >= rgb.rows
+                                ? cv::Size(static_cast<int>(max_side), scaled(rgb.rows))
+                                : cv::Size(scaled(rgb.cols), static_cast<int>(max_side));
+      cv::Mat shrunk;
+      cv::resize(rgb, shrunk, size, 0, 0, cv::INTER_AREA);
+      src = shrunk;
+    }
+    cv::Mat bgr;
+    cv::cvtColor(src, bgr, cv::COLOR_RGB2BGR);
+    std::vector<uint8_t> bytes;
+    if (!cv::imencode(extension, bgr, bytes, params)) {
+      return InternalError(std::string("encode: ") + ImageEncodingName(encoding) +
+                           " encoder failed for " + Dims(bgr.cols, bgr.rows));
+    }
+    return std::string(bytes.begin(), bytes.end());
+  } catch (const std::exception& e) {
+    return InternalError(std::string("encode: ") + ImageEncodingName(encoding) +
+                         " failed: " + e.what());
+  }
+}
+
+}  // namespace ar3l

@@ -1,1 +1,2 @@
-# filled in by its owner
+# Frame decoding: validation of untrusted bytes, color conversion, resize, CHW tensor layout.
+ar3l_add_test(common_image_tests SOURCES image_test.cc LIBS ar3l_common)
