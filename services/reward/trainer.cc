@@ -123,14 +123,16 @@ Status PreferenceTrainer::AddPair(const float* first, const float* second, int l
     return InvalidArgumentError("pair: label " + std::to_string(label) + " is not -1, 0 or 1");
   }
   const int n = frame_floats();
+  // Check both images before appending either, so a rejected pair leaves nothing behind.
   for (const float* image : {first, second}) {
-    std::vector<uint8_t>& pixels = image == first ? first_pixels_ : second_pixels_;
-    for (int i = 0; i < n; ++i) {
-      if (!std::isfinite(image[i])) return InvalidArgumentError("pair: non-finite pixel value");
+    if (!std::all_of(image, image + n, [](float v) { return std::isfinite(v); })) {
+      return InvalidArgumentError("pair: non-finite pixel value");
     }
-    const size_t start = pixels.size();
-    pixels.resize(start + n);
-    std::transform(image, image + n, pixels.begin() + start, Quantize);
+  }
+  for (const auto& [image, pixels] : {std::pair{first, &first_pixels_}, {second, &second_pixels_}}) {
+    const size_t start = pixels->size();
+    pixels->resize(start + n);
+    std::transform(image, image + n, pixels->begin() + start, Quantize);
   }
   labels_.push_back(label);
   return Status::Ok();
