@@ -4,7 +4,9 @@
 
 #include <opencv2/imgcodecs.hpp>
 
+#include <algorithm>
 #include <filesystem>
+#include <fstream>
 #include <random>
 
 #include "services/common/image.h"
@@ -114,6 +116,78 @@ TEST(LearningTest, CyclicOrderIsLearnedByTheRelativeModelOnly) {
   // No global score orders a cycle: at most 0.75 of these pairs can be ordered by one.
   EXPECT_LE(accuracy.absolute, 0.8);
   EXPECT_GE(accuracy.relative - accuracy.absolute, 0.15);
+}
+
+// The paper's CartPole pairs: <label>/<id>0.png is Image 1, <label>/<id>1.png Image 2, label 1
+// when Image 2 is better. Sorted by id, then split 80/20 with a fixed shuffle.
+struct LabelledFile {
+  std::string first, second;
+  int label;
+};
+
+std::vector<LabelledFile> CartPolePairs(const fs::path& task_dir) {
+  std::vector<LabelledFile> pairs;
+  for (int label : {0, 1}) {
+    const fs::path dir = task_dir / std::to_string(label);
+    std::vector<std::string> ids;
+    for (const auto& entry : fs::directory_iterator(dir)) {
+      const std::string name = entry.path().stem().string();
+      if (entry.path().extension() == ".png" && name.back() == '0') {
+        ids.push_back(name.substr(0, name.size() - 1));
+      }
+    }
+    std::sort(ids.begin(), ids.end());
+    for (const auto& id : ids) {
+      pairs.push_back({(dir / (id + "0.png")).string(), (dir / (id + "1.png")).string(), label});
+    }
+  }
+  return pairs;
+}
+
+std::vector<float> LoadFrame(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  const std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  std::vector<float> out(3 * 84 * 84);
+  const ImageView view{ImageEncoding::kPng, reinterpret_cast<const uint8_t*>(bytes.data()),
+                       bytes.size(), 0, 0};
+  const Status status = PrepareFrame(view, DecodeLimits{}, 84, 84, out.data());
+  EXPECT_TRUE(status.ok()) << path << ": " << status.ToString();
+  return out;
+}
+
+TEST(LearningTest, RealCartPoleFramesTrainingLossFalls) {
+  const fs::path task_dir = fs::path(AR3L_SHARED_DIR) / "datasets/vlm-pairs/CartPole-v1";
+  if (!fs::exists(task_dir)) {
+    GTEST_SKIP() << "shared dataset not found at " << task_dir
+                 << " (set up ../shared beside the checkout to run this test)";
+  }
+  std::vector<LabelledFile> files = CartPolePairs(task_dir);
+  ASSERT_EQ(files.size(), 100u);
+  std::shuffle(files.begin(), files.end(), std::mt19937(2024));
+  PairSet train, held_out;
+  for (size_t i = 0; i < files.size(); ++i) {
+    (i < 80 ? train : held_out).Add(LoadFrame(files[i].first), LoadFrame(files[i].second),
+                                    files[i].label);
+  }
+  auto trainer = PreferenceTrainer::Create(TestConfig(3));
+  ASSERT_TRUE(trainer.ok());
+  AddAll(**trainer, train);
+  auto start = (*trainer)->Train(5);
+  ASSERT_TRUE(start.ok());
+  const TrainingMetrics first = *start;
+  ASSERT_TRUE((*trainer)->Train(185).ok());
+  auto end = (*trainer)->Train(10);
+  ASSERT_TRUE(end.ok());
+  const PairAccuracy accuracy = Evaluate(**trainer, held_out);
+  std::printf(
+      "cartpole: train loss absolute %.3f -> %.3f, relative %.3f -> %.3f; "
+      "held-out accuracy (20 pairs) absolute %.2f relative %.2f\n",
+      first.absolute_loss, end->absolute_loss, first.relative_loss, end->relative_loss,
+      accuracy.absolute, accuracy.relative);
+  RecordProperty("absolute_accuracy", std::to_string(accuracy.absolute));
+  RecordProperty("relative_accuracy", std::to_string(accuracy.relative));
+  EXPECT_LT(end->absolute_loss, first.absolute_loss);
+  EXPECT_LT(end->relative_loss, first.relative_loss);
 }
 
 }  // namespace
