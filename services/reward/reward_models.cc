@@ -339,12 +339,12 @@ std::unique_ptr<RewardModels> RewardModels::Clone() const {
   return std::unique_ptr<RewardModels>(new RewardModels(std::move(nets), version_, metrics_));
 }
 
-void ConfigureComputeThreads(int intra_op_threads) {
+void ConfigureComputeThreads(int intra_op_threads, int blas_threads) {
   // OpenBLAS is loaded by LibTorch; when present, its pool must not compete with LibTorch's.
   using SetThreads = void (*)(int);
   for (const char* name : {"openblas_set_num_threads", "goto_set_num_threads"}) {
     if (auto fn = reinterpret_cast<SetThreads>(dlsym(RTLD_DEFAULT, name))) {
-      fn(1);
+      fn(std::max(1, blas_threads));
       break;
     }
   }

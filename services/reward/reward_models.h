@@ -90,8 +90,8 @@ class RewardModels {
   TrainingMetrics metrics_;
 };
 
-// Keeps OpenBLAS single-threaded and gives LibTorch's intra-op pool `intra_op_threads`
-// threads, so the two pools do not oversubscribe the cores. Call once at start-up.
-void ConfigureComputeThreads(int intra_op_threads);
+// Gives LibTorch's intra-op pool `intra_op_threads` threads and OpenBLAS `blas_threads`
+// (default 1), so the two pools do not oversubscribe the cores. Call once at start-up.
+void ConfigureComputeThreads(int intra_op_threads, int blas_threads = 1);
 
 }  // namespace ar3l::reward

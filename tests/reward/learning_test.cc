@@ -106,7 +106,7 @@ TEST(LearningTest, CyclicOrderIsLearnedByTheRelativeModelOnly) {
   ASSERT_TRUE(trainer.ok());
   const PairSet train = RingPairs(600, 33), held_out = RingPairs(300, 44);
   AddAll(**trainer, train);
-  ASSERT_TRUE((*trainer)->Train(400).ok());
+  ASSERT_TRUE((*trainer)->Train(800).ok());
   const PairAccuracy accuracy = Evaluate(**trainer, held_out);
   std::printf("ringworld: held-out accuracy absolute %.3f relative %.3f\n", accuracy.absolute,
               accuracy.relative);

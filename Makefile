@@ -1,0 +1,54 @@
+# AR3L front door. `make demo` runs the main job, `make test` every test, `make bench` the
+# benchmarks. Each first installs the Debian packages it needs (scripts/install-deps).
+BUILD ?= build
+BUILD_TYPE ?= Release
+JOBS ?= $(shell nproc)
+PYTHON := /usr/bin/python3
+CMAKE_FLAGS ?=
+
+.PHONY: all deps configure build test test-cpp test-python bench demo format clean sanitize
+
+all: build
+
+deps:
+	@scripts/install-deps
+
+$(BUILD)/build.ninja: CMakeLists.txt | deps
+	cmake -S . -B $(BUILD) -G Ninja -DCMAKE_BUILD_TYPE=$(BUILD_TYPE) $(CMAKE_FLAGS)
+
+configure: deps $(BUILD)/build.ninja
+
+build: configure
+	cmake --build $(BUILD) -j $(JOBS)
+
+test: build
+	@$(MAKE) --no-print-directory test-cpp test-python
+
+test-cpp:
+	ctest --test-dir $(BUILD) --output-on-failure -j 2
+
+# Python tests arrive with the Python client; run them once there are any.
+test-python:
+	@if ls tests/python/test_*.py >/dev/null 2>&1; then \
+	  $(PYTHON) -m pytest -q tests/python; \
+	else echo "test-python: no Python tests yet"; fi
+
+bench: build
+	scripts/run-benchmarks $(BUILD)
+
+# The main job. Until the reward service and the Python client exist (later issues), it shows
+# the paper's central claim at model level: RingWorld's cyclic order is learned by the
+# relative model and not by the absolute one.
+demo: build
+	$(BUILD)/examples/ringworld_models
+
+# AddressSanitizer + UBSan build and test run in its own build folder.
+sanitize:
+	@$(MAKE) --no-print-directory test BUILD=build-asan BUILD_TYPE=Debug \
+	  CMAKE_FLAGS="-DAR3L_SANITIZE=address,undefined"
+
+format:
+	clang-format -i $$(git ls-files '*.cc' '*.h')
+
+clean:
+	rm -rf $(BUILD)

@@ -1,0 +1,168 @@
+// Throughput of the reward engine's hot path and of training, plus the machine's GEMM rate as
+// the FLOP ceiling. Google Benchmark drives the loops; --flat_json=FILE also writes the
+// headline figures as a flat JSON object (name -> number) for build/bench-results.json.
+#include <ATen/ATen.h>
+#include <benchmark/benchmark.h>
+
+#include <fstream>
+#include <map>
+#include <random>
+#include <string>
+#include <thread>
+
+#include "services/common/image.h"
+#include "services/reward/dual_rule.h"
+#include "services/reward/reward_models.h"
+#include "services/reward/trainer.h"
+
+namespace ar3l::reward {
+namespace {
+
+std::vector<float> RandomFrames(int count, int floats, unsigned seed) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<float> u(0.0f, 1.0f);
+  std::vector<float> frames(size_t(count) * floats);
+  for (float& v : frames) v = u(rng);
+  return frames;
+}
+
+// FLOPs of one frame through every encoder of both ensembles once (convs + linear layers).
+double MflopPerFrame(const ModelConfig& c) {
+  double flops = 0;
+  int h = c.input_height, w = c.input_width, in = 3;
+  const int kernels[] = {5, 3, 3, 3}, strides[] = {3, 2, 2, 2}, outs[] = {16, 32, 64, 128};
+  for (int i = 0; i < 4; ++i) {
+    h = (h - kernels[i]) / strides[i] + 1;
+    w = (w - kernels[i]) / strides[i] + 1;
+    flops += 2.0 * outs[i] * h * w * in * kernels[i] * kernels[i];
+    in = outs[i];
+  }
+  const double flat = 128.0 * h * w;
+  const double absolute = flops + 2 * flat, relative = flops + 2 * flat * c.embedding_dim;
+  return c.ensemble_size * (absolute + relative) / 1e6;
+}
+
+// One env step for a batch of envs: encode x_t once per member, compare with the cached
+// embeddings of x_{t-k} in both orders, apply the tau rule and the dual mix.
+void BM_DualReward(benchmark::State& state) {
+  const int batch = static_cast<int>(state.range(0));
+  auto models = RewardModels::Create(ModelConfig{});
+  const RewardRule rule;
+  const auto frames = RandomFrames(batch, (*models)->frame_floats(), 1);
+  const auto earlier = (*models)->Encode(RandomFrames(batch, (*models)->frame_floats(), 2).data(), batch);
+  std::vector<float> dual(batch);
+  for (auto _ : state) {
+    auto encoded = (*models)->Encode(frames.data(), batch);
+    auto compared = (*models)->Compare(earlier->embeddings.data(), encoded->embeddings.data(), batch);
+    for (int i = 0; i < batch; ++i) {
+      const float relative = RelativeReward((*compared)[i].forward, (*compared)[i].backward, rule.tau);
+      dual[i] = DualReward(encoded->absolute[i], relative, rule.alpha);
+    }
+    benchmark::DoNotOptimize(dual.data());
+  }
+  state.SetItemsProcessed(state.iterations() * batch);
+  state.counters["mflop_per_frame"] = MflopPerFrame(ModelConfig{});
+}
+BENCHMARK(BM_DualReward)->Arg(1)->Arg(16)->Arg(64)->MinTime(3.0)->UseRealTime();
+
+// Raw 256x256 RGB8 (a typical render) -> 84x84 CHW float, the per-frame input cost.
+void BM_PrepareRawFrame(benchmark::State& state) {
+  std::vector<uint8_t> raw(256 * 256 * 3, 77);
+  std::vector<float> out(3 * 84 * 84);
+  const ImageView view{ImageEncoding::kRawRgb8, raw.data(), raw.size(), 256, 256};
+  for (auto _ : state) {
+    benchmark::DoNotOptimize(PrepareFrame(view, DecodeLimits{}, 84, 84, out.data()).ok());
+  }
+  state.SetItemsProcessed(state.iterations());
+}
+BENCHMARK(BM_PrepareRawFrame)->MinTime(1.0);
+
+void BM_TrainUpdate(benchmark::State& state) {
+  ModelConfig config;
+  config.batch_size = static_cast<int>(state.range(0));
+  auto trainer = PreferenceTrainer::Create(config);
+  const int n = (*trainer)->frame_floats();
+  const auto frames = RandomFrames(512, n, 3);
+  for (int i = 0; i < 256; ++i) {
+    (void)(*trainer)->AddPair(&frames[2 * i * n], &frames[(2 * i + 1) * n], i % 2);
+  }
+  for (auto _ : state) benchmark::DoNotOptimize((*trainer)->Train(1).ok());
+  state.SetItemsProcessed(state.iterations());
+}
+BENCHMARK(BM_TrainUpdate)->Arg(32)->MinTime(5.0)->UseRealTime()->Unit(benchmark::kMillisecond);
+
+// The machine's matrix-product rate on all cores: the FLOP ceiling the engine is compared to.
+void BM_Gemm(benchmark::State& state) {
+  const int cores = static_cast<int>(std::thread::hardware_concurrency());
+  ConfigureComputeThreads(cores, /*blas_threads=*/cores);
+  const int64_t n = state.range(0);
+  const at::Tensor a = at::rand({n, n}), b = at::rand({n, n});
+  at::Tensor c = at::empty({n, n});
+  for (auto _ : state) at::mm_out(c, a, b);
+  ConfigureComputeThreads(cores);  // back to the serving layout
+  state.counters["gflops"] = benchmark::Counter(2.0 * n * n * n * state.iterations() / 1e9,
+                                                benchmark::Counter::kIsRate);
+}
+BENCHMARK(BM_Gemm)->Arg(1024)->MinTime(2.0)->UseRealTime();
+
+// Collects the headline figures while the console reporter prints everything.
+class FlatJsonReporter : public benchmark::ConsoleReporter {
+ public:
+  std::map<std::string, double> figures;
+
+  void ReportRuns(const std::vector<Run>& runs) override {
+    ConsoleReporter::ReportRuns(runs);
+    for (const Run& run : runs) {
+      const std::string name = run.benchmark_name();
+      auto items = run.counters.find("items_per_second");
+      const double rate = items == run.counters.end() ? 0 : double(items->second);
+      if (name.rfind("BM_DualReward/", 0) == 0) {
+        const std::string batch = name.substr(14, name.find('/', 14) - 14);
+        figures["engine_frames_per_s_b" + batch] = rate;
+      } else if (name.rfind("BM_TrainUpdate/32", 0) == 0) {
+        figures["train_updates_per_s_b32"] = rate;
+      } else if (name.rfind("BM_PrepareRawFrame", 0) == 0) {
+        figures["prepare_raw256_frames_per_s"] = rate;
+      } else if (name.rfind("BM_Gemm/1024", 0) == 0) {
+        figures["gemm_gflops"] = run.counters.at("gflops");
+      }
+    }
+  }
+};
+
+}  // namespace
+}  // namespace ar3l::reward
+
+int main(int argc, char** argv) {
+  std::string flat_json;
+  std::vector<char*> args;
+  for (int i = 0; i < argc; ++i) {
+    const std::string arg = argv[i];
+    if (arg.rfind("--flat_json=", 0) == 0) flat_json = arg.substr(12);
+    else args.push_back(argv[i]);
+  }
+  int count = static_cast<int>(args.size());
+  ar3l::reward::ConfigureComputeThreads(static_cast<int>(std::thread::hardware_concurrency()));
+  benchmark::Initialize(&count, args.data());
+  ar3l::reward::FlatJsonReporter reporter;
+  benchmark::RunSpecifiedBenchmarks(&reporter);
+  benchmark::Shutdown();
+
+  auto& f = reporter.figures;
+  const double mflop = ar3l::reward::MflopPerFrame(ar3l::reward::ModelConfig{});
+  if (f.count("engine_frames_per_s_b64") && f.count("gemm_gflops") && f["gemm_gflops"] > 0) {
+    f["engine_gflops_b64"] = f["engine_frames_per_s_b64"] * mflop / 1e3;
+    f["engine_fraction_of_gemm_peak_b64"] = f["engine_gflops_b64"] / f["gemm_gflops"];
+  }
+  f["engine_mflop_per_frame"] = mflop;
+  if (!flat_json.empty()) {
+    std::ofstream out(flat_json);
+    out << "{\n";
+    size_t i = 0;
+    for (const auto& [name, value] : f) {
+      out << "  \"" << name << "\": " << value << (++i < f.size() ? ",\n" : "\n");
+    }
+    out << "}\n";
+  }
+  return 0;
+}
