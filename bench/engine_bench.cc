@@ -2,6 +2,7 @@
 // the FLOP ceiling. Google Benchmark drives the loops; --flat_json=FILE also writes the
 // headline figures as a flat JSON object (name -> number) for build/bench-results.json.
 #include <ATen/ATen.h>
+#include <ATen/Parallel.h>
 #include <benchmark/benchmark.h>
 
 #include <fstream>
@@ -65,6 +66,28 @@ void BM_DualReward(benchmark::State& state) {
 }
 BENCHMARK(BM_DualReward)->Arg(1)->Arg(16)->Arg(64)->MinTime(3.0)->UseRealTime();
 
+// Where the time of one step goes: the encoders, then the comparison heads.
+void BM_EncodeOnly(benchmark::State& state) {
+  const int batch = static_cast<int>(state.range(0));
+  auto models = RewardModels::Create(ModelConfig{});
+  const auto frames = RandomFrames(batch, (*models)->frame_floats(), 1);
+  for (auto _ : state) benchmark::DoNotOptimize((*models)->Encode(frames.data(), batch).ok());
+  state.SetItemsProcessed(state.iterations() * batch);
+}
+BENCHMARK(BM_EncodeOnly)->Arg(1)->Arg(16)->Arg(64)->MinTime(1.0)->UseRealTime();
+
+void BM_CompareOnly(benchmark::State& state) {
+  const int batch = static_cast<int>(state.range(0));
+  auto models = RewardModels::Create(ModelConfig{});
+  const auto a = (*models)->Encode(RandomFrames(batch, (*models)->frame_floats(), 1).data(), batch);
+  const auto b = (*models)->Encode(RandomFrames(batch, (*models)->frame_floats(), 2).data(), batch);
+  for (auto _ : state) {
+    benchmark::DoNotOptimize((*models)->Compare(a->embeddings.data(), b->embeddings.data(), batch).ok());
+  }
+  state.SetItemsProcessed(state.iterations() * batch);
+}
+BENCHMARK(BM_CompareOnly)->Arg(1)->Arg(16)->Arg(64)->MinTime(1.0)->UseRealTime();
+
 // Raw 256x256 RGB8 (a typical render) -> 84x84 CHW float, the per-frame input cost.
 void BM_PrepareRawFrame(benchmark::State& state) {
   std::vector<uint8_t> raw(256 * 256 * 3, 77);
@@ -94,12 +117,13 @@ BENCHMARK(BM_TrainUpdate)->Arg(32)->MinTime(5.0)->UseRealTime()->Unit(benchmark:
 // The machine's matrix-product rate on all cores: the FLOP ceiling the engine is compared to.
 void BM_Gemm(benchmark::State& state) {
   const int cores = static_cast<int>(std::thread::hardware_concurrency());
+  const int serving_threads = at::get_num_threads();
   ConfigureComputeThreads(cores, /*blas_threads=*/cores);
   const int64_t n = state.range(0);
   const at::Tensor a = at::rand({n, n}), b = at::rand({n, n});
   at::Tensor c = at::empty({n, n});
   for (auto _ : state) at::mm_out(c, a, b);
-  ConfigureComputeThreads(cores);  // back to the serving layout
+  ConfigureComputeThreads(serving_threads);  // back to the serving layout
   state.counters["gflops"] = benchmark::Counter(2.0 * n * n * n * state.iterations() / 1e9,
                                                 benchmark::Counter::kIsRate);
 }
@@ -135,14 +159,16 @@ class FlatJsonReporter : public benchmark::ConsoleReporter {
 
 int main(int argc, char** argv) {
   std::string flat_json;
+  int threads = static_cast<int>(std::thread::hardware_concurrency());
   std::vector<char*> args;
   for (int i = 0; i < argc; ++i) {
     const std::string arg = argv[i];
     if (arg.rfind("--flat_json=", 0) == 0) flat_json = arg.substr(12);
+    else if (arg.rfind("--threads=", 0) == 0) threads = std::stoi(arg.substr(10));
     else args.push_back(argv[i]);
   }
   int count = static_cast<int>(args.size());
-  ar3l::reward::ConfigureComputeThreads(static_cast<int>(std::thread::hardware_concurrency()));
+  ar3l::reward::ConfigureComputeThreads(threads);
   benchmark::Initialize(&count, args.data());
   ar3l::reward::FlatJsonReporter reporter;
   benchmark::RunSpecifiedBenchmarks(&reporter);

@@ -13,7 +13,13 @@ function(ar3l_add_test name)
   endif()
   target_link_libraries(${name} PRIVATE ${ARG_LIBS} GTest::gtest Threads::Threads)
   target_compile_definitions(${name} PRIVATE AR3L_SHARED_DIR="${AR3L_SHARED_DIR}")
-  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 900)
+  # LibTorch tests use every core: run them one at a time so they do not oversubscribe.
+  set(serial FALSE)
+  if(ARG_TORCH_MAIN)
+    set(serial TRUE)
+  endif()
+  gtest_discover_tests(${name} TEST_PREFIX "${name}." DISCOVERY_TIMEOUT 60
+                       PROPERTIES TIMEOUT 900 RUN_SERIAL ${serial})
 endfunction()
 
 add_subdirectory(support)

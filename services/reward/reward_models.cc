@@ -3,6 +3,7 @@
 #include <ATen/Parallel.h>
 #include <c10/core/InferenceMode.h>
 #include <dlfcn.h>
+#include <malloc.h>
 #include <torch/serialize/archive.h>
 
 #include <cstring>
@@ -137,6 +138,23 @@ void ModelSet::SetTraining(bool training) {
   relative->train(training);
 }
 
+// Pre-packed copies of every member's CNN encoder, built once per immutable snapshot.
+struct PackedEncoders {
+  std::vector<PackedCnnEncoder> absolute, relative;
+
+  static std::unique_ptr<PackedEncoders> For(const ModelSet& nets) {
+    if (nets.config.backbone != Backbone::kCnn || !PackedCnnEncoder::Supported()) return nullptr;
+    auto packed = std::make_unique<PackedEncoders>();
+    for (size_t i = 0; i < nets.absolute->size(); ++i) {
+      packed->absolute.emplace_back(
+          dynamic_cast<const CnnEncoderImpl&>(nets.absolute->member(i)->encoder()));
+      packed->relative.emplace_back(
+          dynamic_cast<const CnnEncoderImpl&>(nets.relative->member(i)->encoder()));
+    }
+    return packed;
+  }
+};
+
 }  // namespace nn
 
 std::string TrainingMetrics::ToJson() const {
@@ -153,6 +171,7 @@ RewardModels::RewardModels(std::unique_ptr<nn::ModelSet> nets, uint64_t version,
                            TrainingMetrics metrics)
     : nets_(std::move(nets)), version_(version), metrics_(metrics) {
   nets_->SetTraining(false);
+  packed_ = nn::PackedEncoders::For(*nets_);
 }
 
 RewardModels::~RewardModels() = default;
@@ -188,9 +207,22 @@ StatusOr<EncodedFrames> RewardModels::Encode(const float* frames, int count) con
   try {
     c10::InferenceMode inference;
     const torch::Tensor images = FramesTensor(frames, count, config());
-    const torch::Tensor absolute = nets_->absolute->forward(images).contiguous();  // [N]
-    const torch::Tensor embeddings =
-        nets_->relative->embed(images).permute({1, 0, 2}).contiguous();  // [N, M, E]
+    torch::Tensor absolute, embeddings;
+    if (packed_) {
+      absolute = torch::zeros({count});
+      std::vector<torch::Tensor> member_embeddings;
+      const torch::Tensor packed_images = nn::PackedCnnEncoder::ToPacked(images);
+      for (size_t m = 0; m < packed_->absolute.size(); ++m) {
+        absolute += nets_->absolute->member(m)->score(packed_->absolute[m].forward(packed_images));
+        member_embeddings.push_back(nets_->relative->member(m)->embed_features(
+            packed_->relative[m].forward(packed_images)));
+      }
+      absolute = (absolute / static_cast<double>(packed_->absolute.size())).contiguous();
+      embeddings = torch::stack(member_embeddings, 1).contiguous();  // [N, M, E]
+    } else {
+      absolute = nets_->absolute->forward(images).contiguous();                   // [N]
+      embeddings = nets_->relative->embed(images).permute({1, 0, 2}).contiguous();  // [N, M, E]
+    }
     out.absolute.assign(absolute.data_ptr<float>(), absolute.data_ptr<float>() + count);
     out.embeddings.assign(embeddings.data_ptr<float>(),
                           embeddings.data_ptr<float>() + embeddings.numel());
@@ -349,6 +381,10 @@ void ConfigureComputeThreads(int intra_op_threads, int blas_threads) {
     }
   }
   at::set_num_threads(std::max(1, intra_op_threads));
+  // Activations of a batch are MiBs; glibc's defaults can mmap and unmap them on every call,
+  // a page-fault storm measured here at up to 10x slower. Keep them in the heap instead.
+  mallopt(M_MMAP_THRESHOLD, 64 << 20);
+  mallopt(M_TRIM_THRESHOLD, 256 << 20);
 }
 
 }  // namespace ar3l::reward

@@ -16,6 +16,7 @@ namespace ar3l::reward {
 
 namespace nn {
 struct ModelSet;
+struct PackedEncoders;
 }
 class PreferenceTrainer;
 
@@ -86,12 +87,14 @@ class RewardModels {
   RewardModels(std::unique_ptr<nn::ModelSet> nets, uint64_t version, TrainingMetrics metrics);
 
   std::unique_ptr<nn::ModelSet> nets_;
+  std::unique_ptr<nn::PackedEncoders> packed_;  // fast CNN inference path, when available
   uint64_t version_ = 0;
   TrainingMetrics metrics_;
 };
 
 // Gives LibTorch's intra-op pool `intra_op_threads` threads and OpenBLAS `blas_threads`
-// (default 1), so the two pools do not oversubscribe the cores. Call once at start-up.
+// (default 1), so the two pools do not oversubscribe the cores, and keeps large activation
+// buffers in the heap between calls. Call once at start-up.
 void ConfigureComputeThreads(int intra_op_threads, int blas_threads = 1);
 
 }  // namespace ar3l::reward

@@ -36,6 +36,37 @@ TEST(CnnEncoderTest, LayersAreThePapers) {
   EXPECT_EQ(shapes, expected);
 }
 
+TEST(CnnEncoderTest, PackedInferenceCopyMatchesTheEagerEncoder) {
+  if (!nn::PackedCnnEncoder::Supported()) GTEST_SKIP() << "LibTorch built without oneDNN";
+  torch::NoGradGuard no_grad;
+  nn::CnnEncoderImpl encoder(84, 84);
+  nn::ResetParameters(encoder, 11);
+  const nn::PackedCnnEncoder packed(encoder);
+  for (int64_t batch : {1, 5, 64}) {
+    const torch::Tensor x = RandomImages(batch, 84, 84, 12);
+    const torch::Tensor got = packed.forward(nn::PackedCnnEncoder::ToPacked(x));
+    EXPECT_EQ(got.sizes(), (std::vector<int64_t>{batch, 512}));
+    EXPECT_TRUE(torch::allclose(got, encoder.forward(x), 1e-4, 1e-5)) << batch;
+  }
+}
+
+TEST(RewardModelsTest, EncodeMatchesTheEagerEnsembles) {
+  ModelConfig config;
+  config.seed = 21;
+  auto models = RewardModels::Create(config);
+  ASSERT_TRUE(models.ok());
+  nn::ModelSet nets(config);  // same seed: same weights as the snapshot
+  nets.SetTraining(false);
+  torch::NoGradGuard no_grad;
+  const torch::Tensor x = RandomImages(6, 84, 84, 13).contiguous();
+  auto encoded = (*models)->Encode(x.data_ptr<float>(), 6);
+  ASSERT_TRUE(encoded.ok());
+  const torch::Tensor absolute = torch::from_blob(encoded->absolute.data(), {6});
+  const torch::Tensor embeddings = torch::from_blob(encoded->embeddings.data(), {6, 3, 128});
+  EXPECT_TRUE(torch::allclose(absolute, nets.absolute->forward(x), 1e-4, 1e-5));
+  EXPECT_TRUE(torch::allclose(embeddings, nets.relative->embed(x).permute({1, 0, 2}), 1e-4, 1e-5));
+}
+
 TEST(ResNet18EncoderTest, GivesA512WideFeature) {
   torch::NoGradGuard no_grad;
   nn::ResNet18EncoderImpl encoder;

@@ -4,6 +4,9 @@
 #include <torch/nn/functional/pooling.h>
 #include <torch/nn/modules/pooling.h>
 
+#include <ATen/Context.h>
+#include <ATen/Functions.h>
+
 namespace ar3l::reward::nn {
 namespace F = torch::nn::functional;
 
@@ -78,6 +81,33 @@ torch::Tensor ResNet18EncoderImpl::forward(torch::Tensor images) {
   x = F::max_pool2d(x, F::MaxPool2dFuncOptions(3).stride(2).padding(1));
   x = layers_->forward(x);
   return x.mean({2, 3});  // global average pool -> [N, 512]
+}
+
+bool PackedCnnEncoder::Supported() { return at::hasMKLDNN(); }
+
+PackedCnnEncoder::PackedCnnEncoder(const CnnEncoderImpl& encoder) {
+  torch::NoGradGuard no_grad;
+  for (const auto& conv : encoder.convs()) {
+    const int64_t stride = conv->options.stride()->at(0);
+    torch::Tensor weight = at::mkldnn_reorder_conv2d_weight(conv->weight.detach().to_mkldnn(),
+                                                            /*padding=*/{0, 0}, {stride, stride},
+                                                            /*dilation=*/{1, 1}, /*groups=*/1);
+    layers_.push_back({std::move(weight), conv->bias.detach().to_mkldnn(), stride});
+  }
+}
+
+torch::Tensor PackedCnnEncoder::ToPacked(const torch::Tensor& images) {
+  return images.contiguous().to_mkldnn();
+}
+
+torch::Tensor PackedCnnEncoder::forward(const torch::Tensor& packed_images) const {
+  torch::Tensor x = packed_images;
+  for (const Layer& layer : layers_) {
+    x = at::relu(at::mkldnn_convolution(x, layer.weight, layer.bias, /*padding=*/{0, 0},
+                                        {layer.stride, layer.stride}, /*dilation=*/{1, 1},
+                                        /*groups=*/1));
+  }
+  return x.to_dense().flatten(1);
 }
 
 std::shared_ptr<EncoderImpl> MakeEncoder(const ModelConfig& config) {

@@ -8,6 +8,7 @@
 #include <torch/nn/pimpl.h>
 
 #include <memory>
+#include <vector>
 
 #include "services/reward/model_config.h"
 
@@ -28,10 +29,30 @@ class CnnEncoderImpl : public EncoderImpl {
   CnnEncoderImpl(int input_width, int input_height);
   torch::Tensor forward(torch::Tensor images) override;  // [N,3,H,W] -> [N,128*h*w]
   int64_t output_dim() const override { return output_dim_; }
+  std::vector<torch::nn::Conv2d> convs() const { return {conv1_, conv2_, conv3_, conv4_}; }
 
  private:
   torch::nn::Conv2d conv1_{nullptr}, conv2_{nullptr}, conv3_{nullptr}, conv4_{nullptr};
   int64_t output_dim_;
+};
+
+// Inference-only copy of a CnnEncoder with its weights pre-packed in oneDNN's blocked layout:
+// activations stay blocked from layer to layer and no weight is reordered per call, which
+// the eager path does for every conv (measured ~20-25% of a step at batch 16-64).
+class PackedCnnEncoder {
+ public:
+  static bool Supported();  // LibTorch built with oneDNN (MKL-DNN)
+  explicit PackedCnnEncoder(const CnnEncoderImpl& encoder);
+  // images: the oneDNN copy of [N,3,H,W] (ToPacked); returns dense [N, output_dim].
+  torch::Tensor forward(const torch::Tensor& packed_images) const;
+  static torch::Tensor ToPacked(const torch::Tensor& images);
+
+ private:
+  struct Layer {
+    torch::Tensor weight, bias;  // oneDNN tensors
+    int64_t stride;
+  };
+  std::vector<Layer> layers_;
 };
 
 // ResNet-18 (BasicBlock x [2, 2, 2, 2]) with global average pooling: [N,3,H,W] -> [N,512].

@@ -15,7 +15,11 @@ AbsoluteNetImpl::AbsoluteNetImpl(const ModelConfig& config) {
 }
 
 torch::Tensor AbsoluteNetImpl::forward(torch::Tensor images) {
-  return torch::tanh(head_(encoder_->forward(images))).squeeze(1);
+  return score(encoder_->forward(images));
+}
+
+torch::Tensor AbsoluteNetImpl::score(torch::Tensor features) {
+  return torch::tanh(head_(features)).squeeze(1);
 }
 
 SiameseNetImpl::SiameseNetImpl(const ModelConfig& config) {
@@ -28,7 +32,11 @@ SiameseNetImpl::SiameseNetImpl(const ModelConfig& config) {
 }
 
 torch::Tensor SiameseNetImpl::embed(torch::Tensor images) {
-  return torch::tanh(embedding_(encoder_->forward(images)));
+  return embed_features(encoder_->forward(images));
+}
+
+torch::Tensor SiameseNetImpl::embed_features(torch::Tensor features) {
+  return torch::tanh(embedding_(features));
 }
 
 torch::Tensor SiameseNetImpl::compare(torch::Tensor first, torch::Tensor second) {
@@ -76,24 +84,33 @@ torch::Tensor RelativeEnsembleImpl::compare(torch::Tensor first, torch::Tensor s
   return sum / static_cast<double>(size());
 }
 
+namespace {
+
+// PyTorch's default scheme for one layer: U(-1/sqrt(fan_in), +1/sqrt(fan_in)) for weight and
+// bias; normalisation layers (1-D weight) start as the identity.
+void ResetLayer(torch::nn::Module& layer, at::Generator& generator) {
+  auto params = layer.named_parameters(/*recurse=*/false);
+  torch::Tensor* weight = params.find("weight");
+  torch::Tensor* bias = params.find("bias");
+  if (weight == nullptr) return;
+  if (weight->dim() == 1) {
+    weight->fill_(1.0);
+    if (bias != nullptr) bias->zero_();
+    return;
+  }
+  const double fan_in = static_cast<double>(weight->numel() / weight->size(0));
+  const double bound = 1.0 / std::sqrt(fan_in);
+  weight->uniform_(-bound, bound, generator);
+  if (bias != nullptr) bias->uniform_(-bound, bound, generator);
+}
+
+}  // namespace
+
 void ResetParameters(torch::nn::Module& module, uint64_t seed) {
   torch::NoGradGuard no_grad;
   at::Generator generator = at::detail::createCPUGenerator(seed);
-  for (const auto& sub : module.modules(/*include_self=*/true)) {
-    auto params = sub->named_parameters(/*recurse=*/false);
-    torch::Tensor* weight = params.find("weight");
-    torch::Tensor* bias = params.find("bias");
-    if (weight == nullptr) continue;
-    if (weight->dim() == 1) {  // normalisation layer: start as the identity
-      weight->fill_(1.0);
-      if (bias != nullptr) bias->zero_();
-      continue;
-    }
-    const double fan_in = static_cast<double>(weight->numel() / weight->size(0));
-    const double bound = 1.0 / std::sqrt(fan_in);
-    weight->uniform_(-bound, bound, generator);
-    if (bias != nullptr) bias->uniform_(-bound, bound, generator);
-  }
+  ResetLayer(module, generator);
+  for (const auto& sub : module.modules(/*include_self=*/false)) ResetLayer(*sub, generator);
 }
 
 void CopyState(const torch::nn::Module& from, torch::nn::Module& to) {

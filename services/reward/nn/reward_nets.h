@@ -17,6 +17,8 @@ class AbsoluteNetImpl : public torch::nn::Module {
  public:
   explicit AbsoluteNetImpl(const ModelConfig& config);
   torch::Tensor forward(torch::Tensor images);  // [N,3,H,W] -> [N]
+  torch::Tensor score(torch::Tensor features);  // encoder output [N,flat] -> [N]
+  const EncoderImpl& encoder() const { return *encoder_; }
 
  private:
   std::shared_ptr<EncoderImpl> encoder_;
@@ -30,6 +32,8 @@ class SiameseNetImpl : public torch::nn::Module {
  public:
   explicit SiameseNetImpl(const ModelConfig& config);
   torch::Tensor embed(torch::Tensor images);                        // [N,3,H,W] -> [N,E]
+  torch::Tensor embed_features(torch::Tensor features);             // [N,flat] -> [N,E]
+  const EncoderImpl& encoder() const { return *encoder_; }
   torch::Tensor compare(torch::Tensor first, torch::Tensor second);  // [N,E] x2 -> [N,2] logits
   torch::Tensor forward(torch::Tensor first_images, torch::Tensor second_images);
 
