@@ -19,3 +19,4 @@ target_include_directories(ar3l_reward_models PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(ar3l_reward_models
   PUBLIC ar3l_reward_rules
   PRIVATE ar3l_torch ${CMAKE_DL_LIBS})
+add_subdirectory(engine)
