@@ -3,6 +3,7 @@
 // Not thread-safe: one trainer thread per session drives it.
 #pragma once
 
+#include <algorithm>
 #include <cstdint>
 #include <memory>
 #include <vector>
@@ -41,6 +42,8 @@ class PreferenceTrainer {
   // An immutable copy of the current weights with the next version number.
   std::unique_ptr<RewardModels> Snapshot();
   uint64_t version() const { return version_; }
+  // Versions only move forward, also across an imported checkpoint with an older number.
+  void SetVersionAtLeast(uint64_t version) { version_ = std::max(version_, version); }
 
  private:
   struct State;

@@ -3,6 +3,8 @@
 add_library(ar3l_reward_engine
   env_streams.cc
   replay_buffer.cc
+  session.cc
+  session_settings.cc
 )
 target_include_directories(ar3l_reward_engine PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(ar3l_reward_engine PUBLIC ar3l_reward_models ar3l_storage ar3l_common)

@@ -1,0 +1,437 @@
+#include "services/reward/engine/session.h"
+
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+
+#include "services/reward/trainer.h"
+
+namespace ar3l::reward {
+namespace {
+
+constexpr int kLabelPage = 256;
+constexpr int kCheckpointsKept = 3;
+constexpr int kSampleAttempts = 8;
+constexpr float kNearIdenticalL2 = 1e-3f;  // on [0, 1] pixels at the model input size
+constexpr auto kWorkerPeriod = std::chrono::milliseconds(50);
+
+storage::ImageEncoding ToStorage(ImageEncoding e) {
+  return e == ImageEncoding::kJpeg ? storage::ImageEncoding::kJpeg : storage::ImageEncoding::kPng;
+}
+
+ImageEncoding FromStorage(storage::ImageEncoding e) {
+  switch (e) {
+    case storage::ImageEncoding::kJpeg: return ImageEncoding::kJpeg;
+    case storage::ImageEncoding::kRaw: return ImageEncoding::kRawRgb8;
+    case storage::ImageEncoding::kPng: return ImageEncoding::kPng;
+  }
+  return ImageEncoding::kPng;
+}
+
+ImageView ViewOf(const storage::Frame& frame) {
+  return {FromStorage(frame.encoding), reinterpret_cast<const uint8_t*>(frame.data.data()),
+          frame.data.size(), static_cast<uint32_t>(frame.width), static_cast<uint32_t>(frame.height)};
+}
+
+ImageView ViewOf(const ReplayFrame& frame) {
+  return {frame.encoding, reinterpret_cast<const uint8_t*>(frame.data.data()), frame.data.size(),
+          frame.width, frame.height};
+}
+
+void LogWarning(const std::string& session, const std::string& what, const Status& status) {
+  std::fprintf(stderr, "{\"level\":\"warning\",\"session\":\"%s\",\"event\":\"%s\",\"error\":\"%s\"}\n",
+               session.c_str(), what.c_str(), status.ToString().c_str());
+}
+
+}  // namespace
+
+int64_t SystemNowMs() {
+  return std::chrono::duration_cast<std::chrono::milliseconds>(
+             std::chrono::system_clock::now().time_since_epoch())
+      .count();
+}
+
+Session::Session(std::string id, SessionSettings settings, storage::Database* db,
+                 EngineLimits limits, Clock clock)
+    : id_(std::move(id)),
+      settings_(std::move(settings)),
+      db_(db),
+      limits_(limits),
+      clock_(clock ? std::move(clock) : Clock(SystemNowMs)),
+      streams_(settings_.rule.k, settings_.model.ensemble_size * settings_.model.embedding_dim,
+               limits.max_envs_per_session),
+      replay_(settings_.replay_episodes, settings_.replay_bytes),
+      replay_rng_(settings_.model.seed * 31 + 1),
+      pair_schedule_(settings_.pairs_per_1000_steps),
+      update_schedule_(settings_.updates_per_1000_steps),
+      sample_rng_(settings_.model.seed * 31 + 2) {}
+
+StatusOr<std::unique_ptr<Session>> Session::Open(std::string id, SessionSettings settings,
+                                                 storage::Database* db, EngineLimits limits,
+                                                 Clock clock) {
+  AR3L_RETURN_IF_ERROR(settings.Validate());
+  std::unique_ptr<Session> session(
+      new Session(std::move(id), std::move(settings), db, limits, std::move(clock)));
+  AR3L_RETURN_IF_ERROR(session->Restore());
+  if (!session->settings_.frozen) session->worker_ = std::thread([s = session.get()] { s->WorkerLoop(); });
+  return session;
+}
+
+Session::~Session() { (void)Shutdown(); }
+
+Status Session::Restore() {
+  auto checkpoint = db_->checkpoints().LoadLatest(id_);
+  std::unique_ptr<RewardModels> models;
+  if (checkpoint.ok()) {
+    auto restored = RewardModels::Deserialize(checkpoint->blob, &settings_.model);
+    if (!restored.ok()) {
+      return DataLossError("session " + id_ + ": newest checkpoint (version " +
+                           std::to_string(checkpoint->version) +
+                           ") does not load: " + restored.status().message());
+    }
+    models = std::move(*restored);
+    last_checkpoint_version_ = models->version();
+  } else if (checkpoint.status().code() == StatusCode::kNotFound) {
+    auto fresh = RewardModels::Create(settings_.model);
+    if (!fresh.ok()) return fresh.status();
+    models = std::move(*fresh);
+  } else {
+    return checkpoint.status();
+  }
+  auto trainer = PreferenceTrainer::FromModels(*models);
+  if (!trainer.ok()) return trainer.status();
+  trainer_ = std::move(*trainer);
+  std::atomic_store(&models_, std::shared_ptr<const RewardModels>(std::move(models)));
+  std::lock_guard<std::mutex> lock(trainer_mutex_);
+  return LoadNewLabels();
+}
+
+std::vector<StatusOr<RewardValues>> Session::ComputeRewards(
+    const std::vector<ObservationView>& batch) {
+  const ModelConfig& mc = settings_.model;
+  const size_t floats = 3ull * mc.input_height * mc.input_width;
+  std::vector<StatusOr<RewardValues>> results(batch.size(), InternalError("not computed"));
+  std::vector<float> pixels(batch.size() * floats);
+  std::vector<size_t> valid;  // request positions of decodable frames, in order
+  for (size_t i = 0; i < batch.size(); ++i) {
+    const ObservationView& obs = batch[i];
+    const std::string where = "observations[" + std::to_string(i) + "]";
+    if (obs.env_id.empty()) {
+      results[i] = InvalidArgumentError(where + ".env_id: must not be empty");
+      continue;
+    }
+    Status status = PrepareFrame(obs.frame, limits_.decode, mc.input_width, mc.input_height,
+                                 pixels.data() + valid.size() * floats);
+    if (!status.ok()) {
+      results[i] = Status(status.code(), where + ".frame: " + status.message());
+      continue;
+    }
+    valid.push_back(i);
+  }
+  const std::shared_ptr<const RewardModels> snapshot = models();
+  auto encoded = snapshot->Encode(pixels.data(), static_cast<int>(valid.size()));
+  if (!encoded.ok()) {
+    for (size_t i : valid) results[i] = encoded.status();
+    frame_errors_ += batch.size();
+    return results;
+  }
+
+  // References under the streams lock, in request order (an env may appear several times).
+  const int width = encoded->embedding_width;
+  std::vector<float> earlier, later;
+  std::vector<size_t> compared;  // indexes into `valid`
+  std::vector<size_t> accepted;
+  {
+    std::lock_guard<std::mutex> lock(streams_mutex_);
+    for (size_t v = 0; v < valid.size(); ++v) {
+      const ObservationView& obs = batch[valid[v]];
+      auto reference = streams_.Advance(std::string(obs.env_id), std::string(obs.episode_id),
+                                        obs.step, encoded->embedding(static_cast<int>(v)));
+      if (!reference.ok()) {
+        results[valid[v]] = Status(reference.status().code(),
+                                   "observations[" + std::to_string(valid[v]) +
+                                       "].step: " + reference.status().message());
+        continue;
+      }
+      accepted.push_back(v);
+      if (!reference->has_value()) continue;
+      earlier.insert(earlier.end(), (*reference)->begin(), (*reference)->end());
+      later.insert(later.end(), encoded->embedding(static_cast<int>(v)),
+                   encoded->embedding(static_cast<int>(v)) + width);
+      compared.push_back(v);
+    }
+  }
+  std::vector<float> relative(valid.size(), 0.0f);
+  auto comparisons = snapshot->Compare(earlier.data(), later.data(), static_cast<int>(compared.size()));
+  if (!comparisons.ok()) {
+    for (size_t i : valid) results[i] = comparisons.status();
+    frame_errors_ += batch.size();
+    return results;
+  }
+  for (size_t c = 0; c < compared.size(); ++c) {
+    relative[compared[c]] =
+        RelativeReward((*comparisons)[c].forward, (*comparisons)[c].backward, settings_.rule.tau);
+  }
+  double env_reward_sum = 0;
+  for (size_t v : accepted) {
+    const float absolute = encoded->absolute[v];
+    results[valid[v]] = RewardValues{absolute, relative[v],
+                                     DualReward(absolute, relative[v], settings_.rule.alpha),
+                                     snapshot->version()};
+    const ObservationView& obs = batch[valid[v]];
+    if (obs.env_reward) env_reward_sum += *obs.env_reward;
+    if (!settings_.frozen) KeepForReplay(obs, nullptr);
+  }
+  if (env_reward_sum != 0) {
+    std::lock_guard<std::mutex> lock(env_reward_mutex_);
+    env_reward_sum_ += env_reward_sum;
+  }
+  frames_ += accepted.size();
+  frame_errors_ += batch.size() - accepted.size();
+  return results;
+}
+
+void Session::KeepForReplay(const ObservationView& obs, const cv::Mat*) {
+  {
+    std::lock_guard<std::mutex> lock(replay_mutex_);
+    if (std::uniform_real_distribution<double>(0, 1)(replay_rng_) >= settings_.replay_keep_fraction) {
+      return;
+    }
+  }
+  ReplayFrame frame;
+  frame.env_id = std::string(obs.env_id);
+  frame.episode_id = std::string(obs.episode_id);
+  frame.step = obs.step;
+  frame.ground_truth = obs.ground_truth;
+  if (obs.frame.encoding == ImageEncoding::kRawRgb8) {
+    // Raw frames are compressed once, already at the size the VLM will see. JPEG: a PNG of a
+    // 256x256 render costs ~1.4 ms here, a JPEG ~0.3 ms.
+    const cv::Mat rgb(static_cast<int>(obs.frame.height), static_cast<int>(obs.frame.width),
+                      CV_8UC3, const_cast<uint8_t*>(obs.frame.data));
+    auto jpeg = EncodeRgb(rgb, ImageEncoding::kJpeg, 95, settings_.query_image_max_side);
+    if (!jpeg.ok()) return;
+    frame.encoding = ImageEncoding::kJpeg;
+    frame.data = std::move(*jpeg);
+  } else {
+    frame.encoding = obs.frame.encoding;  // already compressed: kept as sent
+    frame.data.assign(reinterpret_cast<const char*>(obs.frame.data), obs.frame.size);
+  }
+  auto size = ProbeImageSize(reinterpret_cast<const uint8_t*>(frame.data.data()), frame.data.size(),
+                             frame.encoding);
+  if (!size.ok()) return;
+  frame.width = size->width;
+  frame.height = size->height;
+  std::lock_guard<std::mutex> lock(replay_mutex_);
+  replay_.Add(std::move(frame));
+}
+
+void Session::NotifyLabels() {
+  std::lock_guard<std::mutex> lock(wake_mutex_);
+  labels_pending_ = true;
+  wake_.notify_one();
+}
+
+void Session::WorkerLoop() {
+  for (;;) {
+    {
+      std::unique_lock<std::mutex> lock(wake_mutex_);
+      if (pending_updates_ == 0) {
+        wake_.wait_for(lock, kWorkerPeriod, [&] { return stop_ || labels_pending_; });
+      }
+      if (stop_) return;
+      labels_pending_ = false;
+    }
+    std::lock_guard<std::mutex> lock(trainer_mutex_);
+    const uint64_t steps = frames_.load();
+    const uint64_t new_steps = steps - steps_seen_by_worker_;
+    steps_seen_by_worker_ = steps;
+    if (Status s = SampleQueries(pair_schedule_.AddSteps(new_steps)); !s.ok()) {
+      LogWarning(id_, "sample_queries", s);
+    }
+    if (Status s = LoadNewLabels(); !s.ok()) LogWarning(id_, "load_labels", s);
+    const uint64_t due = update_schedule_.AddSteps(new_steps);
+    // Updates are owed only while labels exist; before the first label they lapse.
+    if (trainer_->pair_count() == 0) continue;
+    pending_updates_ += due;
+    const uint64_t now = std::min<uint64_t>(pending_updates_, limits_.max_train_updates_per_round);
+    if (now == 0) continue;
+    pending_updates_ -= now;
+    if (Status s = TrainAndPublish(static_cast<int>(now)); !s.ok()) LogWarning(id_, "train", s);
+  }
+}
+
+Status Session::SampleQueries(uint64_t pairs) {
+  const ModelConfig& mc = settings_.model;
+  const size_t floats = 3ull * mc.input_height * mc.input_width;
+  std::vector<float> a(floats), b(floats);
+  for (uint64_t p = 0; p < pairs; ++p) {
+    for (int attempt = 0; attempt < kSampleAttempts; ++attempt) {
+      ReplayFrame first, second;
+      {
+        std::lock_guard<std::mutex> lock(replay_mutex_);
+        const ReplayFrame* x = replay_.SampleUniform(sample_rng_);
+        const ReplayFrame* y = replay_.SampleUniform(sample_rng_);
+        if (x == nullptr || x == y) continue;
+        first = *x;
+        second = *y;
+      }
+      if (!PrepareFrame(ViewOf(first), limits_.decode, mc.input_width, mc.input_height, a.data()).ok() ||
+          !PrepareFrame(ViewOf(second), limits_.decode, mc.input_width, mc.input_height, b.data()).ok()) {
+        continue;
+      }
+      double squared = 0;
+      for (size_t i = 0; i < floats; ++i) squared += double(a[i] - b[i]) * (a[i] - b[i]);
+      if (std::sqrt(squared) < kNearIdenticalL2) continue;  // the VLM could only say "equal"
+
+      std::vector<storage::Frame> frames;
+      for (ReplayFrame* f : {&first, &second}) {
+        storage::Frame out{f->env_id, f->episode_id, static_cast<int64_t>(f->step),
+                           ToStorage(f->encoding), static_cast<int>(f->width),
+                           static_cast<int>(f->height), std::move(f->data), f->ground_truth};
+        const uint32_t max_side = settings_.query_image_max_side;
+        if (max_side != 0 && std::max(f->width, f->height) > max_side) {  // shrink for the VLM
+          auto rgb = DecodeRgb(ViewOf(out), limits_.decode);
+          if (!rgb.ok()) break;
+          auto png = EncodeRgb(*rgb, ImageEncoding::kPng, 90, max_side);
+          if (!png.ok()) break;
+          auto size = ProbeImageSize(reinterpret_cast<const uint8_t*>(png->data()), png->size(),
+                                     ImageEncoding::kPng);
+          if (!size.ok()) break;
+          out.encoding = storage::ImageEncoding::kPng;
+          out.data = std::move(*png);
+          out.width = static_cast<int>(size->width);
+          out.height = static_cast<int>(size->height);
+        }
+        frames.push_back(std::move(out));
+      }
+      if (frames.size() != 2) continue;
+      auto query = db_->queries().CreateWithFrames(id_, frames[0], frames[1], clock_());
+      if (!query.ok()) return query.status();
+      ++queries_sampled_;
+      break;
+    }
+  }
+  return Status::Ok();
+}
+
+Status Session::LoadNewLabels() {
+  const ModelConfig& mc = settings_.model;
+  const size_t floats = 3ull * mc.input_height * mc.input_width;
+  std::vector<float> a(floats), b(floats);
+  for (;;) {
+    auto page = db_->labels().ListForSession(id_, last_label_id_, kLabelPage);
+    if (!page.ok()) return page.status();
+    for (const storage::LabelledPair& pair : *page) {
+      last_label_id_ = pair.label.id;
+      Status sa = PrepareFrame(ViewOf(pair.first.frame), limits_.decode, mc.input_width,
+                               mc.input_height, a.data());
+      Status sb = PrepareFrame(ViewOf(pair.second.frame), limits_.decode, mc.input_width,
+                               mc.input_height, b.data());
+      if (!sa.ok() || !sb.ok()) {  // validated at ingestion; only a damaged row gets here
+        LogWarning(id_, "label_frames", sa.ok() ? sb : sa);
+        continue;
+      }
+      AR3L_RETURN_IF_ERROR(trainer_->AddPair(a.data(), b.data(), pair.label.record.label));
+      ++labels_loaded_;
+    }
+    if (page->size() < static_cast<size_t>(kLabelPage)) return Status::Ok();
+  }
+}
+
+Status Session::TrainAndPublish(int updates) {
+  auto metrics = trainer_->Train(updates);
+  if (!metrics.ok()) return metrics.status();
+  train_updates_ += updates;
+  return Publish(trainer_->Snapshot());
+}
+
+Status Session::Publish(std::unique_ptr<RewardModels> models) {
+  const uint64_t version = models->version();
+  std::shared_ptr<const RewardModels> snapshot(std::move(models));
+  std::atomic_store(&models_, snapshot);  // readers switch at their next call
+  AR3L_RETURN_IF_ERROR(db_->sessions().SetModelVersion(id_, static_cast<int64_t>(version)));
+  if (version >= last_checkpoint_version_ + settings_.checkpoint_every_versions) {
+    return Checkpoint(*snapshot);
+  }
+  return Status::Ok();
+}
+
+Status Session::Checkpoint(const RewardModels& models) {
+  auto bytes = models.Serialize();
+  if (!bytes.ok()) return bytes.status();
+  Status saved = db_->checkpoints().Save(id_, static_cast<int64_t>(models.version()), *bytes,
+                                         models.metrics().ToJson(), clock_());
+  if (!saved.ok() && saved.code() != StatusCode::kAlreadyExists) return saved;
+  last_checkpoint_version_ = models.version();
+  auto pruned = db_->checkpoints().Prune(id_, kCheckpointsKept);
+  return pruned.ok() ? Status::Ok() : pruned.status();
+}
+
+StatusOr<TrainingMetrics> Session::TrainNow(int updates) {
+  if (settings_.frozen) return FailedPreconditionError("session " + id_ + " is frozen (inference only)");
+  if (updates < 1 || updates > 100000) {
+    return InvalidArgumentError("updates: " + std::to_string(updates) + " is outside 1..100000");
+  }
+  std::lock_guard<std::mutex> lock(trainer_mutex_);
+  AR3L_RETURN_IF_ERROR(LoadNewLabels());
+  if (trainer_->pair_count() == 0) {
+    return FailedPreconditionError("session " + id_ + " has no labels to train on yet");
+  }
+  AR3L_RETURN_IF_ERROR(TrainAndPublish(updates));
+  const std::shared_ptr<const RewardModels> snapshot = models();
+  if (snapshot->version() > last_checkpoint_version_) AR3L_RETURN_IF_ERROR(Checkpoint(*snapshot));
+  return snapshot->metrics();
+}
+
+StatusOr<uint64_t> Session::ImportCheckpoint(const std::string& bytes) {
+  auto imported = RewardModels::Deserialize(bytes, &settings_.model);
+  if (!imported.ok()) return imported.status();
+  std::lock_guard<std::mutex> lock(trainer_mutex_);
+  auto trainer = PreferenceTrainer::FromModels(**imported);
+  if (!trainer.ok()) return trainer.status();
+  (*trainer)->SetVersionAtLeast(models()->version());
+  trainer_ = std::move(*trainer);
+  last_label_id_ = 0;  // the new trainer starts with no pairs: reload every label
+  labels_loaded_ = 0;
+  AR3L_RETURN_IF_ERROR(LoadNewLabels());
+  auto snapshot = trainer_->Snapshot();
+  const uint64_t version = snapshot->version();
+  AR3L_RETURN_IF_ERROR(Checkpoint(*snapshot));
+  AR3L_RETURN_IF_ERROR(Publish(std::move(snapshot)));
+  return version;
+}
+
+Status Session::Shutdown() {
+  std::call_once(shutdown_once_, [this] {
+    {
+      std::lock_guard<std::mutex> lock(wake_mutex_);
+      stop_ = true;
+      wake_.notify_all();
+    }
+    if (worker_.joinable()) worker_.join();
+    std::lock_guard<std::mutex> lock(trainer_mutex_);
+    const std::shared_ptr<const RewardModels> snapshot = models();
+    if (snapshot->version() > last_checkpoint_version_) shutdown_status_ = Checkpoint(*snapshot);
+  });
+  return shutdown_status_;
+}
+
+SessionCounters Session::counters() const {
+  SessionCounters c;
+  c.frames = c.env_steps = frames_.load();
+  c.frame_errors = frame_errors_.load();
+  c.queries_sampled = queries_sampled_.load();
+  c.labels_loaded = labels_loaded_.load();
+  c.train_updates = train_updates_.load();
+  {
+    std::lock_guard<std::mutex> lock(const_cast<std::mutex&>(replay_mutex_));
+    c.replay_frames = replay_.frame_count();
+    c.replay_episodes = replay_.episode_count();
+    c.replay_bytes = replay_.bytes();
+  }
+  std::lock_guard<std::mutex> lock(const_cast<std::mutex&>(env_reward_mutex_));
+  c.env_reward_sum = env_reward_sum_;
+  return c;
+}
+
+}  // namespace ar3l::reward

@@ -1,0 +1,156 @@
+// One reward session: a goal with its own models, per-env stream state, replay buffer,
+// queries and labels. The hot path (ComputeRewards) reads an immutable model snapshot; a
+// worker thread samples queries, loads new labels, trains and publishes the next snapshot
+// by swapping a pointer, so a reward call never waits for training.
+#pragma once
+
+#include <atomic>
+#include <condition_variable>
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <random>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "services/common/image.h"
+#include "services/common/status.h"
+#include "services/reward/engine/env_streams.h"
+#include "services/reward/engine/replay_buffer.h"
+#include "services/reward/engine/session_settings.h"
+#include "services/reward/reward_models.h"
+#include "storage/database.h"
+
+namespace ar3l::reward {
+
+class PreferenceTrainer;
+
+using Clock = std::function<int64_t()>;  // Unix epoch milliseconds
+int64_t SystemNowMs();
+
+// One observation of one env; `frame` points into the caller's request.
+struct ObservationView {
+  std::string_view env_id;
+  std::string_view episode_id;
+  uint64_t step = 0;
+  ImageView frame;
+  std::optional<double> ground_truth;
+  std::optional<double> env_reward;
+};
+
+struct RewardValues {
+  float absolute = 0;
+  float relative = 0;
+  float dual = 0;
+  uint64_t model_version = 0;
+};
+
+struct SessionCounters {
+  uint64_t frames = 0;            // observations rewarded
+  uint64_t frame_errors = 0;      // observations rejected
+  uint64_t env_steps = 0;         // = frames: each rewarded observation is one env step
+  uint64_t queries_sampled = 0;   // pairs written as pending queries
+  uint64_t labels_loaded = 0;     // labels in the trainer's set
+  uint64_t train_updates = 0;
+  uint64_t replay_frames = 0, replay_episodes = 0, replay_bytes = 0;
+  double env_reward_sum = 0;      // of observations that carried one
+};
+
+struct EngineLimits {
+  DecodeLimits decode;
+  size_t max_envs_per_session = 4096;
+  size_t max_train_updates_per_round = 10;  // keeps the worker responsive to stop
+};
+
+class Session {
+ public:
+  ~Session();  // stops the worker and checkpoints
+  Session(const Session&) = delete;
+  Session& operator=(const Session&) = delete;
+
+  // A session restored from `db` (its newest checkpoint and labels) or new (models seeded
+  // from settings.model.seed). The storage row must already exist.
+  static StatusOr<std::unique_ptr<Session>> Open(std::string id, SessionSettings settings,
+                                                 storage::Database* db, EngineLimits limits,
+                                                 Clock clock);
+
+  const std::string& id() const { return id_; }
+  const SessionSettings& settings() const { return settings_; }
+
+  // Rewards for a batch (any mix of envs); per-item results in the same order. All frames
+  // go through the encoders together. Observations of one env are applied in order.
+  std::vector<StatusOr<RewardValues>> ComputeRewards(const std::vector<ObservationView>& batch);
+
+  // Runs `updates` gradient steps now on the labels in storage (offline use); publishes and
+  // checkpoints. FAILED_PRECONDITION when there are no labels.
+  StatusOr<TrainingMetrics> TrainNow(int updates);
+
+  // The current snapshot (never null).
+  std::shared_ptr<const RewardModels> models() const { return std::atomic_load(&models_); }
+  StatusOr<std::string> ExportCheckpoint() const { return models()->Serialize(); }
+  // Validates and installs a checkpoint (INVALID_ARGUMENT on anything else); training
+  // continues from it. Returns the new snapshot's version.
+  StatusOr<uint64_t> ImportCheckpoint(const std::string& bytes);
+
+  // New labels exist in storage: the worker loads them on its next round.
+  void NotifyLabels();
+  // Stops the worker, drains, writes a final checkpoint. Idempotent.
+  Status Shutdown();
+
+  SessionCounters counters() const;
+
+ private:
+  Session(std::string id, SessionSettings settings, storage::Database* db, EngineLimits limits,
+          Clock clock);
+
+  Status Restore();
+  void WorkerLoop();
+  Status SampleQueries(uint64_t pairs);
+  Status LoadNewLabels();
+  Status TrainAndPublish(int updates);
+  Status Publish(std::unique_ptr<RewardModels> models);
+  Status Checkpoint(const RewardModels& models);
+  void KeepForReplay(const ObservationView& obs, const cv::Mat* decoded);
+
+  const std::string id_;
+  const SessionSettings settings_;
+  storage::Database* const db_;
+  const EngineLimits limits_;
+  const Clock clock_;
+
+  std::shared_ptr<const RewardModels> models_;  // read and swapped with std::atomic_*
+
+  std::mutex streams_mutex_;
+  EnvStreams streams_;
+
+  std::mutex replay_mutex_;
+  ReplayBuffer replay_;
+  std::mt19937_64 replay_rng_;
+
+  std::mutex trainer_mutex_;  // the worker and TrainNow/ImportCheckpoint
+  std::unique_ptr<PreferenceTrainer> trainer_;
+  int64_t last_label_id_ = 0;
+  uint64_t last_checkpoint_version_ = 0;
+  StepSchedule pair_schedule_, update_schedule_;
+  uint64_t steps_seen_by_worker_ = 0;
+  std::mt19937_64 sample_rng_;
+
+  std::atomic<uint64_t> frames_{0}, frame_errors_{0}, queries_sampled_{0}, labels_loaded_{0};
+  std::atomic<uint64_t> train_updates_{0};
+  std::mutex env_reward_mutex_;
+  double env_reward_sum_ = 0;
+  uint64_t pending_updates_ = 0;  // due by the schedule, not yet run (worker only)
+
+  std::mutex wake_mutex_;
+  std::condition_variable wake_;
+  bool stop_ = false;
+  bool labels_pending_ = true;
+  std::thread worker_;
+  std::once_flag shutdown_once_;
+  Status shutdown_status_;
+};
+
+}  // namespace ar3l::reward

@@ -1,0 +1,122 @@
+#include "services/reward/engine/session_settings.h"
+
+#include <cmath>
+#include <map>
+#include <sstream>
+
+namespace ar3l::reward {
+namespace {
+
+std::string Number(double value) {
+  std::ostringstream out;
+  out.precision(17);
+  out << value;
+  return out.str();
+}
+
+StatusOr<double> ParseNumber(const std::string& key, const std::string& value) {
+  try {
+    size_t used = 0;
+    const double parsed = std::stod(value, &used);
+    if (used == value.size()) return parsed;
+  } catch (const std::exception&) {
+  }
+  return InvalidArgumentError("session settings: " + key + "='" + value + "' is not a number");
+}
+
+}  // namespace
+
+Status SessionSettings::Validate() const {
+  if (goal.empty()) return InvalidArgumentError("config.goal: must not be empty");
+  if (goal.size() > 4096) return InvalidArgumentError("config.goal: longer than 4096 bytes");
+  if (goal.find('\n') != std::string::npos) {
+    return InvalidArgumentError("config.goal: must be one line");
+  }
+  if (!(rule.alpha >= 0.0f && rule.alpha <= 1.0f)) {
+    return InvalidArgumentError("config.alpha: " + Number(rule.alpha) + " is outside [0, 1]");
+  }
+  if (!(rule.tau >= 0.5f && rule.tau < 1.0f)) {
+    return InvalidArgumentError("config.tau: " + Number(rule.tau) + " is outside [0.5, 1)");
+  }
+  if (rule.k < 1 || rule.k > 10000) {
+    return InvalidArgumentError("config.k: " + std::to_string(rule.k) + " is outside 1..10000");
+  }
+  if (pairs_per_1000_steps > 1000 || updates_per_1000_steps > 10000) {
+    return InvalidArgumentError(
+        "config: pairs_per_1000_steps must be <= 1000 and updates_per_1000_steps <= 10000");
+  }
+  if (replay_episodes < 1 || replay_bytes < (1u << 20)) {
+    return InvalidArgumentError("config: replay needs >= 1 episode and >= 1 MiB");
+  }
+  if (!(replay_keep_fraction > 0.0 && replay_keep_fraction <= 1.0)) {
+    return InvalidArgumentError("config.replay_keep_fraction: must be in (0, 1]");
+  }
+  if (query_image_max_side != 0 && query_image_max_side < 16) {
+    return InvalidArgumentError("config.query_image_max_side: 0 or >= 16");
+  }
+  if (checkpoint_every_versions < 1) {
+    return InvalidArgumentError("config.checkpoint_every_versions: must be >= 1");
+  }
+  Status model_status = model.Validate();
+  if (!model_status.ok()) return InvalidArgumentError("config: " + model_status.message());
+  return Status::Ok();
+}
+
+std::string SessionSettings::ToText() const {
+  std::ostringstream out;
+  out << "goal=" << goal << '\n'  // one line: Validate and FromText reject newlines in goals
+      << "alpha=" << Number(rule.alpha) << '\n'
+      << "tau=" << Number(rule.tau) << '\n'
+      << "k=" << rule.k << '\n'
+      << "model=" << model.ToText() << '\n'
+      << "pairs_per_1000_steps=" << pairs_per_1000_steps << '\n'
+      << "updates_per_1000_steps=" << updates_per_1000_steps << '\n'
+      << "replay_episodes=" << replay_episodes << '\n'
+      << "replay_bytes=" << replay_bytes << '\n'
+      << "replay_keep_fraction=" << Number(replay_keep_fraction) << '\n'
+      << "query_image_max_side=" << query_image_max_side << '\n'
+      << "checkpoint_every_versions=" << checkpoint_every_versions << '\n'
+      << "frozen=" << (frozen ? 1 : 0) << '\n';
+  return out.str();
+}
+
+StatusOr<SessionSettings> SessionSettings::FromText(const std::string& text) {
+  SessionSettings s;
+  std::istringstream in(text);
+  std::string line;
+  while (std::getline(in, line)) {
+    if (line.empty()) continue;
+    const size_t eq = line.find('=');
+    if (eq == std::string::npos) return InvalidArgumentError("session settings: bad line '" + line + "'");
+    const std::string key = line.substr(0, eq), value = line.substr(eq + 1);
+    if (key == "goal") {
+      s.goal = value;
+      continue;
+    }
+    if (key == "model") {
+      auto model = ModelConfig::FromText(value);
+      if (!model.ok()) return model.status();
+      s.model = *model;
+      continue;
+    }
+    auto number = ParseNumber(key, value);
+    if (!number.ok()) return number.status();
+    const double v = *number;
+    if (key == "alpha") s.rule.alpha = static_cast<float>(v);
+    else if (key == "tau") s.rule.tau = static_cast<float>(v);
+    else if (key == "k") s.rule.k = static_cast<uint32_t>(v);
+    else if (key == "pairs_per_1000_steps") s.pairs_per_1000_steps = static_cast<uint32_t>(v);
+    else if (key == "updates_per_1000_steps") s.updates_per_1000_steps = static_cast<uint32_t>(v);
+    else if (key == "replay_episodes") s.replay_episodes = static_cast<uint32_t>(v);
+    else if (key == "replay_bytes") s.replay_bytes = static_cast<uint64_t>(v);
+    else if (key == "replay_keep_fraction") s.replay_keep_fraction = v;
+    else if (key == "query_image_max_side") s.query_image_max_side = static_cast<uint32_t>(v);
+    else if (key == "checkpoint_every_versions") s.checkpoint_every_versions = static_cast<uint32_t>(v);
+    else if (key == "frozen") s.frozen = v != 0;
+    else return InvalidArgumentError("session settings: unknown key '" + key + "'");
+  }
+  AR3L_RETURN_IF_ERROR(s.Validate());
+  return s;
+}
+
+}  // namespace ar3l::reward

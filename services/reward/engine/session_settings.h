@@ -1,0 +1,35 @@
+// Everything that defines one reward session: its goal, the reward rule, the models, the
+// query and training schedule and the replay capacity. Stored as text in the sessions table.
+#pragma once
+
+#include <cstdint>
+#include <string>
+
+#include "services/common/status.h"
+#include "services/reward/dual_rule.h"
+#include "services/reward/model_config.h"
+
+namespace ar3l::reward {
+
+struct SessionSettings {
+  std::string goal;
+  RewardRule rule;    // alpha 0.5, tau 0.52, k 16
+  ModelConfig model;  // backbone, input size, ensemble size, learning rate, batch, seed
+
+  uint32_t pairs_per_1000_steps = 50;    // VLM queries sampled per 1000 env steps
+  uint32_t updates_per_1000_steps = 50;  // gradient updates per 1000 env steps (with labels)
+  uint32_t replay_episodes = 1000;       // replay capacity: episodes ...
+  uint64_t replay_bytes = 256ull << 20;  // ... and bytes of compressed frames
+  // Share of frames kept in the replay buffer, each independently: the held set stays a
+  // uniform sample of (episode, step) while compression costs only this share of frames.
+  double replay_keep_fraction = 0.25;
+  uint32_t query_image_max_side = 512;   // frames sent to the VLM are shrunk to this (0: as is)
+  uint32_t checkpoint_every_versions = 10;
+  bool frozen = false;                   // inference only: no sampling, no training
+
+  Status Validate() const;
+  std::string ToText() const;  // "key=value" lines
+  static StatusOr<SessionSettings> FromText(const std::string& text);
+};
+
+}  // namespace ar3l::reward

@@ -1,0 +1,241 @@
+// A session end to end on a real SQLite file: rewards, per-item errors, query sampling at the
+// configured rate, labels -> training -> a new model version, restart, frozen sessions,
+// checkpoint import, and inference that does not wait for training.
+#include <gtest/gtest.h>
+
+#include <atomic>
+#include <deque>
+#include <filesystem>
+#include <thread>
+
+#include "services/reward/engine/session.h"
+#include "tests/support/synthetic_frames.h"
+
+namespace ar3l::reward {
+namespace {
+
+namespace fs = std::filesystem;
+using ar3l::testing::kRingPositions;
+
+class SessionTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = fs::temp_directory_path() /
+           ("ar3l-session-" + std::to_string(::getpid()) + "-" +
+            ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    fs::remove_all(dir_);
+    fs::create_directories(dir_);
+    OpenDb();
+    for (int p = 0; p < kRingPositions; ++p) {
+      cv::Mat render = ar3l::testing::RenderRingWorld(p, 128);
+      renders_.emplace_back(render.data, render.data + render.total() * 3);
+    }
+  }
+  void TearDown() override {
+    db_.reset();
+    fs::remove_all(dir_);
+  }
+  void OpenDb() {
+    auto db = storage::Database::Open((dir_ / "ar3l.db").string());
+    ASSERT_TRUE(db.ok()) << db.status().ToString();
+    db_ = std::move(*db);
+  }
+
+  SessionSettings Settings() {
+    SessionSettings s;
+    s.goal = "Keep moving clockwise around the ring.";
+    s.rule.k = 1;
+    s.model.seed = 3;
+    s.replay_keep_fraction = 1.0;
+    s.checkpoint_every_versions = 1;
+    return s;
+  }
+
+  std::unique_ptr<Session> Open(const SessionSettings& settings, bool create = true) {
+    if (create) {
+      storage::Session row{"s1", settings.goal, settings.ToText()};
+      EXPECT_TRUE(db_->sessions().Create(row, 1).ok());
+    }
+    auto session = Session::Open("s1", settings, db_.get(), EngineLimits{}, nullptr);
+    EXPECT_TRUE(session.ok()) << session.status().ToString();
+    return session.ok() ? std::move(*session) : nullptr;
+  }
+
+  ObservationView Obs(const std::string& env, uint64_t step, int position) {
+    ObservationView obs;
+    obs.env_id = env_names_.emplace_back(env);  // keep the string alive
+    obs.episode_id = "ep";
+    obs.step = step;
+    obs.frame = {ImageEncoding::kRawRgb8, renders_[position].data(), renders_[position].size(), 128,
+                 128};
+    obs.ground_truth = position;
+    return obs;
+  }
+
+  // Steps `envs` envs clockwise for `steps` steps, in batches of one step of every env.
+  void Run(Session& session, int envs, int steps, int start_step = 0) {
+    for (int t = start_step; t < start_step + steps; ++t) {
+      std::vector<ObservationView> batch;
+      for (int e = 0; e < envs; ++e) batch.push_back(Obs("env" + std::to_string(e), t, (t + e) % kRingPositions));
+      for (const auto& r : session.ComputeRewards(batch)) ASSERT_TRUE(r.ok()) << r.status().ToString();
+      env_names_.clear();
+    }
+  }
+
+  // Scripted teacher: labels every pending query from its ground truths (clockwise-ahead).
+  int LabelPending(Session& session) {
+    auto leased = db_->queries().Lease({std::string("s1"), 1000, 60000, "test"}, 2);
+    EXPECT_TRUE(leased.ok());
+    std::vector<storage::QueryLabel> labels;
+    for (const auto& q : *leased) {
+      const int a = static_cast<int>(*q.first.frame.ground_truth);
+      const int b = static_cast<int>(*q.second.frame.ground_truth);
+      storage::QueryLabel label;
+      label.query_id = q.query.id;
+      label.record.label = ar3l::testing::RingWorldLabel(a, b);
+      label.record.source_backend = "scripted";
+      labels.push_back(label);
+    }
+    EXPECT_TRUE(db_->labels().InsertForQueries(labels, 3).ok());
+    session.NotifyLabels();
+    return static_cast<int>(labels.size());
+  }
+
+  fs::path dir_;
+  std::unique_ptr<storage::Database> db_;
+  std::vector<std::vector<uint8_t>> renders_;
+  std::deque<std::string> env_names_;
+};
+
+template <typename Predicate>
+bool WaitFor(Predicate done, int seconds = 20) {
+  for (int i = 0; i < seconds * 20; ++i) {
+    if (done()) return true;
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  return done();
+}
+
+TEST_F(SessionTest, RewardsWithPerItemErrors) {
+  auto session = Open(Settings());
+  std::vector<uint8_t> short_frame(10);
+  std::vector<ObservationView> batch = {Obs("a", 0, 0), Obs("a", 1, 1), Obs("b", 0, 2)};
+  ObservationView bad = Obs("c", 0, 0);
+  bad.frame.data = short_frame.data();
+  bad.frame.size = short_frame.size();
+  batch.insert(batch.begin() + 1, bad);
+  ObservationView no_env = Obs("", 0, 0);
+  batch.push_back(no_env);
+  const auto results = session->ComputeRewards(batch);
+  ASSERT_EQ(results.size(), 5u);
+  ASSERT_TRUE(results[0].ok());
+  EXPECT_EQ(results[0]->relative, 0.0f);  // t = 0
+  EXPECT_FLOAT_EQ(results[0]->dual, 0.5f * results[0]->absolute);
+  EXPECT_EQ(results[0]->model_version, 0u);
+  EXPECT_EQ(results[1].status().code(), StatusCode::kInvalidArgument);
+  EXPECT_NE(results[1].status().message().find("observations[1].frame"), std::string::npos)
+      << results[1].status().message();
+  EXPECT_TRUE(results[2].ok());
+  EXPECT_TRUE(results[3].ok());
+  EXPECT_NE(results[4].status().message().find("observations[4].env_id"), std::string::npos);
+  EXPECT_EQ(session->counters().frames, 3u);
+  EXPECT_EQ(session->counters().frame_errors, 2u);
+  // Going backwards within an episode is a per-item error too.
+  auto back = session->ComputeRewards({Obs("a", 0, 5), Obs("a", 2, 5), Obs("a", 1, 5)});
+  EXPECT_TRUE(back[0].ok() && back[1].ok());
+  EXPECT_EQ(back[2].status().code(), StatusCode::kInvalidArgument);
+}
+
+TEST_F(SessionTest, QueriesAtTheRateLabelsTrainAndTheStateSurvivesARestart) {
+  SessionSettings settings = Settings();
+  auto session = Open(settings);
+  Run(*session, 4, 500);  // 2000 env steps -> 100 queries at 50 per 1000
+  ASSERT_TRUE(WaitFor([&] { return session->counters().queries_sampled >= 100; }));
+  auto counts = db_->queries().CountByStatus("s1");
+  ASSERT_TRUE(counts.ok());
+  EXPECT_EQ(counts->pending, 100);
+  EXPECT_EQ(session->models()->version(), 0u);  // no labels yet: no training
+
+  const int labelled = LabelPending(*session);
+  EXPECT_EQ(labelled, 100);
+  std::vector<ObservationView> probe = {Obs("probe", 0, 0), Obs("probe", 1, 1)};
+  const auto before = session->ComputeRewards(probe);
+  env_names_.clear();
+  Run(*session, 4, 250, 500);  // steps that owe updates now that labels exist
+  ASSERT_TRUE(WaitFor([&] { return session->models()->version() >= 2; }));
+  EXPECT_EQ(session->counters().labels_loaded, 100u);
+  const auto after = session->ComputeRewards({Obs("probe2", 0, 0)});
+  EXPECT_GT(after[0]->model_version, 0u);
+  EXPECT_NE(after[0]->absolute, before[0]->absolute);
+
+  ASSERT_TRUE(session->Shutdown().ok());
+  const uint64_t version = session->models()->version();
+  const auto last = session->ComputeRewards({Obs("probe3", 0, 4)});
+  session.reset();
+  db_.reset();
+  OpenDb();
+  auto restored = Open(settings, /*create=*/false);
+  EXPECT_EQ(restored->models()->version(), version);
+  EXPECT_EQ(restored->counters().labels_loaded, 100u);
+  const auto again = restored->ComputeRewards({Obs("probe3", 0, 4)});
+  EXPECT_EQ(again[0]->absolute, last[0]->absolute);
+  auto after_restart = db_->queries().CountByStatus("s1");
+  EXPECT_EQ(after_restart->labelled, 100);
+}
+
+TEST_F(SessionTest, FrozenSessionsOnlyInfer) {
+  SessionSettings settings = Settings();
+  settings.frozen = true;
+  auto session = Open(settings);
+  Run(*session, 2, 200);
+  std::this_thread::sleep_for(std::chrono::milliseconds(200));
+  EXPECT_EQ(session->counters().queries_sampled, 0u);
+  EXPECT_EQ(session->TrainNow(5).status().code(), StatusCode::kFailedPrecondition);
+}
+
+TEST_F(SessionTest, TrainNowNeedsLabels) {
+  auto session = Open(Settings());
+  EXPECT_EQ(session->TrainNow(5).status().code(), StatusCode::kFailedPrecondition);
+  EXPECT_EQ(session->TrainNow(0).status().code(), StatusCode::kInvalidArgument);
+}
+
+TEST_F(SessionTest, ImportValidatesAndVersionsMoveForward) {
+  auto session = Open(Settings());
+  EXPECT_EQ(session->ImportCheckpoint("garbage").status().code(), StatusCode::kInvalidArgument);
+  SessionSettings other = Settings();
+  other.model.ensemble_size = 2;
+  auto foreign = RewardModels::Create(other.model);
+  EXPECT_EQ(session->ImportCheckpoint(*(*foreign)->Serialize()).status().code(),
+            StatusCode::kInvalidArgument);
+  auto exported = session->ExportCheckpoint();
+  ASSERT_TRUE(exported.ok());
+  auto version = session->ImportCheckpoint(*exported);
+  ASSERT_TRUE(version.ok()) << version.status().ToString();
+  EXPECT_EQ(*version, 1u);
+  EXPECT_EQ(session->models()->version(), 1u);
+}
+
+TEST_F(SessionTest, InferenceDoesNotWaitForTraining) {
+  auto session = Open(Settings());
+  Run(*session, 4, 250);
+  ASSERT_TRUE(WaitFor([&] { return session->counters().queries_sampled >= 50; }));
+  LabelPending(*session);
+  std::atomic<bool> training{true};
+  std::thread trainer([&] {
+    EXPECT_TRUE(session->TrainNow(150).ok());
+    training = false;
+  });
+  int served_while_training = 0;
+  for (int t = 0; t < 2000 && training; ++t) {
+    auto r = session->ComputeRewards({Obs("live", static_cast<uint64_t>(t), t % kRingPositions)});
+    env_names_.clear();
+    ASSERT_TRUE(r[0].ok());
+    if (training) ++served_while_training;
+  }
+  trainer.join();
+  std::printf("reward calls served while a 150-update training ran: %d\n", served_while_training);
+  EXPECT_GT(served_while_training, 10);
+}
+
+}  // namespace
+}  // namespace ar3l::reward
