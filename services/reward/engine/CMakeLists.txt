@@ -4,6 +4,7 @@ add_library(ar3l_reward_engine
   env_streams.cc
   replay_buffer.cc
   session.cc
+  session_manager.cc
   session_settings.cc
 )
 target_include_directories(ar3l_reward_engine PUBLIC ${PROJECT_SOURCE_DIR})

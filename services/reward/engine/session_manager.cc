@@ -1,0 +1,185 @@
+#include "services/reward/engine/session_manager.h"
+
+#include <random>
+
+namespace ar3l::reward {
+namespace {
+
+bool ValidId(const std::string& id) {
+  if (id.empty() || id.size() > 128) return false;
+  for (char c : id) {
+    if (!std::isalnum(static_cast<unsigned char>(c)) && c != '.' && c != '_' && c != '-') return false;
+  }
+  return true;
+}
+
+Status CheckInlineFrame(const storage::Frame& frame, const DecodeLimits& limits,
+                        const std::string& where) {
+  const ImageEncoding encoding = frame.encoding == storage::ImageEncoding::kRaw
+                                     ? ImageEncoding::kRawRgb8
+                                     : (frame.encoding == storage::ImageEncoding::kJpeg
+                                            ? ImageEncoding::kJpeg
+                                            : ImageEncoding::kPng);
+  const ImageView view{encoding, reinterpret_cast<const uint8_t*>(frame.data.data()),
+                       frame.data.size(), static_cast<uint32_t>(frame.width),
+                       static_cast<uint32_t>(frame.height)};
+  auto decoded = DecodeRgb(view, limits);
+  if (!decoded.ok()) return InvalidArgumentError(where + ": " + decoded.status().message());
+  return Status::Ok();
+}
+
+}  // namespace
+
+SessionManager::SessionManager(storage::Database* db, EngineLimits limits, Clock clock)
+    : db_(db), limits_(limits), clock_(clock ? std::move(clock) : Clock(SystemNowMs)) {}
+
+SessionManager::~SessionManager() { (void)Shutdown(); }
+
+StatusOr<std::unique_ptr<SessionManager>> SessionManager::Open(storage::Database* db,
+                                                               EngineLimits limits, Clock clock) {
+  std::unique_ptr<SessionManager> manager(new SessionManager(db, limits, std::move(clock)));
+  auto stored = db->sessions().List();
+  if (!stored.ok()) return stored.status();
+  for (const storage::Session& row : *stored) {
+    auto settings = SessionSettings::FromText(row.config);
+    if (!settings.ok()) {
+      return DataLossError("session " + row.id + ": stored config unreadable: " +
+                           settings.status().message());
+    }
+    auto session = Session::Open(row.id, *settings, db, limits, manager->clock_);
+    if (!session.ok()) return session.status();
+    manager->sessions_.emplace(row.id, std::move(*session));
+  }
+  return manager;
+}
+
+std::string SessionManager::NewId() {
+  static constexpr char kHex[] = "0123456789abcdef";
+  std::random_device device;
+  std::mt19937_64 rng((uint64_t(device()) << 32) ^ device() ^ uint64_t(clock_()) ^ ++id_counter_);
+  std::string id = "s-";
+  for (int i = 0; i < 16; ++i) id += kHex[rng() % 16];
+  return id;
+}
+
+StatusOr<std::shared_ptr<Session>> SessionManager::Create(const std::string& requested_id,
+                                                          const SessionSettings& settings) {
+  AR3L_RETURN_IF_ERROR(settings.Validate());
+  std::lock_guard<std::mutex> lock(mutex_);
+  const std::string id = requested_id.empty() ? NewId() : requested_id;
+  if (!ValidId(id)) {
+    return InvalidArgumentError("session_id '" + id + "': use 1-128 of [A-Za-z0-9._-]");
+  }
+  if (sessions_.count(id)) return AlreadyExistsError("session " + id + " already exists");
+  storage::Session row;
+  row.id = id;
+  row.goal = settings.goal;
+  row.config = settings.ToText();
+  auto created = db_->sessions().Create(row, clock_());
+  if (!created.ok()) return created.status();
+  auto session = Session::Open(id, settings, db_, limits_, clock_);
+  if (!session.ok()) {
+    (void)db_->sessions().Delete(id);  // keep the database and the map in step
+    return session.status();
+  }
+  std::shared_ptr<Session> shared = std::move(*session);
+  sessions_.emplace(id, shared);
+  return shared;
+}
+
+StatusOr<std::shared_ptr<Session>> SessionManager::Get(const std::string& id) const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  auto it = sessions_.find(id);
+  if (it == sessions_.end()) return NotFoundError("session '" + id + "' not found");
+  return it->second;
+}
+
+std::vector<std::shared_ptr<Session>> SessionManager::List() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  std::vector<std::shared_ptr<Session>> out;
+  for (const auto& [id, session] : sessions_) out.push_back(session);
+  return out;
+}
+
+Status SessionManager::Delete(const std::string& id) {
+  std::shared_ptr<Session> session;
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    auto it = sessions_.find(id);
+    if (it == sessions_.end()) return NotFoundError("session '" + id + "' not found");
+    session = std::move(it->second);
+    sessions_.erase(it);
+  }
+  (void)session->Shutdown();  // in-flight calls keep their reference until they finish
+  return db_->sessions().Delete(id);
+}
+
+StatusOr<std::vector<storage::LeasedQuery>> SessionManager::Lease(
+    const std::optional<std::string>& session_id, int max_queries, int64_t lease_ms,
+    const std::string& labeler_id) {
+  if (session_id) {
+    auto session = Get(*session_id);
+    if (!session.ok()) return session.status();
+  }
+  storage::LeaseRequest request;
+  request.session_id = session_id;
+  request.max_queries = max_queries;
+  request.lease_ms = lease_ms;
+  request.labeler_id = labeler_id;
+  return db_->queries().Lease(request, clock_());
+}
+
+StatusOr<std::vector<storage::LabelOutcome>> SessionManager::Ingest(
+    const std::vector<storage::LabelSubmission>& submissions) {
+  // Inline pairs that cannot be stored are rejected here, the rest go in one transaction.
+  std::vector<std::optional<storage::LabelOutcome>> early(submissions.size());
+  std::vector<storage::LabelSubmission> passed;
+  std::vector<size_t> passed_index;
+  for (size_t i = 0; i < submissions.size(); ++i) {
+    const std::string where = "labels[" + std::to_string(i) + "]";
+    if (const auto* pair = std::get_if<storage::InlineLabel>(&submissions[i])) {
+      Status status = Get(pair->session_id).status();
+      if (status.ok()) status = CheckInlineFrame(pair->first, limits_.decode, where + ".first");
+      if (status.ok()) status = CheckInlineFrame(pair->second, limits_.decode, where + ".second");
+      if (!status.ok()) {
+        early[i] = storage::LabelOutcome{storage::LabelOutcome::Kind::kRejected, 0,
+                                         status.code() == StatusCode::kNotFound
+                                             ? where + ": " + status.message()
+                                             : status.message()};
+        continue;
+      }
+    }
+    passed.push_back(submissions[i]);
+    passed_index.push_back(i);
+  }
+  std::vector<storage::LabelOutcome> stored;
+  if (!passed.empty()) {
+    auto result = db_->labels().Ingest(passed, clock_());
+    if (!result.ok()) return result.status();
+    stored = std::move(*result);
+  }
+  std::vector<storage::LabelOutcome> outcomes(submissions.size());
+  for (size_t i = 0; i < submissions.size(); ++i) {
+    if (early[i]) outcomes[i] = *early[i];
+  }
+  bool any_accepted = false;
+  for (size_t j = 0; j < stored.size(); ++j) {
+    outcomes[passed_index[j]] = stored[j];
+    any_accepted |= stored[j].kind == storage::LabelOutcome::Kind::kAccepted;
+  }
+  if (any_accepted) {
+    for (const auto& session : List()) session->NotifyLabels();
+  }
+  return outcomes;
+}
+
+Status SessionManager::Shutdown() {
+  Status first_error;
+  for (const auto& session : List()) {
+    Status s = session->Shutdown();
+    if (!s.ok() && first_error.ok()) first_error = s;
+  }
+  return first_error;
+}
+
+}  // namespace ar3l::reward

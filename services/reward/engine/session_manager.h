@@ -1,0 +1,58 @@
+// All sessions of one reward server over one database: create, find, list, delete, restore
+// on start; label ingestion and query leasing across sessions. Knows nothing of gRPC.
+#pragma once
+
+#include <map>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "services/reward/engine/session.h"
+#include "storage/database.h"
+
+namespace ar3l::reward {
+
+class SessionManager {
+ public:
+  // Opens every session stored in `db` (newest checkpoint, labels, pending queries).
+  static StatusOr<std::unique_ptr<SessionManager>> Open(storage::Database* db,
+                                                        EngineLimits limits, Clock clock);
+  ~SessionManager();
+
+  // `id` empty: one is generated. ALREADY_EXISTS for a taken id, INVALID_ARGUMENT for bad
+  // settings or an id outside [A-Za-z0-9._-]{1,128}.
+  StatusOr<std::shared_ptr<Session>> Create(const std::string& id, const SessionSettings& settings);
+  StatusOr<std::shared_ptr<Session>> Get(const std::string& id) const;  // NOT_FOUND
+  std::vector<std::shared_ptr<Session>> List() const;
+  // Stops the session and removes it with everything it owns from the database.
+  Status Delete(const std::string& id);
+
+  // Leases up to `max_queries` pending queries (of one session, or any) for `lease_ms`.
+  StatusOr<std::vector<storage::LeasedQuery>> Lease(const std::optional<std::string>& session_id,
+                                                    int max_queries, int64_t lease_ms,
+                                                    const std::string& labeler_id);
+  // Stores labels (one transaction, per-item outcomes in order) and wakes the trainers.
+  // Inline pairs are checked first: their session must exist and both frames must decode.
+  StatusOr<std::vector<storage::LabelOutcome>> Ingest(
+      const std::vector<storage::LabelSubmission>& submissions);
+
+  storage::Database* db() const { return db_; }
+  const EngineLimits& limits() const { return limits_; }
+  // Stops every session (final checkpoints). Idempotent.
+  Status Shutdown();
+
+ private:
+  SessionManager(storage::Database* db, EngineLimits limits, Clock clock);
+  std::string NewId();
+
+  storage::Database* const db_;
+  const EngineLimits limits_;
+  const Clock clock_;
+  mutable std::mutex mutex_;
+  std::map<std::string, std::shared_ptr<Session>> sessions_;
+  uint64_t id_counter_ = 0;
+};
+
+}  // namespace ar3l::reward
