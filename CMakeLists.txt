@@ -54,6 +54,7 @@ set(AR3L_SHARED_DIR "${CMAKE_SOURCE_DIR}/../shared" CACHE PATH "Path of the shar
 
 # ---- the rooms --------------------------------------------------------------------------------
 enable_testing()
+add_subdirectory(proto)
 add_subdirectory(services/common)
 add_subdirectory(storage)
 add_subdirectory(services/reward)
