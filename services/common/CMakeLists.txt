@@ -2,6 +2,8 @@
 add_library(ar3l_common
   status.cc
   image.cc
+  metrics.cc
+  http_server.cc
 )
 target_include_directories(ar3l_common PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(ar3l_common PUBLIC ar3l_opencv)
