@@ -20,3 +20,4 @@ target_link_libraries(ar3l_reward_models
   PUBLIC ar3l_reward_rules
   PRIVATE ar3l_torch ${CMAKE_DL_LIBS})
 add_subdirectory(engine)
+add_subdirectory(server)

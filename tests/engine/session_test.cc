@@ -133,11 +133,11 @@ TEST_F(SessionTest, RewardsWithPerItemErrors) {
   EXPECT_FLOAT_EQ(results[0]->dual, 0.5f * results[0]->absolute);
   EXPECT_EQ(results[0]->model_version, 0u);
   EXPECT_EQ(results[1].status().code(), StatusCode::kInvalidArgument);
-  EXPECT_NE(results[1].status().message().find("observations[1].frame"), std::string::npos)
+  EXPECT_EQ(results[1].status().message().rfind("frame: raw frame", 0), 0u)
       << results[1].status().message();
   EXPECT_TRUE(results[2].ok());
   EXPECT_TRUE(results[3].ok());
-  EXPECT_NE(results[4].status().message().find("observations[4].env_id"), std::string::npos);
+  EXPECT_EQ(results[4].status().message().rfind("env_id:", 0), 0u);
   EXPECT_EQ(session->counters().frames, 3u);
   EXPECT_EQ(session->counters().frame_errors, 2u);
   // Going backwards within an episode is a per-item error too.

@@ -10,7 +10,6 @@ namespace ar3l::reward {
 namespace {
 
 constexpr int kLabelPage = 256;
-constexpr int kCheckpointsKept = 3;
 constexpr int kSampleAttempts = 8;
 constexpr float kNearIdenticalL2 = 1e-3f;  // on [0, 1] pixels at the model input size
 constexpr auto kWorkerPeriod = std::chrono::milliseconds(50);
@@ -115,15 +114,14 @@ std::vector<StatusOr<RewardValues>> Session::ComputeRewards(
   std::vector<size_t> valid;  // request positions of decodable frames, in order
   for (size_t i = 0; i < batch.size(); ++i) {
     const ObservationView& obs = batch[i];
-    const std::string where = "observations[" + std::to_string(i) + "]";
     if (obs.env_id.empty()) {
-      results[i] = InvalidArgumentError(where + ".env_id: must not be empty");
+      results[i] = InvalidArgumentError("env_id: must not be empty");
       continue;
     }
     Status status = PrepareFrame(obs.frame, limits_.decode, mc.input_width, mc.input_height,
                                  pixels.data() + valid.size() * floats);
     if (!status.ok()) {
-      results[i] = Status(status.code(), where + ".frame: " + status.message());
+      results[i] = Status(status.code(), "frame: " + status.message());
       continue;
     }
     valid.push_back(i);
@@ -148,9 +146,8 @@ std::vector<StatusOr<RewardValues>> Session::ComputeRewards(
       auto reference = streams_.Advance(std::string(obs.env_id), std::string(obs.episode_id),
                                         obs.step, encoded->embedding(static_cast<int>(v)));
       if (!reference.ok()) {
-        results[valid[v]] = Status(reference.status().code(),
-                                   "observations[" + std::to_string(valid[v]) +
-                                       "].step: " + reference.status().message());
+        results[valid[v]] =
+            Status(reference.status().code(), "step: " + reference.status().message());
         continue;
       }
       accepted.push_back(v);
@@ -292,13 +289,16 @@ Status Session::SampleQueries(uint64_t pairs) {
         if (max_side != 0 && std::max(f->width, f->height) > max_side) {  // shrink for the VLM
           auto rgb = DecodeRgb(ViewOf(out), limits_.decode);
           if (!rgb.ok()) break;
-          auto png = EncodeRgb(*rgb, ImageEncoding::kPng, 90, max_side);
-          if (!png.ok()) break;
-          auto size = ProbeImageSize(reinterpret_cast<const uint8_t*>(png->data()), png->size(),
-                                     ImageEncoding::kPng);
+          const ImageEncoding encoding =
+              settings_.query_image_jpeg ? ImageEncoding::kJpeg : ImageEncoding::kPng;
+          auto encoded = EncodeRgb(*rgb, encoding, static_cast<int>(settings_.query_image_jpeg_quality),
+                               max_side);
+          if (!encoded.ok()) break;
+          auto size = ProbeImageSize(reinterpret_cast<const uint8_t*>(encoded->data()), encoded->size(),
+                                     encoding);
           if (!size.ok()) break;
-          out.encoding = storage::ImageEncoding::kPng;
-          out.data = std::move(*png);
+          out.encoding = ToStorage(encoding);
+          out.data = std::move(*encoded);
           out.width = static_cast<int>(size->width);
           out.height = static_cast<int>(size->height);
         }
@@ -363,7 +363,7 @@ Status Session::Checkpoint(const RewardModels& models) {
                                          models.metrics().ToJson(), clock_());
   if (!saved.ok() && saved.code() != StatusCode::kAlreadyExists) return saved;
   last_checkpoint_version_ = models.version();
-  auto pruned = db_->checkpoints().Prune(id_, kCheckpointsKept);
+  auto pruned = db_->checkpoints().Prune(id_, static_cast<int>(settings_.keep_checkpoints));
   return pruned.ok() ? Status::Ok() : pruned.status();
 }
 

@@ -80,8 +80,9 @@ class Session {
   const std::string& id() const { return id_; }
   const SessionSettings& settings() const { return settings_; }
 
-  // Rewards for a batch (any mix of envs); per-item results in the same order. All frames
-  // go through the encoders together. Observations of one env are applied in order.
+  // Rewards for a batch (any mix of envs); per-item results in the same order, errors naming
+  // the observation's field ("frame: ..."). All frames go through the encoders together.
+  // Observations of one env are applied in order.
   std::vector<StatusOr<RewardValues>> ComputeRewards(const std::vector<ObservationView>& batch);
 
   // Runs `updates` gradient steps now on the labels in storage (offline use); publishes and

@@ -54,6 +54,12 @@ Status SessionSettings::Validate() const {
   if (query_image_max_side != 0 && query_image_max_side < 16) {
     return InvalidArgumentError("config.query_image_max_side: 0 or >= 16");
   }
+  if (query_image_jpeg_quality < 1 || query_image_jpeg_quality > 100) {
+    return InvalidArgumentError("config.query_image_jpeg_quality: must be in 1..100");
+  }
+  if (keep_checkpoints < 1 || keep_checkpoints > 1000) {
+    return InvalidArgumentError("config.keep_checkpoints: must be in 1..1000");
+  }
   if (checkpoint_every_versions < 1) {
     return InvalidArgumentError("config.checkpoint_every_versions: must be >= 1");
   }
@@ -75,7 +81,10 @@ std::string SessionSettings::ToText() const {
       << "replay_bytes=" << replay_bytes << '\n'
       << "replay_keep_fraction=" << Number(replay_keep_fraction) << '\n'
       << "query_image_max_side=" << query_image_max_side << '\n'
+      << "query_image_jpeg=" << (query_image_jpeg ? 1 : 0) << '\n'
+      << "query_image_jpeg_quality=" << query_image_jpeg_quality << '\n'
       << "checkpoint_every_versions=" << checkpoint_every_versions << '\n'
+      << "keep_checkpoints=" << keep_checkpoints << '\n'
       << "frozen=" << (frozen ? 1 : 0) << '\n';
   return out.str();
 }
@@ -113,6 +122,9 @@ StatusOr<SessionSettings> SessionSettings::FromText(const std::string& text) {
     else if (key == "query_image_max_side") s.query_image_max_side = static_cast<uint32_t>(v);
     else if (key == "checkpoint_every_versions") s.checkpoint_every_versions = static_cast<uint32_t>(v);
     else if (key == "frozen") s.frozen = v != 0;
+    else if (key == "query_image_jpeg") s.query_image_jpeg = v != 0;
+    else if (key == "query_image_jpeg_quality") s.query_image_jpeg_quality = static_cast<uint32_t>(v);
+    else if (key == "keep_checkpoints") s.keep_checkpoints = static_cast<uint32_t>(v);
     else return InvalidArgumentError("session settings: unknown key '" + key + "'");
   }
   AR3L_RETURN_IF_ERROR(s.Validate());

@@ -1,0 +1,128 @@
+#include "services/reward/server/convert.h"
+
+namespace ar3l::reward::server {
+
+grpc::Status ToGrpc(const Status& status) {
+  if (status.ok()) return grpc::Status::OK;
+  return grpc::Status(static_cast<grpc::StatusCode>(status.code()), status.message());
+}
+
+StatusOr<SessionSettings> SettingsFromProto(const v1::SessionConfig& c) {
+  SessionSettings s;
+  s.goal = c.goal();
+  if (c.has_alpha()) s.rule.alpha = c.alpha();
+  if (c.has_tau()) s.rule.tau = c.tau();
+  if (c.k() != 0) s.rule.k = c.k();
+  if (c.ensemble_size() != 0) s.model.ensemble_size = static_cast<int>(c.ensemble_size());
+  if (!c.backbone().empty()) {
+    auto backbone = ParseBackbone(c.backbone());
+    if (!backbone.ok()) return InvalidArgumentError("config.backbone: " + backbone.status().message());
+    s.model.backbone = *backbone;
+  }
+  if (c.input_width() != 0) s.model.input_width = static_cast<int>(std::min(c.input_width(), 1u << 20));
+  if (c.input_height() != 0) s.model.input_height = static_cast<int>(std::min(c.input_height(), 1u << 20));
+  if (c.embedding_dim() != 0) s.model.embedding_dim = static_cast<int>(std::min(c.embedding_dim(), 1u << 20));
+  if (c.head_hidden() != 0) s.model.head_hidden = static_cast<int>(std::min(c.head_hidden(), 1u << 20));
+  if (c.batch_size() != 0) s.model.batch_size = static_cast<int>(std::min(c.batch_size(), 1u << 20));
+  if (c.learning_rate() != 0) s.model.learning_rate = c.learning_rate();
+  if (c.has_seed()) s.model.seed = c.seed();
+  if (c.has_pairs_per_1000_steps()) s.pairs_per_1000_steps = c.pairs_per_1000_steps();
+  if (c.has_updates_per_1000_steps()) s.updates_per_1000_steps = c.updates_per_1000_steps();
+  if (c.replay_episodes() != 0) s.replay_episodes = c.replay_episodes();
+  if (c.replay_bytes() != 0) s.replay_bytes = c.replay_bytes();
+  if (c.replay_keep_fraction() != 0) s.replay_keep_fraction = c.replay_keep_fraction();
+  if (c.has_query_image_max_side()) s.query_image_max_side = c.query_image_max_side();
+  switch (c.query_image_encoding()) {
+    case v1::Image::ENCODING_UNSPECIFIED:
+    case v1::Image::PNG: s.query_image_jpeg = false; break;
+    case v1::Image::JPEG: s.query_image_jpeg = true; break;
+    default:
+      return InvalidArgumentError("config.query_image_encoding: must be PNG or JPEG");
+  }
+  if (c.query_image_jpeg_quality() != 0) s.query_image_jpeg_quality = c.query_image_jpeg_quality();
+  if (c.checkpoint_every_versions() != 0) s.checkpoint_every_versions = c.checkpoint_every_versions();
+  if (c.keep_checkpoints() != 0) s.keep_checkpoints = c.keep_checkpoints();
+  s.frozen = c.frozen();
+  AR3L_RETURN_IF_ERROR(s.Validate());
+  return s;
+}
+
+v1::SessionConfig SettingsToProto(const SessionSettings& s) {
+  v1::SessionConfig c;
+  c.set_goal(s.goal);
+  c.set_alpha(s.rule.alpha);
+  c.set_tau(s.rule.tau);
+  c.set_k(s.rule.k);
+  c.set_ensemble_size(static_cast<uint32_t>(s.model.ensemble_size));
+  c.set_backbone(BackboneName(s.model.backbone));
+  c.set_input_width(static_cast<uint32_t>(s.model.input_width));
+  c.set_input_height(static_cast<uint32_t>(s.model.input_height));
+  c.set_embedding_dim(static_cast<uint32_t>(s.model.embedding_dim));
+  c.set_head_hidden(static_cast<uint32_t>(s.model.head_hidden));
+  c.set_batch_size(static_cast<uint32_t>(s.model.batch_size));
+  c.set_learning_rate(s.model.learning_rate);
+  c.set_seed(s.model.seed);
+  c.set_pairs_per_1000_steps(s.pairs_per_1000_steps);
+  c.set_updates_per_1000_steps(s.updates_per_1000_steps);
+  c.set_replay_episodes(s.replay_episodes);
+  c.set_replay_bytes(s.replay_bytes);
+  c.set_replay_keep_fraction(s.replay_keep_fraction);
+  c.set_query_image_max_side(s.query_image_max_side);
+  c.set_query_image_encoding(s.query_image_jpeg ? v1::Image::JPEG : v1::Image::PNG);
+  c.set_query_image_jpeg_quality(s.query_image_jpeg_quality);
+  c.set_checkpoint_every_versions(s.checkpoint_every_versions);
+  c.set_keep_checkpoints(s.keep_checkpoints);
+  c.set_frozen(s.frozen);
+  return c;
+}
+
+StatusOr<ImageView> ViewOf(const v1::Image& image, const std::string& where) {
+  ImageView view;
+  switch (image.encoding()) {
+    case v1::Image::RAW_RGB8: view.encoding = ImageEncoding::kRawRgb8; break;
+    case v1::Image::PNG: view.encoding = ImageEncoding::kPng; break;
+    case v1::Image::JPEG: view.encoding = ImageEncoding::kJpeg; break;
+    default:
+      return InvalidArgumentError(where + ".encoding: must be RAW_RGB8, PNG or JPEG");
+  }
+  view.data = reinterpret_cast<const uint8_t*>(image.data().data());
+  view.size = image.data().size();
+  view.width = image.width();
+  view.height = image.height();
+  return view;
+}
+
+StatusOr<storage::Frame> FrameFromProto(const v1::Image& image, const std::string& where) {
+  auto view = ViewOf(image, where);
+  if (!view.ok()) return view.status();
+  storage::Frame frame;
+  frame.encoding = view->encoding == ImageEncoding::kRawRgb8 ? storage::ImageEncoding::kRaw
+                   : view->encoding == ImageEncoding::kJpeg  ? storage::ImageEncoding::kJpeg
+                                                             : storage::ImageEncoding::kPng;
+  frame.width = static_cast<int>(std::min(image.width(), 1u << 30));
+  frame.height = static_cast<int>(std::min(image.height(), 1u << 30));
+  frame.data = image.data();
+  frame.env_id = "inline";
+  return frame;
+}
+
+void FrameToProto(const storage::StoredFrame& stored, v1::Image* out) {
+  const storage::Frame& f = stored.frame;
+  out->set_encoding(f.encoding == storage::ImageEncoding::kRaw    ? v1::Image::RAW_RGB8
+                    : f.encoding == storage::ImageEncoding::kJpeg ? v1::Image::JPEG
+                                                                  : v1::Image::PNG);
+  out->set_data(f.data);
+  out->set_width(static_cast<uint32_t>(f.width));
+  out->set_height(static_cast<uint32_t>(f.height));
+}
+
+void MetricsToProto(const TrainingMetrics& m, v1::TrainingMetrics* out) {
+  out->set_updates(m.updates);
+  out->set_labels_used(m.labels_used);
+  out->set_absolute_loss(m.absolute_loss);
+  out->set_absolute_accuracy(m.absolute_accuracy);
+  out->set_relative_loss(m.relative_loss);
+  out->set_relative_accuracy(m.relative_accuracy);
+}
+
+}  // namespace ar3l::reward::server

@@ -1,0 +1,203 @@
+// ar3l-reward-server: opens the database, restores every session, serves the RewardService
+// with health and reflection over gRPC and Prometheus metrics over HTTP, and on SIGTERM or
+// SIGINT stops accepting, drains in-flight calls and checkpoints every session.
+#include <grpcpp/ext/proto_server_reflection_plugin.h>
+#include <grpcpp/grpcpp.h>
+#include <grpcpp/health_check_service_interface.h>
+#include <signal.h>
+
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <fstream>
+#include <sstream>
+#include <thread>
+
+#include "services/common/http_server.h"
+#include "services/common/metrics.h"
+#include "services/reward/engine/session_manager.h"
+#include "services/reward/server/reward_service.h"
+#include "services/reward/server/server_options.h"
+
+namespace ar3l::reward::server {
+namespace {
+
+void Log(const char* level, const std::string& event, const std::string& fields = "") {
+  std::fprintf(stderr, "{\"ts_ms\":%lld,\"level\":\"%s\",\"component\":\"reward-server\",\"event\":\"%s\"%s%s}\n",
+               static_cast<long long>(SystemNowMs()), level, event.c_str(), fields.empty() ? "" : ",",
+               fields.c_str());
+}
+
+std::string Quoted(const std::string& s) {
+  std::string out = "\"";
+  for (char c : s) {
+    if (c == '"' || c == '\\') out += '\\';
+    if (static_cast<unsigned char>(c) >= 0x20) out += c;
+  }
+  return out + "\"";
+}
+
+StatusOr<std::string> ReadFile(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) return InvalidArgumentError("cannot read " + path);
+  std::ostringstream out;
+  out << in.rdbuf();
+  return out.str();
+}
+
+StatusOr<std::string> AuthToken(const ServerOptions& options) {
+  if (!options.auth_token_file.empty()) {
+    auto text = ReadFile(options.auth_token_file);
+    if (!text.ok()) return InvalidArgumentError("--auth-token-file: " + text.status().message());
+    std::string token = text->substr(0, text->find('\n'));
+    if (token.empty()) return InvalidArgumentError("--auth-token-file: the first line is empty");
+    return token;
+  }
+  const char* env = options.auth_token_env.empty() ? nullptr : std::getenv(options.auth_token_env.c_str());
+  return std::string(env ? env : "");
+}
+
+StatusOr<std::shared_ptr<grpc::ServerCredentials>> Credentials(const ServerOptions& options) {
+  if (options.tls_cert.empty()) return grpc::InsecureServerCredentials();
+  auto cert = ReadFile(options.tls_cert);
+  auto key = ReadFile(options.tls_key);
+  if (!cert.ok()) return InvalidArgumentError("--tls-cert: " + cert.status().message());
+  if (!key.ok()) return InvalidArgumentError("--tls-key: " + key.status().message());
+  grpc::SslServerCredentialsOptions ssl(GRPC_SSL_DONT_REQUEST_CLIENT_CERTIFICATE);
+  ssl.pem_key_cert_pairs.push_back({*key, *cert});
+  if (!options.tls_client_ca.empty()) {
+    auto ca = ReadFile(options.tls_client_ca);
+    if (!ca.ok()) return InvalidArgumentError("--tls-client-ca: " + ca.status().message());
+    ssl.pem_root_certs = *ca;
+    ssl.client_certificate_request = GRPC_SSL_REQUEST_AND_REQUIRE_CLIENT_CERTIFICATE_AND_VERIFY;
+  }
+  return grpc::SslServerCredentials(ssl);
+}
+
+StatusOr<std::pair<std::string, uint16_t>> SplitHostPort(const std::string& address) {
+  const size_t colon = address.rfind(':');
+  if (colon == std::string::npos) return InvalidArgumentError("--metrics-listen: expected HOST:PORT");
+  try {
+    const int port = std::stoi(address.substr(colon + 1));
+    if (port < 0 || port > 65535) throw std::out_of_range("port");
+    std::string host = address.substr(0, colon);
+    if (host.size() > 2 && host.front() == '[') host = host.substr(1, host.size() - 2);
+    return std::make_pair(host, static_cast<uint16_t>(port));
+  } catch (const std::exception&) {
+    return InvalidArgumentError("--metrics-listen: bad port in '" + address + "'");
+  }
+}
+
+int Run(const ServerOptions& options) {
+  // SIGTERM/SIGINT are taken by a waiting thread, never by an arbitrary one mid-call.
+  sigset_t signals;
+  sigemptyset(&signals);
+  sigaddset(&signals, SIGTERM);
+  sigaddset(&signals, SIGINT);
+  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+
+  ConfigureComputeThreads(options.compute_threads > 0
+                              ? options.compute_threads
+                              : static_cast<int>(std::thread::hardware_concurrency()));
+  auto token = AuthToken(options);
+  auto credentials = Credentials(options);
+  if (!token.ok() || !credentials.ok()) {
+    Log("error", "bad_options", "\"error\":" + Quoted((!token.ok() ? token.status() : credentials.status()).ToString()));
+    return 2;
+  }
+  auto db = storage::Database::Open(options.db);
+  if (!db.ok()) {
+    Log("error", "database", "\"error\":" + Quoted(db.status().ToString()));
+    return 1;
+  }
+  EngineLimits limits;
+  limits.decode.max_pixels = options.max_pixels;
+  limits.decode.max_side = options.max_side;
+  auto manager = SessionManager::Open(db->get(), limits, nullptr);
+  if (!manager.ok()) {
+    Log("error", "restore", "\"error\":" + Quoted(manager.status().ToString()));
+    return 1;
+  }
+  Log("info", "restored", "\"sessions\":" + std::to_string((*manager)->List().size()) +
+                              ",\"db\":" + Quoted(options.db));
+
+  MetricsRegistry metrics;
+  ServiceOptions service_options;
+  service_options.auth_token = *token;
+  RewardServiceImpl service(manager->get(), &metrics, service_options);
+
+  grpc::EnableDefaultHealthCheckService(true);
+  grpc::reflection::InitProtoReflectionServerBuilderPlugin();
+  grpc::ServerBuilder builder;
+  int port = 0;
+  builder.AddListeningPort(options.listen, *credentials, &port);
+  builder.SetMaxReceiveMessageSize(static_cast<int>(options.max_message_bytes));
+  builder.SetMaxSendMessageSize(static_cast<int>(options.max_message_bytes));
+  builder.RegisterService(&service);
+  std::unique_ptr<grpc::Server> server = builder.BuildAndStart();
+  if (!server || port == 0) {
+    Log("error", "listen", "\"address\":" + Quoted(options.listen));
+    return 1;
+  }
+  server->GetHealthCheckService()->SetServingStatus(true);
+
+  std::unique_ptr<HttpServer> http;
+  if (options.metrics_listen != "off") {
+    auto host_port = SplitHostPort(options.metrics_listen);
+    if (!host_port.ok()) {
+      Log("error", "bad_options", "\"error\":" + Quoted(host_port.status().ToString()));
+      return 2;
+    }
+    HttpServerOptions http_options;
+    http_options.address = host_port->first;
+    http_options.port = host_port->second;
+    http = std::make_unique<HttpServer>(http_options);
+    Status mounted = MountMetricsAndHealth(http.get(), &metrics);
+    if (mounted.ok()) mounted = http->Start();
+    if (!mounted.ok()) {
+      Log("error", "metrics_listen", "\"error\":" + Quoted(mounted.ToString()));
+      return 1;
+    }
+  }
+  if (!options.port_file.empty()) {
+    std::ofstream(options.port_file + ".tmp") << port << "\n";
+    std::rename((options.port_file + ".tmp").c_str(), options.port_file.c_str());
+  }
+  Log("info", "serving", "\"grpc_port\":" + std::to_string(port) + ",\"metrics_port\":" +
+                             std::to_string(http ? http->port() : 0) + ",\"tls\":" +
+                             (options.tls_cert.empty() ? "false" : "true") + ",\"auth\":" +
+                             (token->empty() ? "false" : "true"));
+
+  int signal_number = 0;
+  sigwait(&signals, &signal_number);
+  Log("info", "shutdown", "\"signal\":" + std::to_string(signal_number));
+  server->GetHealthCheckService()->SetServingStatus(false);
+  server->Shutdown(std::chrono::system_clock::now() +
+                   std::chrono::seconds(options.shutdown_grace_seconds));
+  server->Wait();
+  if (http) http->Stop();
+  Status checkpointed = (*manager)->Shutdown();
+  Log(checkpointed.ok() ? "info" : "error", "stopped",
+      checkpointed.ok() ? "" : "\"error\":" + Quoted(checkpointed.ToString()));
+  return checkpointed.ok() ? 0 : 1;
+}
+
+}  // namespace
+}  // namespace ar3l::reward::server
+
+int main(int argc, char** argv) {
+  std::vector<std::string> args(argv + 1, argv + argc);
+  for (const auto& arg : args) {
+    if (arg == "--help" || arg == "-h") {
+      std::fputs(ar3l::reward::server::ServerOptions::Usage().c_str(), stdout);
+      return 0;
+    }
+  }
+  auto options = ar3l::reward::server::ServerOptions::Parse(args);
+  if (!options.ok()) {
+    std::fprintf(stderr, "%s\n\n%s", options.status().ToString().c_str(),
+                 ar3l::reward::server::ServerOptions::Usage().c_str());
+    return 2;
+  }
+  return ar3l::reward::server::Run(*options);
+}

@@ -1,0 +1,545 @@
+#include "services/reward/server/reward_service.h"
+
+#include <thread>
+
+#include "services/reward/server/convert.h"
+
+namespace ar3l::reward::server {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+const char* CodeName(grpc::StatusCode code) { return StatusCodeName(static_cast<StatusCode>(code)); }
+
+// Constant-time comparison, so a wrong token's timing says nothing about the right one.
+bool SameToken(const std::string& a, const std::string& b) {
+  if (a.size() != b.size()) return false;
+  unsigned char diff = 0;
+  for (size_t i = 0; i < a.size(); ++i) diff |= static_cast<unsigned char>(a[i] ^ b[i]);
+  return diff == 0;
+}
+
+Status RequireSessionId(const std::string& id) {
+  return id.empty() ? InvalidArgumentError("session_id: must not be empty") : Status::Ok();
+}
+
+void QueryToProto(const storage::LeasedQuery& leased, v1::Query* out) {
+  out->set_id(leased.query.id);
+  out->set_session_id(leased.query.session_id);
+  out->set_goal(leased.goal);
+  FrameToProto(leased.first, out->mutable_first());
+  FrameToProto(leased.second, out->mutable_second());
+  if (leased.first.frame.ground_truth) out->set_ground_truth_first(*leased.first.frame.ground_truth);
+  if (leased.second.frame.ground_truth) out->set_ground_truth_second(*leased.second.frame.ground_truth);
+  if (leased.query.lease_deadline_unix_ms) {
+    out->set_lease_deadline_unix_ms(*leased.query.lease_deadline_unix_ms);
+  }
+  out->set_attempts(static_cast<uint32_t>(leased.query.attempts));
+  out->set_status(v1::Query::LEASED);
+}
+
+v1::Query::Status StatusToProto(storage::QueryStatus status) {
+  switch (status) {
+    case storage::QueryStatus::kPending: return v1::Query::PENDING;
+    case storage::QueryStatus::kLeased: return v1::Query::LEASED;
+    case storage::QueryStatus::kLabelled: return v1::Query::LABELLED;
+    case storage::QueryStatus::kFailed: return v1::Query::FAILED;
+  }
+  return v1::Query::STATUS_UNSPECIFIED;
+}
+
+StatusOr<storage::LabelSubmission> SubmissionFromProto(const v1::LabelRecord& record,
+                                                       const std::string& where) {
+  if (!record.has_label()) return InvalidArgumentError(where + ".label: missing");
+  storage::LabelRecord stored;
+  stored.label = record.label();
+  stored.source_backend = record.source_backend();
+  stored.model = record.model();
+  stored.prompt_style = record.prompt_style();
+  stored.raw_answer = record.raw_answer();
+  stored.latency_ms = record.latency_ms();
+  stored.input_tokens = record.input_tokens();
+  stored.output_tokens = record.output_tokens();
+  switch (record.target_case()) {
+    case v1::LabelRecord::kQueryId:
+      return storage::LabelSubmission(storage::QueryLabel{record.query_id(), stored});
+    case v1::LabelRecord::kInlinePair: {
+      const v1::InlinePair& pair = record.inline_pair();
+      auto first = FrameFromProto(pair.first(), where + ".inline_pair.first");
+      if (!first.ok()) return first.status();
+      auto second = FrameFromProto(pair.second(), where + ".inline_pair.second");
+      if (!second.ok()) return second.status();
+      if (pair.has_ground_truth_first()) first->ground_truth = pair.ground_truth_first();
+      if (pair.has_ground_truth_second()) second->ground_truth = pair.ground_truth_second();
+      second->step = 1;
+      return storage::LabelSubmission(
+          storage::InlineLabel{pair.session_id(), std::move(*first), std::move(*second), stored});
+    }
+    default:
+      return InvalidArgumentError(where + ": set query_id or inline_pair");
+  }
+}
+
+}  // namespace
+
+RewardServiceImpl::RewardServiceImpl(SessionManager* manager, MetricsRegistry* metrics,
+                                     ServiceOptions options)
+    : manager_(manager), metrics_(metrics), options_(std::move(options)),
+      start_unix_ms_(SystemNowMs()) {
+  RegisterMetrics();
+}
+
+void RewardServiceImpl::RegisterMetrics() {
+  if (metrics_ == nullptr) return;
+  auto requests = metrics_->AddCounter("ar3l_requests_total", "RPCs by method and status code.",
+                                       {"rpc", "code"});
+  auto latency = metrics_->AddHistogram("ar3l_request_duration_seconds", "RPC latency.",
+                                        *ExponentialBuckets(0.0001, 2, 17), {"rpc"});
+  auto frames = metrics_->AddCounter("ar3l_frames_total", "Observations rewarded.");
+  auto frame_errors = metrics_->AddCounter("ar3l_frame_errors_total", "Observations rejected.");
+  auto labels = metrics_->AddCounter("ar3l_labels_total", "Labels ingested by outcome.", {"outcome"});
+  if (requests.ok()) requests_ = *requests;
+  if (latency.ok()) latency_ = *latency;
+  if (frames.ok()) frames_ = &(*frames)->WithLabels({});
+  if (frame_errors.ok()) frame_errors_ = &(*frame_errors)->WithLabels({});
+  if (labels.ok()) labels_ = *labels;
+  storage::Database* db = manager_->db();
+  (void)metrics_->AddCallbackFamily(MetricType::kGauge, "ar3l_queries", "Queries by status.",
+                                    {"status"}, [db] {
+    std::vector<LabeledValue> out;
+    auto counts = db->queries().CountAllByStatus();
+    if (!counts.ok()) return out;
+    out.push_back({{"pending"}, double(counts->pending)});
+    out.push_back({{"leased"}, double(counts->leased)});
+    out.push_back({{"labelled"}, double(counts->labelled)});
+    out.push_back({{"failed"}, double(counts->failed)});
+    return out;
+  });
+  SessionManager* manager = manager_;
+  (void)metrics_->AddCallbackFamily(MetricType::kGauge, "ar3l_model_version",
+                                    "Model version served, by session.", {"session"}, [manager] {
+    std::vector<LabeledValue> out;
+    for (const auto& s : manager->List()) out.push_back({{s->id()}, double(s->models()->version())});
+    return out;
+  });
+  (void)metrics_->AddCallbackFamily(
+      MetricType::kGauge, "ar3l_training_loss", "Mean training loss of the last round.",
+      {"session", "model"}, [manager] {
+        std::vector<LabeledValue> out;
+        for (const auto& s : manager->List()) {
+          const TrainingMetrics m = s->models()->metrics();
+          out.push_back({{s->id(), "absolute"}, m.absolute_loss});
+          out.push_back({{s->id(), "relative"}, m.relative_loss});
+        }
+        return out;
+      });
+  (void)metrics_->AddCallbackFamily(
+      MetricType::kGauge, "ar3l_training_accuracy", "Training pair accuracy of the last round.",
+      {"session", "model"}, [manager] {
+        std::vector<LabeledValue> out;
+        for (const auto& s : manager->List()) {
+          const TrainingMetrics m = s->models()->metrics();
+          out.push_back({{s->id(), "absolute"}, m.absolute_accuracy});
+          out.push_back({{s->id(), "relative"}, m.relative_accuracy});
+        }
+        return out;
+      });
+  (void)metrics_->AddCallbackFamily(MetricType::kCounter, "ar3l_labels_used",
+                                    "Labels in each session's training set.", {"session"},
+                                    [manager] {
+    std::vector<LabeledValue> out;
+    for (const auto& s : manager->List()) out.push_back({{s->id()}, double(s->counters().labels_loaded)});
+    return out;
+  });
+}
+
+template <typename Body>
+grpc::Status RewardServiceImpl::Serve(const char* rpc, grpc::ServerContext* context, Body body) {
+  const auto start = Clock::now();
+  grpc::Status result;
+  if (!options_.auth_token.empty()) {
+    const auto& metadata = context->client_metadata();
+    auto it = metadata.find("authorization");
+    const std::string given = it == metadata.end() ? "" : std::string(it->second.data(), it->second.size());
+    if (!SameToken(given, "Bearer " + options_.auth_token)) {
+      result = grpc::Status(grpc::StatusCode::UNAUTHENTICATED,
+                            "missing or wrong bearer token in 'authorization' metadata");
+    }
+  }
+  if (result.ok()) {
+    try {
+      result = ToGrpc(body());
+    } catch (const std::exception& e) {  // a bug must not take the server down
+      result = grpc::Status(grpc::StatusCode::INTERNAL, std::string(rpc) + ": " + e.what());
+    }
+  }
+  if (requests_) requests_->WithLabels({rpc, CodeName(result.error_code())}).Increment();
+  if (latency_) {
+    latency_->WithLabels({rpc}).Observe(std::chrono::duration<double>(Clock::now() - start).count());
+  }
+  return result;
+}
+
+Status RewardServiceImpl::FillSession(const Session& session, v1::Session* out) {
+  out->set_id(session.id());
+  *out->mutable_config() = SettingsToProto(session.settings());
+  out->set_model_version(session.models()->version());
+  auto row = manager_->db()->sessions().Get(session.id());
+  if (row.ok()) out->set_created_unix_ms(row->created_unix_ms);
+  const SessionCounters c = session.counters();
+  v1::Counters* counters = out->mutable_counters();
+  counters->set_frames(c.frames);
+  counters->set_frame_errors(c.frame_errors);
+  counters->set_env_steps(c.env_steps);
+  counters->set_queries_sampled(c.queries_sampled);
+  counters->set_train_updates(c.train_updates);
+  counters->set_env_reward_sum(c.env_reward_sum);
+  counters->set_labels(c.labels_loaded);
+  auto queries = manager_->db()->queries().CountByStatus(session.id());
+  if (queries.ok()) {
+    counters->set_queries_pending(queries->pending);
+    counters->set_queries_leased(queries->leased);
+    counters->set_queries_labelled(queries->labelled);
+    counters->set_queries_failed(queries->failed);
+  }
+  return Status::Ok();
+}
+
+Status RewardServiceImpl::FillModelInfo(const Session& session, v1::ModelInfo* out) {
+  const auto models = session.models();
+  out->set_session_id(session.id());
+  out->set_model_version(models->version());
+  MetricsToProto(models->metrics(), out->mutable_metrics());
+  auto labels = manager_->db()->labels().CountForSession(session.id());
+  if (labels.ok()) out->set_labels_total(static_cast<uint64_t>(*labels));
+  auto versions = manager_->db()->checkpoints().ListVersions(session.id());
+  if (versions.ok() && !versions->empty()) {
+    out->set_latest_checkpoint_version(static_cast<uint64_t>(versions->back().version));
+  }
+  out->set_architecture(models->config().ArchitectureKey());
+  return Status::Ok();
+}
+
+grpc::Status RewardServiceImpl::CreateSession(grpc::ServerContext* context,
+                                              const v1::CreateSessionRequest* request,
+                                              v1::Session* response) {
+  return Serve("CreateSession", context, [&]() -> Status {
+    auto settings = SettingsFromProto(request->config());
+    if (!settings.ok()) return settings.status();
+    auto session = manager_->Create(request->session_id(), *settings);
+    if (!session.ok()) return session.status();
+    return FillSession(**session, response);
+  });
+}
+
+grpc::Status RewardServiceImpl::GetSession(grpc::ServerContext* context,
+                                           const v1::GetSessionRequest* request,
+                                           v1::Session* response) {
+  return Serve("GetSession", context, [&]() -> Status {
+    AR3L_RETURN_IF_ERROR(RequireSessionId(request->session_id()));
+    auto session = manager_->Get(request->session_id());
+    if (!session.ok()) return session.status();
+    return FillSession(**session, response);
+  });
+}
+
+grpc::Status RewardServiceImpl::ListSessions(grpc::ServerContext* context,
+                                             const v1::ListSessionsRequest* request,
+                                             v1::ListSessionsResponse* response) {
+  return Serve("ListSessions", context, [&]() -> Status {
+    const uint32_t page_size = request->page_size() == 0 ? 100 : std::min(request->page_size(), 1000u);
+    for (const auto& session : manager_->List()) {  // ordered by id
+      if (!request->page_token().empty() && session->id() <= request->page_token()) continue;
+      if (static_cast<uint32_t>(response->sessions_size()) == page_size) {
+        response->set_next_page_token(response->sessions(response->sessions_size() - 1).id());
+        break;
+      }
+      AR3L_RETURN_IF_ERROR(FillSession(*session, response->add_sessions()));
+    }
+    return Status::Ok();
+  });
+}
+
+grpc::Status RewardServiceImpl::DeleteSession(grpc::ServerContext* context,
+                                              const v1::DeleteSessionRequest* request,
+                                              v1::DeleteSessionResponse*) {
+  return Serve("DeleteSession", context, [&]() -> Status {
+    AR3L_RETURN_IF_ERROR(RequireSessionId(request->session_id()));
+    return manager_->Delete(request->session_id());
+  });
+}
+
+Status RewardServiceImpl::Compute(const v1::ComputeRewardsRequest& request,
+                                  v1::ComputeRewardsResponse* response) {
+  response->set_request_id(request.request_id());
+  AR3L_RETURN_IF_ERROR(RequireSessionId(request.session_id()));
+  if (static_cast<uint32_t>(request.observations_size()) > options_.max_observations) {
+    return ResourceExhaustedError("observations: " + std::to_string(request.observations_size()) +
+                                  " in one request, at most " +
+                                  std::to_string(options_.max_observations));
+  }
+  auto session = manager_->Get(request.session_id());
+  if (!session.ok()) return session.status();
+  std::vector<ObservationView> batch(request.observations_size());
+  std::vector<std::optional<Status>> invalid(batch.size());
+  for (int i = 0; i < request.observations_size(); ++i) {
+    const v1::Observation& obs = request.observations(i);
+    auto view = ViewOf(obs.frame(), "observations[" + std::to_string(i) + "].frame");
+    if (!view.ok()) {
+      invalid[i] = view.status();
+      continue;
+    }
+    batch[i] = {obs.env_id(), obs.episode_id(), obs.step(), *view,
+                obs.has_ground_truth() ? std::optional<double>(obs.ground_truth()) : std::nullopt,
+                obs.has_env_reward() ? std::optional<double>(obs.env_reward()) : std::nullopt};
+  }
+  // Items whose encoding is unusable skip the engine but keep their place in the response.
+  std::vector<ObservationView> usable;
+  std::vector<size_t> position;
+  for (size_t i = 0; i < batch.size(); ++i) {
+    if (invalid[i]) continue;
+    usable.push_back(batch[i]);
+    position.push_back(i);
+  }
+  const auto results = (*session)->ComputeRewards(usable);
+  std::vector<const StatusOr<RewardValues>*> by_item(batch.size(), nullptr);
+  for (size_t j = 0; j < results.size(); ++j) by_item[position[j]] = &results[j];
+  uint64_t ok = 0;
+  for (size_t i = 0; i < batch.size(); ++i) {
+    v1::ComputeRewardsResponse::Item* item = response->add_items();
+    const Status status = invalid[i] ? *invalid[i] : by_item[i]->status();
+    if (!status.ok()) {
+      item->mutable_error()->set_code(static_cast<int32_t>(status.code()));
+      item->mutable_error()->set_message(
+          invalid[i] ? status.message()
+                     : "observations[" + std::to_string(i) + "]." + status.message());
+      continue;
+    }
+    const RewardValues& r = by_item[i]->value();
+    v1::Reward* reward = item->mutable_reward();
+    reward->set_absolute(r.absolute);
+    reward->set_relative(r.relative);
+    reward->set_dual(r.dual);
+    reward->set_model_version(r.model_version);
+    ++ok;
+  }
+  if (frames_) frames_->Increment(double(ok));
+  if (frame_errors_) frame_errors_->Increment(double(batch.size() - ok));
+  return Status::Ok();
+}
+
+grpc::Status RewardServiceImpl::ComputeRewards(grpc::ServerContext* context,
+                                               const v1::ComputeRewardsRequest* request,
+                                               v1::ComputeRewardsResponse* response) {
+  return Serve("ComputeRewards", context, [&] { return Compute(*request, response); });
+}
+
+grpc::Status RewardServiceImpl::StreamRewards(
+    grpc::ServerContext* context,
+    grpc::ServerReaderWriter<v1::ComputeRewardsResponse, v1::ComputeRewardsRequest>* stream) {
+  return Serve("StreamRewards", context, [&]() -> Status {
+    v1::ComputeRewardsRequest request;
+    while (stream->Read(&request)) {
+      v1::ComputeRewardsResponse response;
+      const auto start = Clock::now();
+      Status status = Compute(request, &response);
+      if (!status.ok()) {  // a bad request does not end the stream
+        response.clear_items();
+        response.mutable_error()->set_code(static_cast<int32_t>(status.code()));
+        response.mutable_error()->set_message(status.message());
+      }
+      if (latency_) {
+        latency_->WithLabels({"StreamRewards.message"})
+            .Observe(std::chrono::duration<double>(Clock::now() - start).count());
+      }
+      if (!stream->Write(response)) break;  // the client went away
+    }
+    return Status::Ok();
+  });
+}
+
+grpc::Status RewardServiceImpl::LeaseQueries(grpc::ServerContext* context,
+                                             const v1::LeaseQueriesRequest* request,
+                                             v1::LeaseQueriesResponse* response) {
+  return Serve("LeaseQueries", context, [&]() -> Status {
+    const int max_queries = request->max_queries() == 0 ? 16 : static_cast<int>(request->max_queries());
+    if (max_queries > 1000) return InvalidArgumentError("max_queries: at most 1000");
+    const int64_t lease_ms = request->lease_ms() == 0 ? 300000 : request->lease_ms();
+    std::optional<std::string> session_id;
+    if (!request->session_id().empty()) session_id = request->session_id();
+    const auto deadline = Clock::now() + std::chrono::milliseconds(std::min(request->max_wait_ms(), 60000u));
+    for (;;) {
+      auto leased = manager_->Lease(session_id, max_queries, lease_ms, request->labeler_id());
+      if (!leased.ok()) return leased.status();
+      for (const auto& query : *leased) QueryToProto(query, response->add_queries());
+      if (!leased->empty() || Clock::now() >= deadline || context->IsCancelled()) return Status::Ok();
+      std::this_thread::sleep_for(std::chrono::milliseconds(50));  // long-poll
+    }
+  });
+}
+
+grpc::Status RewardServiceImpl::IngestLabels(grpc::ServerContext* context,
+                                             const v1::IngestLabelsRequest* request,
+                                             v1::IngestLabelsResponse* response) {
+  return Serve("IngestLabels", context, [&]() -> Status {
+    if (static_cast<uint32_t>(request->labels_size()) > options_.max_labels) {
+      return ResourceExhaustedError("labels: " + std::to_string(request->labels_size()) +
+                                    " in one call, at most " + std::to_string(options_.max_labels));
+    }
+    std::vector<storage::LabelSubmission> submissions;
+    std::vector<size_t> position;
+    std::vector<std::string> early(request->labels_size());
+    for (int i = 0; i < request->labels_size(); ++i) {
+      auto submission = SubmissionFromProto(request->labels(i), "labels[" + std::to_string(i) + "]");
+      if (!submission.ok()) {
+        early[i] = submission.status().message();
+        continue;
+      }
+      submissions.push_back(std::move(*submission));
+      position.push_back(i);
+    }
+    auto outcomes = manager_->Ingest(submissions);
+    if (!outcomes.ok()) return outcomes.status();
+    for (int i = 0; i < request->labels_size(); ++i) response->add_items();
+    for (int i = 0; i < request->labels_size(); ++i) {
+      if (early[i].empty()) continue;
+      response->mutable_items(i)->set_outcome(v1::IngestLabelsResponse::Item::REJECTED);
+      response->mutable_items(i)->set_reason(early[i]);
+    }
+    for (size_t j = 0; j < outcomes->size(); ++j) {
+      const storage::LabelOutcome& outcome = (*outcomes)[j];
+      v1::IngestLabelsResponse::Item* item = response->mutable_items(static_cast<int>(position[j]));
+      using Kind = storage::LabelOutcome::Kind;
+      item->set_outcome(outcome.kind == Kind::kAccepted    ? v1::IngestLabelsResponse::Item::ACCEPTED
+                        : outcome.kind == Kind::kDuplicate ? v1::IngestLabelsResponse::Item::DUPLICATE
+                                                           : v1::IngestLabelsResponse::Item::REJECTED);
+      item->set_reason(outcome.reason);
+      item->set_label_id(outcome.label_id);
+    }
+    if (labels_) {
+      for (const auto& item : response->items()) {
+        labels_->WithLabels({v1::IngestLabelsResponse::Item::Outcome_Name(item.outcome())}).Increment();
+      }
+    }
+    return Status::Ok();
+  });
+}
+
+grpc::Status RewardServiceImpl::FailQueries(grpc::ServerContext* context,
+                                            const v1::FailQueriesRequest* request,
+                                            v1::FailQueriesResponse* response) {
+  return Serve("FailQueries", context, [&]() -> Status {
+    if (static_cast<uint32_t>(request->failures_size()) > options_.max_labels) {
+      return ResourceExhaustedError("failures: at most " + std::to_string(options_.max_labels));
+    }
+    for (const auto& failure : request->failures()) {
+      auto query = manager_->db()->queries().Fail(failure.query_id(), failure.reason(), SystemNowMs());
+      v1::FailQueriesResponse::Item* item = response->add_items();
+      if (query.ok()) {
+        item->set_status(StatusToProto(query->status));
+      } else {
+        item->mutable_error()->set_code(static_cast<int32_t>(query.status().code()));
+        item->mutable_error()->set_message(query.status().message());
+      }
+    }
+    return Status::Ok();
+  });
+}
+
+grpc::Status RewardServiceImpl::GetModelInfo(grpc::ServerContext* context,
+                                             const v1::GetModelInfoRequest* request,
+                                             v1::ModelInfo* response) {
+  return Serve("GetModelInfo", context, [&]() -> Status {
+    AR3L_RETURN_IF_ERROR(RequireSessionId(request->session_id()));
+    auto session = manager_->Get(request->session_id());
+    if (!session.ok()) return session.status();
+    return FillModelInfo(**session, response);
+  });
+}
+
+grpc::Status RewardServiceImpl::Train(grpc::ServerContext* context, const v1::TrainRequest* request,
+                                      v1::ModelInfo* response) {
+  return Serve("Train", context, [&]() -> Status {
+    AR3L_RETURN_IF_ERROR(RequireSessionId(request->session_id()));
+    auto session = manager_->Get(request->session_id());
+    if (!session.ok()) return session.status();
+    const uint32_t updates = request->updates() == 0 ? 50 : request->updates();
+    if (updates > 100000) return InvalidArgumentError("updates: at most 100000 per call");
+    auto metrics = (*session)->TrainNow(static_cast<int>(updates));
+    if (!metrics.ok()) return metrics.status();
+    return FillModelInfo(**session, response);
+  });
+}
+
+grpc::Status RewardServiceImpl::ExportCheckpoint(grpc::ServerContext* context,
+                                                 const v1::ExportCheckpointRequest* request,
+                                                 v1::Checkpoint* response) {
+  return Serve("ExportCheckpoint", context, [&]() -> Status {
+    AR3L_RETURN_IF_ERROR(RequireSessionId(request->session_id()));
+    auto session = manager_->Get(request->session_id());
+    if (!session.ok()) return session.status();
+    response->set_session_id(request->session_id());
+    if (request->has_version()) {
+      auto stored = manager_->db()->checkpoints().Load(request->session_id(),
+                                                       static_cast<int64_t>(request->version()));
+      if (!stored.ok()) return stored.status();
+      response->set_version(static_cast<uint64_t>(stored->version));
+      response->set_data(stored->blob);
+      response->set_created_unix_ms(stored->created_unix_ms);
+      response->set_architecture((*session)->models()->config().ArchitectureKey());
+      return Status::Ok();
+    }
+    const auto models = (*session)->models();
+    auto bytes = models->Serialize();
+    if (!bytes.ok()) return bytes.status();
+    response->set_version(models->version());
+    response->set_data(std::move(*bytes));
+    MetricsToProto(models->metrics(), response->mutable_metrics());
+    response->set_architecture(models->config().ArchitectureKey());
+    response->set_created_unix_ms(SystemNowMs());
+    return Status::Ok();
+  });
+}
+
+grpc::Status RewardServiceImpl::ImportCheckpoint(grpc::ServerContext* context,
+                                                 const v1::Checkpoint* request,
+                                                 v1::ModelInfo* response) {
+  return Serve("ImportCheckpoint", context, [&]() -> Status {
+    AR3L_RETURN_IF_ERROR(RequireSessionId(request->session_id()));
+    auto session = manager_->Get(request->session_id());
+    if (!session.ok()) return session.status();
+    auto version = (*session)->ImportCheckpoint(request->data());
+    if (!version.ok()) return version.status();
+    return FillModelInfo(**session, response);
+  });
+}
+
+grpc::Status RewardServiceImpl::GetStats(grpc::ServerContext* context,
+                                         const v1::GetStatsRequest* request, v1::Stats* response) {
+  return Serve("GetStats", context, [&]() -> Status {
+    const auto sessions = manager_->List();
+    response->set_sessions(static_cast<uint32_t>(sessions.size()));
+    response->set_server_start_unix_ms(start_unix_ms_);
+    response->set_server_version(options_.server_version);
+    if (request->session_id().empty()) return Status::Ok();
+    auto session = manager_->Get(request->session_id());
+    if (!session.ok()) return session.status();
+    response->set_session_id((*session)->id());
+    const auto models = (*session)->models();
+    response->set_model_version(models->version());
+    MetricsToProto(models->metrics(), response->mutable_training());
+    v1::Session filled;
+    AR3L_RETURN_IF_ERROR(FillSession(**session, &filled));
+    *response->mutable_counters() = filled.counters();
+    const SessionCounters c = (*session)->counters();
+    v1::ReplayUsage* replay = response->mutable_replay();
+    replay->set_episodes(c.replay_episodes);
+    replay->set_frames(c.replay_frames);
+    replay->set_bytes(c.replay_bytes);
+    replay->set_capacity_episodes((*session)->settings().replay_episodes);
+    replay->set_capacity_bytes((*session)->settings().replay_bytes);
+    return Status::Ok();
+  });
+}
+
+}  // namespace ar3l::reward::server

@@ -1,0 +1,73 @@
+// gRPC front end of the reward engine: validates, translates, maps errors. Holds no state of
+// its own beyond metrics; everything else lives in the SessionManager.
+#pragma once
+
+#include <grpcpp/grpcpp.h>
+
+#include <chrono>
+#include <string>
+
+#include "ar3l/v1/reward_service.grpc.pb.h"
+#include "services/common/metrics.h"
+#include "services/reward/engine/session_manager.h"
+
+namespace ar3l::reward::server {
+
+struct ServiceOptions {
+  std::string auth_token;           // empty: no authentication
+  uint32_t max_observations = 4096; // per ComputeRewards request or stream message
+  uint32_t max_labels = 1000;       // per IngestLabels / FailQueries call
+  std::string server_version = "0.1.0";
+};
+
+class RewardServiceImpl final : public v1::RewardService::Service {
+ public:
+  // `metrics` may be null (no metrics); both pointers must outlive the service.
+  RewardServiceImpl(SessionManager* manager, MetricsRegistry* metrics, ServiceOptions options);
+
+  grpc::Status CreateSession(grpc::ServerContext*, const v1::CreateSessionRequest*, v1::Session*) override;
+  grpc::Status GetSession(grpc::ServerContext*, const v1::GetSessionRequest*, v1::Session*) override;
+  grpc::Status ListSessions(grpc::ServerContext*, const v1::ListSessionsRequest*,
+                            v1::ListSessionsResponse*) override;
+  grpc::Status DeleteSession(grpc::ServerContext*, const v1::DeleteSessionRequest*,
+                             v1::DeleteSessionResponse*) override;
+  grpc::Status ComputeRewards(grpc::ServerContext*, const v1::ComputeRewardsRequest*,
+                              v1::ComputeRewardsResponse*) override;
+  grpc::Status StreamRewards(
+      grpc::ServerContext*,
+      grpc::ServerReaderWriter<v1::ComputeRewardsResponse, v1::ComputeRewardsRequest>*) override;
+  grpc::Status LeaseQueries(grpc::ServerContext*, const v1::LeaseQueriesRequest*,
+                            v1::LeaseQueriesResponse*) override;
+  grpc::Status IngestLabels(grpc::ServerContext*, const v1::IngestLabelsRequest*,
+                            v1::IngestLabelsResponse*) override;
+  grpc::Status FailQueries(grpc::ServerContext*, const v1::FailQueriesRequest*,
+                           v1::FailQueriesResponse*) override;
+  grpc::Status GetModelInfo(grpc::ServerContext*, const v1::GetModelInfoRequest*, v1::ModelInfo*) override;
+  grpc::Status Train(grpc::ServerContext*, const v1::TrainRequest*, v1::ModelInfo*) override;
+  grpc::Status ExportCheckpoint(grpc::ServerContext*, const v1::ExportCheckpointRequest*,
+                                v1::Checkpoint*) override;
+  grpc::Status ImportCheckpoint(grpc::ServerContext*, const v1::Checkpoint*, v1::ModelInfo*) override;
+  grpc::Status GetStats(grpc::ServerContext*, const v1::GetStatsRequest*, v1::Stats*) override;
+
+ private:
+  // Runs one handler body with authentication, metrics and exception safety around it.
+  template <typename Body>
+  grpc::Status Serve(const char* rpc, grpc::ServerContext* context, Body body);
+  // Rewards for one request; whole-request problems come back as a Status.
+  Status Compute(const v1::ComputeRewardsRequest& request, v1::ComputeRewardsResponse* response);
+  Status FillSession(const Session& session, v1::Session* out);
+  Status FillModelInfo(const Session& session, v1::ModelInfo* out);
+  void RegisterMetrics();
+
+  SessionManager* const manager_;
+  MetricsRegistry* const metrics_;
+  const ServiceOptions options_;
+  const int64_t start_unix_ms_;
+  CounterFamily* requests_ = nullptr;
+  HistogramFamily* latency_ = nullptr;
+  Counter* frames_ = nullptr;
+  Counter* frame_errors_ = nullptr;
+  CounterFamily* labels_ = nullptr;
+};
+
+}  // namespace ar3l::reward::server
