@@ -1,6 +1,7 @@
 #include <gtest/gtest.h>
 
 #include <filesystem>
+#include <thread>
 
 #include "services/reward/engine/session_manager.h"
 #include "tests/support/synthetic_frames.h"
@@ -128,6 +129,21 @@ TEST_F(SessionManagerTest, LeaseChecksTheSession) {
   auto any = manager_->Lease(std::nullopt, 5, 1000, "l");
   ASSERT_TRUE(any.ok());
   EXPECT_TRUE(any->empty());
+}
+
+TEST_F(SessionManagerTest, ExpiredLeasesReturnToPendingWithoutAnotherLease) {
+  ASSERT_TRUE(manager_->Create("s", Settings()).ok());
+  ASSERT_TRUE(db_->queries().CreateWithFrames("s", PngFrame(0), PngFrame(3), SystemNowMs()).ok());
+  auto leased = manager_->Lease(std::string("s"), 5, /*lease_ms=*/1, "dies");
+  ASSERT_TRUE(leased.ok());
+  ASSERT_EQ(leased->size(), 1u);
+  bool back = false;
+  for (int i = 0; i < 60 && !back; ++i) {  // the sweeper runs about once a second
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    back = db_->queries().CountByStatus("s")->pending == 1;
+  }
+  EXPECT_TRUE(back);
+  EXPECT_EQ(db_->queries().Get((*leased)[0].query.id)->attempts, 1);
 }
 
 }  // namespace

@@ -50,6 +50,7 @@ StatusOr<std::unique_ptr<SessionManager>> SessionManager::Open(storage::Database
     if (!session.ok()) return session.status();
     manager->sessions_.emplace(row.id, std::move(*session));
   }
+  manager->sweeper_ = std::thread([m = manager.get()] { m->SweepLeases(); });
   return manager;
 }
 
@@ -173,7 +174,20 @@ StatusOr<std::vector<storage::LabelOutcome>> SessionManager::Ingest(
   return outcomes;
 }
 
+void SessionManager::SweepLeases() {
+  std::unique_lock<std::mutex> lock(sweeper_mutex_);
+  while (!sweeper_wake_.wait_for(lock, std::chrono::seconds(1), [&] { return stopping_; })) {
+    (void)db_->queries().ReclaimExpiredLeases(clock_());
+  }
+}
+
 Status SessionManager::Shutdown() {
+  {
+    std::lock_guard<std::mutex> lock(sweeper_mutex_);
+    stopping_ = true;
+    sweeper_wake_.notify_all();
+  }
+  if (sweeper_.joinable() && sweeper_.get_id() != std::this_thread::get_id()) sweeper_.join();
   Status first_error;
   for (const auto& session : List()) {
     Status s = session->Shutdown();

@@ -2,9 +2,11 @@
 // on start; label ingestion and query leasing across sessions. Knows nothing of gRPC.
 #pragma once
 
+#include <condition_variable>
 #include <map>
 #include <memory>
 #include <mutex>
+#include <thread>
 #include <optional>
 #include <string>
 #include <vector>
@@ -46,6 +48,9 @@ class SessionManager {
  private:
   SessionManager(storage::Database* db, EngineLimits limits, Clock clock);
   std::string NewId();
+  // Returns expired leases to pending about once a second, so counts and metrics are
+  // current even when no labeler calls Lease (which reclaims too).
+  void SweepLeases();
 
   storage::Database* const db_;
   const EngineLimits limits_;
@@ -53,6 +58,11 @@ class SessionManager {
   mutable std::mutex mutex_;
   std::map<std::string, std::shared_ptr<Session>> sessions_;
   uint64_t id_counter_ = 0;
+
+  std::mutex sweeper_mutex_;
+  std::condition_variable sweeper_wake_;
+  bool stopping_ = false;
+  std::thread sweeper_;
 };
 
 }  // namespace ar3l::reward
