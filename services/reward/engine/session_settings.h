@@ -22,7 +22,7 @@ struct SessionSettings {
   uint64_t replay_bytes = 256ull << 20;  // ... and bytes of compressed frames
   // Share of frames kept in the replay buffer, each independently: the held set stays a
   // uniform sample of (episode, step) while compression costs only this share of frames.
-  double replay_keep_fraction = 0.25;
+  double replay_keep_fraction = 0.1;
   uint32_t query_image_max_side = 512;   // frames sent to the VLM are shrunk to this (0: as is)
   bool query_image_jpeg = false;         // re-encode shrunk query frames as JPEG (else PNG)
   uint32_t query_image_jpeg_quality = 90;
