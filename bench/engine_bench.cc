@@ -13,6 +13,7 @@
 
 #include "services/common/image.h"
 #include "services/reward/dual_rule.h"
+#include "services/reward/engine/session.h"
 #include "services/reward/reward_models.h"
 #include "services/reward/trainer.h"
 
@@ -88,6 +89,35 @@ void BM_CompareOnly(benchmark::State& state) {
 }
 BENCHMARK(BM_CompareOnly)->Arg(1)->Arg(16)->Arg(64)->MinTime(1.0)->UseRealTime();
 
+// The engine's session path in process (decode, encoders, rings, replay, no network): what
+// the service adds on top of BM_DualReward before gRPC.
+void BM_SessionStep(benchmark::State& state) {
+  const int envs = static_cast<int>(state.range(0));
+  auto db = storage::Database::Open(":memory:");
+  SessionSettings settings;
+  settings.goal = "bench";
+  if (getenv("NO_SAMPLING")) settings.pairs_per_1000_steps = 0;
+  if (getenv("FROZEN")) settings.frozen = true;
+  (void)(*db)->sessions().Create({"bench", "bench", settings.ToText()}, 0);
+  auto session = Session::Open("bench", settings, db->get(), EngineLimits{}, nullptr);
+  std::vector<uint8_t> raw(84 * 84 * 3);
+  std::mt19937 rng(5);
+  for (auto& v : raw) v = static_cast<uint8_t>(rng());
+  std::vector<std::string> env_ids;
+  for (int e = 0; e < envs; ++e) env_ids.push_back("env" + std::to_string(e));
+  uint64_t step = 0;
+  for (auto _ : state) {
+    std::vector<ObservationView> batch;
+    for (int e = 0; e < envs; ++e) {
+      batch.push_back({env_ids[e], "ep", step, {ImageEncoding::kRawRgb8, raw.data(), raw.size(), 84, 84}, {}, {}});
+    }
+    benchmark::DoNotOptimize((*session)->ComputeRewards(batch).size());
+    ++step;
+  }
+  state.SetItemsProcessed(state.iterations() * envs);
+}
+BENCHMARK(BM_SessionStep)->Arg(1)->Arg(16)->Arg(64)->MinTime(2.0)->UseRealTime();
+
 // Raw 256x256 RGB8 (a typical render) -> 84x84 CHW float, the per-frame input cost.
 void BM_PrepareRawFrame(benchmark::State& state) {
   std::vector<uint8_t> raw(256 * 256 * 3, 77);
@@ -143,6 +173,9 @@ class FlatJsonReporter : public benchmark::ConsoleReporter {
       if (name.rfind("BM_DualReward/", 0) == 0) {
         const std::string batch = name.substr(14, name.find('/', 14) - 14);
         figures["engine_frames_per_s_b" + batch] = rate;
+      } else if (name.rfind("BM_SessionStep/", 0) == 0) {
+        const std::string batch = name.substr(15, name.find('/', 15) - 15);
+        figures["engine_session_frames_per_s_b" + batch] = rate;
       } else if (name.rfind("BM_TrainUpdate/32", 0) == 0) {
         figures["train_updates_per_s_b32"] = rate;
       } else if (name.rfind("BM_PrepareRawFrame", 0) == 0) {

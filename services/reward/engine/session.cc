@@ -3,6 +3,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <iterator>
 
 #include "services/reward/trainer.h"
 
@@ -11,7 +12,6 @@ namespace {
 
 constexpr int kLabelPage = 256;
 constexpr int kSampleAttempts = 8;
-constexpr float kNearIdenticalL2 = 1e-3f;  // on [0, 1] pixels at the model input size
 constexpr auto kWorkerPeriod = std::chrono::milliseconds(50);
 
 storage::ImageEncoding ToStorage(ImageEncoding e) {
@@ -30,11 +30,6 @@ ImageEncoding FromStorage(storage::ImageEncoding e) {
 ImageView ViewOf(const storage::Frame& frame) {
   return {FromStorage(frame.encoding), reinterpret_cast<const uint8_t*>(frame.data.data()),
           frame.data.size(), static_cast<uint32_t>(frame.width), static_cast<uint32_t>(frame.height)};
-}
-
-ImageView ViewOf(const ReplayFrame& frame) {
-  return {frame.encoding, reinterpret_cast<const uint8_t*>(frame.data.data()), frame.data.size(),
-          frame.width, frame.height};
 }
 
 void LogWarning(const std::string& session, const std::string& what, const Status& status) {
@@ -72,6 +67,7 @@ StatusOr<std::unique_ptr<Session>> Session::Open(std::string id, SessionSettings
   std::unique_ptr<Session> session(
       new Session(std::move(id), std::move(settings), db, limits, std::move(clock)));
   AR3L_RETURN_IF_ERROR(session->Restore());
+  session->inference_ = std::thread([s = session.get()] { s->InferenceLoop(); });
   if (!session->settings_.frozen) session->worker_ = std::thread([s = session.get()] { s->WorkerLoop(); });
   return session;
 }
@@ -107,6 +103,48 @@ Status Session::Restore() {
 
 std::vector<StatusOr<RewardValues>> Session::ComputeRewards(
     const std::vector<ObservationView>& batch) {
+  if (batch.empty()) return {};
+  InferenceJob job{&batch, {}};
+  std::future<std::vector<StatusOr<RewardValues>>> done = job.done.get_future();
+  {
+    std::lock_guard<std::mutex> lock(jobs_mutex_);
+    if (jobs_stop_) return ComputeNow(batch);  // shutting down: no batcher any more
+    jobs_.push_back(&job);
+  }
+  jobs_wake_.notify_one();
+  return done.get();
+}
+
+void Session::InferenceLoop() {
+  for (;;) {
+    std::vector<InferenceJob*> jobs;
+    {
+      std::unique_lock<std::mutex> lock(jobs_mutex_);
+      jobs_wake_.wait(lock, [&] { return jobs_stop_ || !jobs_.empty(); });
+      if (jobs_.empty()) return;  // stopping, and nothing left to answer
+      // Everything queued, up to the batch cap: concurrent streams share one encoder pass.
+      size_t observations = 0;
+      while (!jobs_.empty() &&
+             (jobs.empty() || observations + jobs_.front()->batch->size() <= limits_.max_inference_batch)) {
+        observations += jobs_.front()->batch->size();
+        jobs.push_back(jobs_.front());
+        jobs_.pop_front();
+      }
+    }
+    std::vector<ObservationView> merged;
+    for (const InferenceJob* job : jobs) merged.insert(merged.end(), job->batch->begin(), job->batch->end());
+    std::vector<StatusOr<RewardValues>> results = ComputeNow(merged);
+    size_t next = 0;
+    for (InferenceJob* job : jobs) {
+      const size_t n = job->batch->size();
+      job->done.set_value(std::vector<StatusOr<RewardValues>>(
+          std::make_move_iterator(results.begin() + next), std::make_move_iterator(results.begin() + next + n)));
+      next += n;
+    }
+  }
+}
+
+std::vector<StatusOr<RewardValues>> Session::ComputeNow(const std::vector<ObservationView>& batch) {
   const ModelConfig& mc = settings_.model;
   const size_t floats = 3ull * mc.input_height * mc.input_width;
   std::vector<StatusOr<RewardValues>> results(batch.size(), InternalError("not computed"));
@@ -258,9 +296,6 @@ void Session::WorkerLoop() {
 }
 
 Status Session::SampleQueries(uint64_t pairs) {
-  const ModelConfig& mc = settings_.model;
-  const size_t floats = 3ull * mc.input_height * mc.input_width;
-  std::vector<float> a(floats), b(floats);
   for (uint64_t p = 0; p < pairs; ++p) {
     for (int attempt = 0; attempt < kSampleAttempts; ++attempt) {
       ReplayFrame first, second;
@@ -272,13 +307,10 @@ Status Session::SampleQueries(uint64_t pairs) {
         first = *x;
         second = *y;
       }
-      if (!PrepareFrame(ViewOf(first), limits_.decode, mc.input_width, mc.input_height, a.data()).ok() ||
-          !PrepareFrame(ViewOf(second), limits_.decode, mc.input_width, mc.input_height, b.data()).ok()) {
-        continue;
-      }
-      double squared = 0;
-      for (size_t i = 0; i < floats; ++i) squared += double(a[i] - b[i]) * (a[i] - b[i]);
-      if (std::sqrt(squared) < kNearIdenticalL2) continue;  // the VLM could only say "equal"
+      // At 8 bits per channel, an L2 distance below 1e-3 on [0, 1] pixels means identical
+      // pixels (one level of one channel is already 0.0039), so identical bytes of what the
+      // VLM would see is the test, with no decoding on this path.
+      if (first.data == second.data) continue;
 
       std::vector<storage::Frame> frames;
       for (ReplayFrame* f : {&first, &second}) {
@@ -403,6 +435,12 @@ StatusOr<uint64_t> Session::ImportCheckpoint(const std::string& bytes) {
 
 Status Session::Shutdown() {
   std::call_once(shutdown_once_, [this] {
+    {
+      std::lock_guard<std::mutex> lock(jobs_mutex_);
+      jobs_stop_ = true;  // queued calls are still answered, new ones run inline
+    }
+    jobs_wake_.notify_all();
+    if (inference_.joinable()) inference_.join();
     {
       std::lock_guard<std::mutex> lock(wake_mutex_);
       stop_ = true;

@@ -7,7 +7,9 @@
 #include <atomic>
 #include <condition_variable>
 #include <cstdint>
+#include <deque>
 #include <functional>
+#include <future>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -63,6 +65,7 @@ struct EngineLimits {
   DecodeLimits decode;
   size_t max_envs_per_session = 4096;
   size_t max_train_updates_per_round = 10;  // keeps the worker responsive to stop
+  size_t max_inference_batch = 256;         // observations merged into one encoder pass
 };
 
 class Session {
@@ -81,8 +84,10 @@ class Session {
   const SessionSettings& settings() const { return settings_; }
 
   // Rewards for a batch (any mix of envs); per-item results in the same order, errors naming
-  // the observation's field ("frame: ..."). All frames go through the encoders together.
-  // Observations of one env are applied in order.
+  // the observation's field ("frame: ..."). Calls from many threads are queued to one
+  // inference thread that merges what is waiting into one encoder pass (dynamic batching, up
+  // to EngineLimits::max_inference_batch observations); requests are applied in arrival
+  // order, the observations of one request in their order.
   std::vector<StatusOr<RewardValues>> ComputeRewards(const std::vector<ObservationView>& batch);
 
   // Runs `updates` gradient steps now on the labels in storage (offline use); publishes and
@@ -107,7 +112,14 @@ class Session {
   Session(std::string id, SessionSettings settings, storage::Database* db, EngineLimits limits,
           Clock clock);
 
+  struct InferenceJob {
+    const std::vector<ObservationView>* batch;
+    std::promise<std::vector<StatusOr<RewardValues>>> done;
+  };
+
   Status Restore();
+  std::vector<StatusOr<RewardValues>> ComputeNow(const std::vector<ObservationView>& batch);
+  void InferenceLoop();
   void WorkerLoop();
   Status SampleQueries(uint64_t pairs);
   Status LoadNewLabels();
@@ -144,6 +156,12 @@ class Session {
   std::mutex env_reward_mutex_;
   double env_reward_sum_ = 0;
   uint64_t pending_updates_ = 0;  // due by the schedule, not yet run (worker only)
+
+  std::mutex jobs_mutex_;
+  std::condition_variable jobs_wake_;
+  std::deque<InferenceJob*> jobs_;
+  bool jobs_stop_ = false;
+  std::thread inference_;  // one thread runs every reward computation: one compute pool
 
   std::mutex wake_mutex_;
   std::condition_variable wake_;

@@ -1,0 +1,209 @@
+// End-to-end figures of the reward service over loopback: a real ar3l-reward-server process,
+// the C++ client's streams. Frames/s for 1 and 4 streams x 16 envs (raw RGB 84x84, PNG
+// 200x200), single-env step latency (p50/p99), and the server's RSS after a 100k-step run.
+// Writes a flat JSON object (name -> number) with --flat_json=FILE.
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <random>
+#include <thread>
+
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include <cstring>
+
+#include "clients/cpp/observation.h"
+#include "clients/cpp/reward_client.h"
+#include "tests/support/synthetic_frames.h"
+
+namespace {
+
+namespace fs = std::filesystem;
+using ar3l::client::ObservationBuilder;
+using Clock = std::chrono::steady_clock;
+
+// The server binary on a free port with a fresh database; SIGTERM on destruction.
+class Server {
+ public:
+  explicit Server(const std::string& binary) {
+    dir_ = fs::temp_directory_path() / ("ar3l-service-bench-" + std::to_string(getpid()));
+    fs::remove_all(dir_);
+    fs::create_directories(dir_);
+    const std::string port_file = (dir_ / "port").string();
+    pid_ = fork();
+    if (pid_ == 0) {
+      const std::string log = (dir_ / "server.log").string();
+      freopen(log.c_str(), "w", stderr);
+      execl(binary.c_str(), binary.c_str(), "--listen", "127.0.0.1:0", "--port-file",
+            port_file.c_str(), "--db", (dir_ / "bench.db").c_str(), "--metrics-listen", "off",
+            static_cast<char*>(nullptr));
+      _exit(127);
+    }
+    for (int i = 0; i < 600 && port_ == 0; ++i) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(100));
+      std::ifstream(port_file) >> port_;
+    }
+  }
+  ~Server() {
+    if (pid_ > 0) {
+      kill(pid_, SIGTERM);
+      waitpid(pid_, nullptr, 0);
+    }
+    fs::remove_all(dir_);
+  }
+  bool ok() const { return port_ != 0; }
+  std::string address() const { return "127.0.0.1:" + std::to_string(port_); }
+  double RssMiB(const char* field) const {
+    std::ifstream status("/proc/" + std::to_string(pid_) + "/status");
+    std::string line;
+    while (std::getline(status, line)) {
+      if (line.rfind(field, 0) == 0) return std::stod(line.substr(std::strlen(field))) / 1024.0;
+    }
+    return 0;
+  }
+
+ private:
+  fs::path dir_;
+  pid_t pid_ = -1;
+  int port_ = 0;
+};
+
+// 12 RingWorld positions as raw RGB8 at `side` or as PNG files.
+std::vector<ar3l::v1::Image> Frames(int side, bool png) {
+  std::vector<ar3l::v1::Image> frames;
+  for (int p = 0; p < ar3l::testing::kRingPositions; ++p) {
+    const cv::Mat rgb = ar3l::testing::RenderRingWorld(p, side);
+    if (png) {
+      cv::Mat bgr;
+      cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
+      std::vector<uchar> bytes;
+      cv::imencode(".png", bgr, bytes);
+      frames.push_back(ar3l::client::EncodedImage(std::string(bytes.begin(), bytes.end())));
+    } else {
+      frames.push_back(ar3l::client::RawRgb8Image(rgb.data, side, side));
+    }
+  }
+  return frames;
+}
+
+std::string NewSession(const ar3l::client::RewardClient& client) {
+  ar3l::v1::SessionConfig config;
+  config.set_goal("Keep moving clockwise around the ring.");
+  auto session = client.CreateSession("", config);
+  if (!session.ok()) {
+    std::fprintf(stderr, "CreateSession: %s\n", session.error().ToString().c_str());
+    std::exit(1);
+  }
+  return session->id();
+}
+
+// `streams` threads, each stepping `envs` envs through its own stream until `steps` steps
+// each or `seconds` pass. Returns frames/s; per-step latencies go to `latencies_ms`.
+double Drive(const ar3l::client::RewardClient& client, const std::string& session, int streams,
+             int envs, const std::vector<ar3l::v1::Image>& frames, int steps, double seconds,
+             std::vector<double>* latencies_ms = nullptr) {
+  std::atomic<uint64_t> frames_done{0};
+  std::atomic<bool> failed{false};
+  std::vector<std::vector<double>> latencies(streams);
+  const auto start = Clock::now();
+  const auto stop_at = start + std::chrono::duration<double>(seconds);
+  std::vector<std::thread> threads;
+  for (int s = 0; s < streams; ++s) {
+    threads.emplace_back([&, s] {
+      auto stream = client.OpenStream(session);
+      for (int t = 0; t < steps && Clock::now() < stop_at; ++t) {
+        std::vector<ar3l::v1::Observation> batch;
+        for (int e = 0; e < envs; ++e) {
+          batch.push_back(ObservationBuilder("s" + std::to_string(s) + "e" + std::to_string(e))
+                              .Episode("0")
+                              .Step(t)
+                              .Frame(frames[(t + e) % frames.size()])
+                              .Build());
+        }
+        const auto sent = Clock::now();
+        auto result = stream.Step(std::move(batch));
+        if (!result.ok() || !result->ok()) {
+          failed = true;
+          return;
+        }
+        latencies[s].push_back(std::chrono::duration<double, std::milli>(Clock::now() - sent).count());
+        frames_done += envs;
+      }
+      (void)stream.Close();
+    });
+  }
+  for (auto& thread : threads) thread.join();
+  const double elapsed = std::chrono::duration<double>(Clock::now() - start).count();
+  if (failed) std::fprintf(stderr, "a stream failed\n");
+  if (latencies_ms) {
+    for (auto& l : latencies) latencies_ms->insert(latencies_ms->end(), l.begin(), l.end());
+  }
+  return frames_done / elapsed;
+}
+
+double Percentile(std::vector<double> values, double q) {
+  if (values.empty()) return 0;
+  std::sort(values.begin(), values.end());
+  return values[std::min(values.size() - 1, static_cast<size_t>(q * values.size()))];
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  std::string flat_json, server_binary = AR3L_REWARD_SERVER_PATH;
+  double seconds = 8;
+  for (int i = 1; i < argc; ++i) {
+    const std::string arg = argv[i];
+    if (arg.rfind("--flat_json=", 0) == 0) flat_json = arg.substr(12);
+    if (arg.rfind("--seconds=", 0) == 0) seconds = std::stod(arg.substr(10));
+    if (arg.rfind("--server=", 0) == 0) server_binary = arg.substr(9);
+  }
+  Server server(server_binary);
+  if (!server.ok()) {
+    std::fprintf(stderr, "the server did not start\n");
+    return 1;
+  }
+  auto client = ar3l::client::RewardClient::Connect(server.address());
+  if (!client.ok()) return 1;
+  const auto raw84 = Frames(84, false), png200 = Frames(200, true);
+  std::map<std::string, double> f;
+
+  const std::string warm = NewSession(*client);
+  Drive(*client, warm, 1, 16, raw84, 1 << 30, 1.0);  // warm up allocator and caches
+
+  f["service_frames_per_s_1x16_raw84"] = Drive(*client, NewSession(*client), 1, 16, raw84, 1 << 30, seconds);
+  f["service_frames_per_s_4x16_raw84"] = Drive(*client, NewSession(*client), 4, 16, raw84, 1 << 30, seconds);
+  f["service_frames_per_s_4x16_png200"] = Drive(*client, NewSession(*client), 4, 16, png200, 1 << 30, seconds);
+  std::vector<double> latencies;
+  Drive(*client, NewSession(*client), 1, 1, raw84, 3000, seconds, &latencies);
+  f["service_p50_ms_single_env"] = Percentile(latencies, 0.50);
+  f["service_p99_ms_single_env"] = Percentile(latencies, 0.99);
+
+  const double rss_before = server.RssMiB("VmRSS:");
+  const std::string long_run = NewSession(*client);  // 4 streams x 16 envs x 1563 steps = 100k
+  f["service_frames_per_s_100k_run"] = Drive(*client, long_run, 4, 16, raw84, 1563, 600);
+  f["service_rss_mib_100k_steps"] = server.RssMiB("VmRSS:");
+  f["service_rss_mib_before_100k"] = rss_before;
+  f["service_peak_rss_mib"] = server.RssMiB("VmHWM:");
+  auto stats = client->GetStats(long_run);
+  if (stats.ok()) f["service_replay_mib_100k_steps"] = stats->replay().bytes() / 1048576.0;
+
+  for (const auto& [name, value] : f) std::printf("%-36s %12.3f\n", name.c_str(), value);
+  if (!flat_json.empty()) {
+    std::ofstream out(flat_json);
+    out << "{\n";
+    size_t i = 0;
+    for (const auto& [name, value] : f) out << "  \"" << name << "\": " << value << (++i < f.size() ? ",\n" : "\n");
+    out << "}\n";
+  }
+  return 0;
+}
