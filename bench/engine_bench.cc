@@ -96,8 +96,6 @@ void BM_SessionStep(benchmark::State& state) {
   auto db = storage::Database::Open(":memory:");
   SessionSettings settings;
   settings.goal = "bench";
-  if (getenv("NO_SAMPLING")) settings.pairs_per_1000_steps = 0;
-  if (getenv("FROZEN")) settings.frozen = true;
   (void)(*db)->sessions().Create({"bench", "bench", settings.ToText()}, 0);
   auto session = Session::Open("bench", settings, db->get(), EngineLimits{}, nullptr);
   std::vector<uint8_t> raw(84 * 84 * 3);

@@ -7,6 +7,10 @@
 #                         and grpc++.
 #   ar3l_grpc_reflection  interface target for servers that also serve gRPC server reflection
 #                         (call grpc::reflection::InitProtoReflectionServerBuilderPlugin()).
+#   ar3l_health_proto     static library of the standard grpc.health.v1 messages and stubs
+#                         (proto/grpc/health/v1/health.proto), for clients of the health
+#                         service: #include "grpc/health/v1/health.grpc.pb.h". Separate from
+#                         ar3l_proto because servers get the health service from grpc++ itself.
 #   ar3l_proto_python     (ALL) Python modules in ${CMAKE_BINARY_DIR}/python/ar3l_pb/v1/,
 #                         imported as `from ar3l_pb.v1 import reward_service_pb2`.
 #   ar3l_proto_descriptor_set
@@ -71,6 +75,30 @@ set_target_properties(ar3l_proto PROPERTIES POSITION_INDEPENDENT_CODE ON)
 
 add_library(ar3l_grpc_reflection INTERFACE)
 target_link_libraries(ar3l_grpc_reflection INTERFACE ar3l_proto gRPC::grpc++_reflection)
+
+# ---- grpc.health.v1 (clients only) ----------------------------------------------------------
+set(health_gen_dir "${CMAKE_CURRENT_BINARY_DIR}/gen_health")
+set(health_proto_file grpc/health/v1/health.proto)
+set(health_outputs "${health_gen_dir}/grpc/health/v1/health.pb.h"
+                   "${health_gen_dir}/grpc/health/v1/health.pb.cc"
+                   "${health_gen_dir}/grpc/health/v1/health.grpc.pb.h"
+                   "${health_gen_dir}/grpc/health/v1/health.grpc.pb.cc")
+add_custom_command(
+  OUTPUT ${health_outputs}
+  COMMAND "${CMAKE_COMMAND}" -E make_directory "${health_gen_dir}"
+  COMMAND "${AR3L_PROTOC}" "--proto_path=${AR3L_PROTO_ROOT}" "--cpp_out=${health_gen_dir}"
+          ${health_proto_file}
+  COMMAND "${AR3L_PROTOC}" "--proto_path=${AR3L_PROTO_ROOT}" "--grpc_out=${health_gen_dir}"
+          "--plugin=protoc-gen-grpc=${AR3L_GRPC_CPP_PLUGIN}" ${health_proto_file}
+  WORKING_DIRECTORY "${AR3L_PROTO_ROOT}"
+  DEPENDS "${AR3L_PROTO_ROOT}/${health_proto_file}" "${AR3L_PROTOC}" "${AR3L_GRPC_CPP_PLUGIN}"
+  COMMENT "Generating C++ code of grpc.health.v1"
+  VERBATIM)
+
+add_library(ar3l_health_proto STATIC ${health_outputs})
+target_include_directories(ar3l_health_proto SYSTEM PUBLIC "${health_gen_dir}")
+target_link_libraries(ar3l_health_proto PUBLIC protobuf::libprotobuf gRPC::grpc++)
+set_target_properties(ar3l_health_proto PROPERTIES POSITION_INDEPENDENT_CODE ON)
 
 # ---- descriptor set with the doc comments ----------------------------------------------------
 set(descriptor_set "${CMAKE_CURRENT_BINARY_DIR}/ar3l_v1.desc")
