@@ -208,18 +208,23 @@ std::vector<StatusOr<RewardValues>> Session::ComputeNow(const std::vector<Observ
         RelativeReward((*comparisons)[c].forward, (*comparisons)[c].backward, settings_.rule.tau);
   }
   double env_reward_sum = 0;
+  uint64_t env_reward_frames = 0;
   for (size_t v : accepted) {
     const float absolute = encoded->absolute[v];
     results[valid[v]] = RewardValues{absolute, relative[v],
                                      DualReward(absolute, relative[v], settings_.rule.alpha),
                                      snapshot->version()};
     const ObservationView& obs = batch[valid[v]];
-    if (obs.env_reward) env_reward_sum += *obs.env_reward;
+    if (obs.env_reward) {
+      env_reward_sum += *obs.env_reward;
+      ++env_reward_frames;
+    }
     if (!settings_.frozen) KeepForReplay(obs, nullptr);
   }
-  if (env_reward_sum != 0) {
+  if (env_reward_frames != 0) {
     std::lock_guard<std::mutex> lock(env_reward_mutex_);
     env_reward_sum_ += env_reward_sum;
+    env_reward_frames_ += env_reward_frames;
   }
   frames_ += accepted.size();
   frame_errors_ += batch.size() - accepted.size();
@@ -239,14 +244,16 @@ void Session::KeepForReplay(const ObservationView& obs, const cv::Mat*) {
   frame.step = obs.step;
   frame.ground_truth = obs.ground_truth;
   if (obs.frame.encoding == ImageEncoding::kRawRgb8) {
-    // Raw frames are compressed once, already at the size the VLM will see. JPEG: a PNG of a
-    // 256x256 render costs ~1.4 ms here, a JPEG ~0.3 ms.
+    // Raw frames are compressed once, already as and at the size the VLM will see them (a PNG
+    // of a 256x256 render costs ~1.4 ms here, a JPEG ~0.3 ms: replay_keep_fraction bounds it).
     const cv::Mat rgb(static_cast<int>(obs.frame.height), static_cast<int>(obs.frame.width),
                       CV_8UC3, const_cast<uint8_t*>(obs.frame.data));
-    auto jpeg = EncodeRgb(rgb, ImageEncoding::kJpeg, 95, settings_.query_image_max_side);
-    if (!jpeg.ok()) return;
-    frame.encoding = ImageEncoding::kJpeg;
-    frame.data = std::move(*jpeg);
+    const ImageEncoding encoding = settings_.query_image_jpeg ? ImageEncoding::kJpeg : ImageEncoding::kPng;
+    auto encoded = EncodeRgb(rgb, encoding, static_cast<int>(settings_.query_image_jpeg_quality),
+                             settings_.query_image_max_side);
+    if (!encoded.ok()) return;
+    frame.encoding = encoding;
+    frame.data = std::move(*encoded);
   } else {
     frame.encoding = obs.frame.encoding;  // already compressed: kept as sent
     frame.data.assign(reinterpret_cast<const char*>(obs.frame.data), obs.frame.size);
@@ -287,7 +294,9 @@ void Session::WorkerLoop() {
     const uint64_t due = update_schedule_.AddSteps(new_steps);
     // Updates are owed only while labels exist; before the first label they lapse.
     if (trainer_->pair_count() == 0) continue;
-    pending_updates_ += due;
+    // On a busy CPU the schedule can outrun training; a bounded backlog keeps the trainer from
+    // chasing an ever-growing debt (what it cannot run is dropped, not deferred forever).
+    pending_updates_ = std::min<uint64_t>(pending_updates_ + due, limits_.max_update_backlog);
     const uint64_t now = std::min<uint64_t>(pending_updates_, limits_.max_train_updates_per_round);
     if (now == 0) continue;
     pending_updates_ -= now;
@@ -469,6 +478,7 @@ SessionCounters Session::counters() const {
   }
   std::lock_guard<std::mutex> lock(const_cast<std::mutex&>(env_reward_mutex_));
   c.env_reward_sum = env_reward_sum_;
+  c.env_reward_frames = env_reward_frames_;
   return c;
 }
 

@@ -59,6 +59,7 @@ struct SessionCounters {
   uint64_t train_updates = 0;
   uint64_t replay_frames = 0, replay_episodes = 0, replay_bytes = 0;
   double env_reward_sum = 0;      // of observations that carried one
+  uint64_t env_reward_frames = 0;  // observations that carried one
 };
 
 struct EngineLimits {
@@ -66,6 +67,7 @@ struct EngineLimits {
   size_t max_envs_per_session = 4096;
   size_t max_train_updates_per_round = 10;  // keeps the worker responsive to stop
   size_t max_inference_batch = 256;         // observations merged into one encoder pass
+  uint64_t max_update_backlog = 500;        // scheduled updates not yet run, at most
 };
 
 class Session {
@@ -155,6 +157,7 @@ class Session {
   std::atomic<uint64_t> train_updates_{0};
   std::mutex env_reward_mutex_;
   double env_reward_sum_ = 0;
+  uint64_t env_reward_frames_ = 0;
   uint64_t pending_updates_ = 0;  // due by the schedule, not yet run (worker only)
 
   std::mutex jobs_mutex_;

@@ -140,6 +140,7 @@ int Run(const ServerOptions& options) {
     return 1;
   }
   server->GetHealthCheckService()->SetServingStatus(true);
+  server->GetHealthCheckService()->SetServingStatus("ar3l.v1.RewardService", true);
 
   std::unique_ptr<HttpServer> http;
   if (options.metrics_listen != "off") {
@@ -171,7 +172,7 @@ int Run(const ServerOptions& options) {
   int signal_number = 0;
   sigwait(&signals, &signal_number);
   Log("info", "shutdown", "\"signal\":" + std::to_string(signal_number));
-  server->GetHealthCheckService()->SetServingStatus(false);
+  server->GetHealthCheckService()->SetServingStatus(false);  // every service, for probes
   server->Shutdown(std::chrono::system_clock::now() +
                    std::chrono::seconds(options.shutdown_grace_seconds));
   server->Wait();

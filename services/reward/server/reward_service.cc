@@ -1,5 +1,6 @@
 #include "services/reward/server/reward_service.h"
 
+#include <cmath>
 #include <thread>
 
 #include "services/reward/server/convert.h"
@@ -194,6 +195,7 @@ Status RewardServiceImpl::FillSession(const Session& session, v1::Session* out) 
   counters->set_queries_sampled(c.queries_sampled);
   counters->set_train_updates(c.train_updates);
   counters->set_env_reward_sum(c.env_reward_sum);
+  counters->set_env_reward_frames(c.env_reward_frames);
   counters->set_labels(c.labels_loaded);
   auto queries = manager_->db()->queries().CountByStatus(session.id());
   if (queries.ok()) {
@@ -247,7 +249,9 @@ grpc::Status RewardServiceImpl::ListSessions(grpc::ServerContext* context,
                                              const v1::ListSessionsRequest* request,
                                              v1::ListSessionsResponse* response) {
   return Serve("ListSessions", context, [&]() -> Status {
-    const uint32_t page_size = request->page_size() == 0 ? 100 : std::min(request->page_size(), 1000u);
+    if (request->page_size() > 1000) return InvalidArgumentError("page_size: at most 1000");
+    if (request->page_token().size() > 128) return InvalidArgumentError("page_token: not a session id");
+    const uint32_t page_size = request->page_size() == 0 ? 100 : request->page_size();
     for (const auto& session : manager_->List()) {  // ordered by id
       if (!request->page_token().empty() && session->id() <= request->page_token()) continue;
       if (static_cast<uint32_t>(response->sessions_size()) == page_size) {
@@ -284,7 +288,13 @@ Status RewardServiceImpl::Compute(const v1::ComputeRewardsRequest& request,
   std::vector<std::optional<Status>> invalid(batch.size());
   for (int i = 0; i < request.observations_size(); ++i) {
     const v1::Observation& obs = request.observations(i);
-    auto view = ViewOf(obs.frame(), "observations[" + std::to_string(i) + "].frame");
+    const std::string where = "observations[" + std::to_string(i) + "]";
+    if ((obs.has_ground_truth() && !std::isfinite(obs.ground_truth())) ||
+        (obs.has_env_reward() && !std::isfinite(obs.env_reward()))) {
+      invalid[i] = InvalidArgumentError(where + ": ground_truth and env_reward must be finite");
+      continue;
+    }
+    auto view = ViewOf(obs.frame(), where + ".frame");
     if (!view.ok()) {
       invalid[i] = view.status();
       continue;
@@ -362,12 +372,14 @@ grpc::Status RewardServiceImpl::LeaseQueries(grpc::ServerContext* context,
                                              const v1::LeaseQueriesRequest* request,
                                              v1::LeaseQueriesResponse* response) {
   return Serve("LeaseQueries", context, [&]() -> Status {
-    const int max_queries = request->max_queries() == 0 ? 16 : static_cast<int>(request->max_queries());
+    const int max_queries = request->max_queries() == 0 ? 1 : static_cast<int>(request->max_queries());
     if (max_queries > 1000) return InvalidArgumentError("max_queries: at most 1000");
+    if (request->max_wait_ms() > 30000) return InvalidArgumentError("max_wait_ms: at most 30000");
+    if (request->labeler_id().size() > 256) return InvalidArgumentError("labeler_id: over 256 bytes");
     const int64_t lease_ms = request->lease_ms() == 0 ? 300000 : request->lease_ms();
     std::optional<std::string> session_id;
     if (!request->session_id().empty()) session_id = request->session_id();
-    const auto deadline = Clock::now() + std::chrono::milliseconds(std::min(request->max_wait_ms(), 60000u));
+    const auto deadline = Clock::now() + std::chrono::milliseconds(request->max_wait_ms());
     for (;;) {
       auto leased = manager_->Lease(session_id, max_queries, lease_ms, request->labeler_id());
       if (!leased.ok()) return leased.status();
@@ -463,8 +475,8 @@ grpc::Status RewardServiceImpl::Train(grpc::ServerContext* context, const v1::Tr
     AR3L_RETURN_IF_ERROR(RequireSessionId(request->session_id()));
     auto session = manager_->Get(request->session_id());
     if (!session.ok()) return session.status();
-    const uint32_t updates = request->updates() == 0 ? 50 : request->updates();
-    if (updates > 100000) return InvalidArgumentError("updates: at most 100000 per call");
+    const uint32_t updates = request->updates();
+    if (updates < 1 || updates > 100000) return InvalidArgumentError("updates: must be in 1..100000");
     auto metrics = (*session)->TrainNow(static_cast<int>(updates));
     if (!metrics.ok()) return metrics.status();
     return FillModelInfo(**session, response);
