@@ -104,15 +104,53 @@ Status Session::Restore() {
 std::vector<StatusOr<RewardValues>> Session::ComputeRewards(
     const std::vector<ObservationView>& batch) {
   if (batch.empty()) return {};
-  InferenceJob job{&batch, {}};
-  std::future<std::vector<StatusOr<RewardValues>>> done = job.done.get_future();
-  {
-    std::lock_guard<std::mutex> lock(jobs_mutex_);
-    if (jobs_stop_) return ComputeNow(batch);  // shutting down: no batcher any more
-    jobs_.push_back(&job);
+  PreparedBatch prepared = Prepare(batch);  // decoding runs on the caller's thread
+  if (!prepared.valid.empty()) {
+    InferenceJob job{&prepared, {}};
+    std::future<void> done = job.done.get_future();
+    bool inline_run = false;
+    {
+      std::lock_guard<std::mutex> lock(jobs_mutex_);
+      if (jobs_stop_) {
+        inline_run = true;  // shutting down: no batcher any more
+      } else {
+        jobs_.push_back(&job);
+      }
+    }
+    if (inline_run) {
+      Infer({&prepared});
+    } else {
+      jobs_wake_.notify_one();
+      done.wait();
+    }
   }
-  jobs_wake_.notify_one();
-  return done.get();
+  Finish(prepared);
+  return std::move(prepared.results);
+}
+
+Session::PreparedBatch Session::Prepare(const std::vector<ObservationView>& batch) {
+  const ModelConfig& mc = settings_.model;
+  const size_t floats = 3ull * mc.input_height * mc.input_width;
+  PreparedBatch prepared;
+  prepared.batch = &batch;
+  prepared.results.assign(batch.size(), InternalError("not computed"));
+  prepared.pixels.resize(batch.size() * floats);
+  for (size_t i = 0; i < batch.size(); ++i) {
+    const ObservationView& obs = batch[i];
+    if (obs.env_id.empty()) {
+      prepared.results[i] = InvalidArgumentError("env_id: must not be empty");
+      continue;
+    }
+    Status status = PrepareFrame(obs.frame, limits_.decode, mc.input_width, mc.input_height,
+                                 prepared.pixels.data() + prepared.valid.size() * floats);
+    if (!status.ok()) {
+      prepared.results[i] = Status(status.code(), "frame: " + status.message());
+      continue;
+    }
+    prepared.valid.push_back(i);
+  }
+  prepared.pixels.resize(prepared.valid.size() * floats);
+  return prepared;
 }
 
 void Session::InferenceLoop() {
@@ -123,112 +161,107 @@ void Session::InferenceLoop() {
       jobs_wake_.wait(lock, [&] { return jobs_stop_ || !jobs_.empty(); });
       if (jobs_.empty()) return;  // stopping, and nothing left to answer
       // Everything queued, up to the batch cap: concurrent streams share one encoder pass.
-      size_t observations = 0;
+      size_t frames = 0;
       while (!jobs_.empty() &&
-             (jobs.empty() || observations + jobs_.front()->batch->size() <= limits_.max_inference_batch)) {
-        observations += jobs_.front()->batch->size();
+             (jobs.empty() || frames + jobs_.front()->batch->valid.size() <= limits_.max_inference_batch)) {
+        frames += jobs_.front()->batch->valid.size();
         jobs.push_back(jobs_.front());
         jobs_.pop_front();
       }
     }
-    std::vector<ObservationView> merged;
-    for (const InferenceJob* job : jobs) merged.insert(merged.end(), job->batch->begin(), job->batch->end());
-    std::vector<StatusOr<RewardValues>> results = ComputeNow(merged);
-    size_t next = 0;
-    for (InferenceJob* job : jobs) {
-      const size_t n = job->batch->size();
-      job->done.set_value(std::vector<StatusOr<RewardValues>>(
-          std::make_move_iterator(results.begin() + next), std::make_move_iterator(results.begin() + next + n)));
-      next += n;
-    }
+    std::vector<PreparedBatch*> batches;
+    for (InferenceJob* job : jobs) batches.push_back(job->batch);
+    Infer(batches);
+    for (InferenceJob* job : jobs) job->done.set_value();
   }
 }
 
-std::vector<StatusOr<RewardValues>> Session::ComputeNow(const std::vector<ObservationView>& batch) {
-  const ModelConfig& mc = settings_.model;
-  const size_t floats = 3ull * mc.input_height * mc.input_width;
-  std::vector<StatusOr<RewardValues>> results(batch.size(), InternalError("not computed"));
-  std::vector<float> pixels(batch.size() * floats);
-  std::vector<size_t> valid;  // request positions of decodable frames, in order
-  for (size_t i = 0; i < batch.size(); ++i) {
-    const ObservationView& obs = batch[i];
-    if (obs.env_id.empty()) {
-      results[i] = InvalidArgumentError("env_id: must not be empty");
-      continue;
-    }
-    Status status = PrepareFrame(obs.frame, limits_.decode, mc.input_width, mc.input_height,
-                                 pixels.data() + valid.size() * floats);
-    if (!status.ok()) {
-      results[i] = Status(status.code(), "frame: " + status.message());
-      continue;
-    }
-    valid.push_back(i);
+void Session::Infer(const std::vector<PreparedBatch*>& batches) {
+  // One contiguous input: the single batch's own buffer, or the batches' frames in order.
+  std::vector<float> merged;
+  const float* pixels = batches.front()->pixels.data();
+  size_t frames = 0;
+  for (const PreparedBatch* b : batches) frames += b->valid.size();
+  if (batches.size() > 1) {
+    merged.reserve(frames * (batches.front()->pixels.size() / std::max<size_t>(1, batches.front()->valid.size())));
+    for (const PreparedBatch* b : batches) merged.insert(merged.end(), b->pixels.begin(), b->pixels.end());
+    pixels = merged.data();
   }
   const std::shared_ptr<const RewardModels> snapshot = models();
-  auto encoded = snapshot->Encode(pixels.data(), static_cast<int>(valid.size()));
-  if (!encoded.ok()) {
-    for (size_t i : valid) results[i] = encoded.status();
-    frame_errors_ += batch.size();
-    return results;
-  }
+  auto encoded = snapshot->Encode(pixels, static_cast<int>(frames));
+  auto fail_all = [&](const Status& status) {
+    for (PreparedBatch* b : batches) {
+      for (size_t i : b->valid) b->results[i] = status;
+    }
+  };
+  if (!encoded.ok()) return fail_all(encoded.status());
 
-  // References under the streams lock, in request order (an env may appear several times).
+  // References under the streams lock, in arrival order (an env may appear several times).
+  struct Item {
+    PreparedBatch* batch;
+    size_t position;  // in the batch's request
+    int row;          // in `encoded`
+  };
   const int width = encoded->embedding_width;
   std::vector<float> earlier, later;
-  std::vector<size_t> compared;  // indexes into `valid`
-  std::vector<size_t> accepted;
+  std::vector<Item> accepted, compared;
   {
     std::lock_guard<std::mutex> lock(streams_mutex_);
-    for (size_t v = 0; v < valid.size(); ++v) {
-      const ObservationView& obs = batch[valid[v]];
-      auto reference = streams_.Advance(std::string(obs.env_id), std::string(obs.episode_id),
-                                        obs.step, encoded->embedding(static_cast<int>(v)));
-      if (!reference.ok()) {
-        results[valid[v]] =
-            Status(reference.status().code(), "step: " + reference.status().message());
-        continue;
+    int row = 0;
+    for (PreparedBatch* b : batches) {
+      for (size_t i : b->valid) {
+        const ObservationView& obs = (*b->batch)[i];
+        const float* embedding = encoded->embedding(row);
+        auto reference = streams_.Advance(std::string(obs.env_id), std::string(obs.episode_id),
+                                          obs.step, embedding);
+        const Item item{b, i, row++};
+        if (!reference.ok()) {
+          b->results[i] = Status(reference.status().code(), "step: " + reference.status().message());
+          continue;
+        }
+        accepted.push_back(item);
+        if (!reference->has_value()) continue;
+        earlier.insert(earlier.end(), (*reference)->begin(), (*reference)->end());
+        later.insert(later.end(), embedding, embedding + width);
+        compared.push_back(item);
       }
-      accepted.push_back(v);
-      if (!reference->has_value()) continue;
-      earlier.insert(earlier.end(), (*reference)->begin(), (*reference)->end());
-      later.insert(later.end(), encoded->embedding(static_cast<int>(v)),
-                   encoded->embedding(static_cast<int>(v)) + width);
-      compared.push_back(v);
     }
   }
-  std::vector<float> relative(valid.size(), 0.0f);
   auto comparisons = snapshot->Compare(earlier.data(), later.data(), static_cast<int>(compared.size()));
-  if (!comparisons.ok()) {
-    for (size_t i : valid) results[i] = comparisons.status();
-    frame_errors_ += batch.size();
-    return results;
-  }
+  if (!comparisons.ok()) return fail_all(comparisons.status());
+  std::vector<float> relative(frames, 0.0f);
   for (size_t c = 0; c < compared.size(); ++c) {
-    relative[compared[c]] =
+    relative[compared[c].row] =
         RelativeReward((*comparisons)[c].forward, (*comparisons)[c].backward, settings_.rule.tau);
   }
+  for (const Item& item : accepted) {
+    const float absolute = encoded->absolute[item.row];
+    const float rel = relative[item.row];
+    item.batch->results[item.position] = RewardValues{
+        absolute, rel, DualReward(absolute, rel, settings_.rule.alpha), snapshot->version()};
+  }
+}
+
+void Session::Finish(PreparedBatch& prepared) {
   double env_reward_sum = 0;
-  uint64_t env_reward_frames = 0;
-  for (size_t v : accepted) {
-    const float absolute = encoded->absolute[v];
-    results[valid[v]] = RewardValues{absolute, relative[v],
-                                     DualReward(absolute, relative[v], settings_.rule.alpha),
-                                     snapshot->version()};
-    const ObservationView& obs = batch[valid[v]];
+  uint64_t env_reward_frames = 0, accepted = 0;
+  for (size_t i = 0; i < prepared.results.size(); ++i) {
+    if (!prepared.results[i].ok()) continue;
+    ++accepted;
+    const ObservationView& obs = (*prepared.batch)[i];
     if (obs.env_reward) {
       env_reward_sum += *obs.env_reward;
       ++env_reward_frames;
     }
-    if (!settings_.frozen) KeepForReplay(obs, nullptr);
+    if (!settings_.frozen) KeepForReplay(obs, nullptr);  // compression, off the inference thread
   }
   if (env_reward_frames != 0) {
     std::lock_guard<std::mutex> lock(env_reward_mutex_);
     env_reward_sum_ += env_reward_sum;
     env_reward_frames_ += env_reward_frames;
   }
-  frames_ += accepted.size();
-  frame_errors_ += batch.size() - accepted.size();
-  return results;
+  frames_ += accepted;
+  frame_errors_ += prepared.results.size() - accepted;
 }
 
 void Session::KeepForReplay(const ObservationView& obs, const cv::Mat*) {

@@ -114,13 +114,24 @@ class Session {
   Session(std::string id, SessionSettings settings, storage::Database* db, EngineLimits limits,
           Clock clock);
 
+  // One request on its way: decoded on the caller's thread (Prepare), rewarded on the
+  // inference thread together with whatever else is queued (Infer), finished on the caller's
+  // thread again (Finish: replay compression, counters).
+  struct PreparedBatch {
+    const std::vector<ObservationView>* batch = nullptr;
+    std::vector<StatusOr<RewardValues>> results;
+    std::vector<float> pixels;  // [valid, 3, H, W]
+    std::vector<size_t> valid;  // request positions of decodable frames, in order
+  };
   struct InferenceJob {
-    const std::vector<ObservationView>* batch;
-    std::promise<std::vector<StatusOr<RewardValues>>> done;
+    PreparedBatch* batch;
+    std::promise<void> done;
   };
 
   Status Restore();
-  std::vector<StatusOr<RewardValues>> ComputeNow(const std::vector<ObservationView>& batch);
+  PreparedBatch Prepare(const std::vector<ObservationView>& batch);
+  void Infer(const std::vector<PreparedBatch*>& batches);
+  void Finish(PreparedBatch& prepared);
   void InferenceLoop();
   void WorkerLoop();
   Status SampleQueries(uint64_t pairs);
