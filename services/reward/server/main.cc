@@ -6,6 +6,7 @@
 #include <grpcpp/health_check_service_interface.h>
 #include <signal.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
@@ -96,9 +97,11 @@ int Run(const ServerOptions& options) {
   sigaddset(&signals, SIGINT);
   pthread_sigmask(SIG_BLOCK, &signals, nullptr);
 
-  ConfigureComputeThreads(options.compute_threads > 0
-                              ? options.compute_threads
-                              : static_cast<int>(std::thread::hardware_concurrency()));
+  // Default: half the cores. Each session's inference thread and its trainer thread run their
+  // own compute, and decoding and gRPC need a core too; on 2 cores one compute thread per pool
+  // measured 20% more frames/s with 4 streams and a 3x lower single-env p99 than two.
+  const int cores = std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
+  ConfigureComputeThreads(options.compute_threads > 0 ? options.compute_threads : std::max(1, cores / 2));
   auto token = AuthToken(options);
   auto credentials = Credentials(options);
   if (!token.ok() || !credentials.ok()) {
