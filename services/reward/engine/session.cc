@@ -5,6 +5,7 @@
 #include <cstdio>
 #include <iterator>
 
+#include "services/reward/engine/stored_frames.h"
 #include "services/reward/trainer.h"
 
 namespace ar3l::reward {
@@ -13,24 +14,6 @@ namespace {
 constexpr int kLabelPage = 256;
 constexpr int kSampleAttempts = 8;
 constexpr auto kWorkerPeriod = std::chrono::milliseconds(50);
-
-storage::ImageEncoding ToStorage(ImageEncoding e) {
-  return e == ImageEncoding::kJpeg ? storage::ImageEncoding::kJpeg : storage::ImageEncoding::kPng;
-}
-
-ImageEncoding FromStorage(storage::ImageEncoding e) {
-  switch (e) {
-    case storage::ImageEncoding::kJpeg: return ImageEncoding::kJpeg;
-    case storage::ImageEncoding::kRaw: return ImageEncoding::kRawRgb8;
-    case storage::ImageEncoding::kPng: return ImageEncoding::kPng;
-  }
-  return ImageEncoding::kPng;
-}
-
-ImageView ViewOf(const storage::Frame& frame) {
-  return {FromStorage(frame.encoding), reinterpret_cast<const uint8_t*>(frame.data.data()),
-          frame.data.size(), static_cast<uint32_t>(frame.width), static_cast<uint32_t>(frame.height)};
-}
 
 void LogWarning(const std::string& session, const std::string& what, const Status& status) {
   std::fprintf(stderr, "{\"level\":\"warning\",\"session\":\"%s\",\"event\":\"%s\",\"error\":\"%s\"}\n",

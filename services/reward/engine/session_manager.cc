@@ -2,6 +2,8 @@
 
 #include <random>
 
+#include "services/reward/engine/stored_frames.h"
+
 namespace ar3l::reward {
 namespace {
 
@@ -15,15 +17,7 @@ bool ValidId(const std::string& id) {
 
 Status CheckInlineFrame(const storage::Frame& frame, const DecodeLimits& limits,
                         const std::string& where) {
-  const ImageEncoding encoding = frame.encoding == storage::ImageEncoding::kRaw
-                                     ? ImageEncoding::kRawRgb8
-                                     : (frame.encoding == storage::ImageEncoding::kJpeg
-                                            ? ImageEncoding::kJpeg
-                                            : ImageEncoding::kPng);
-  const ImageView view{encoding, reinterpret_cast<const uint8_t*>(frame.data.data()),
-                       frame.data.size(), static_cast<uint32_t>(frame.width),
-                       static_cast<uint32_t>(frame.height)};
-  auto decoded = DecodeRgb(view, limits);
+  auto decoded = DecodeRgb(ViewOf(frame), limits);
   if (!decoded.ok()) return InvalidArgumentError(where + ": " + decoded.status().message());
   return Status::Ok();
 }

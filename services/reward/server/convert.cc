@@ -1,5 +1,7 @@
 #include "services/reward/server/convert.h"
 
+#include "services/reward/engine/stored_frames.h"
+
 namespace ar3l::reward::server {
 
 grpc::Status ToGrpc(const Status& status) {
@@ -96,9 +98,7 @@ StatusOr<storage::Frame> FrameFromProto(const v1::Image& image, const std::strin
   auto view = ViewOf(image, where);
   if (!view.ok()) return view.status();
   storage::Frame frame;
-  frame.encoding = view->encoding == ImageEncoding::kRawRgb8 ? storage::ImageEncoding::kRaw
-                   : view->encoding == ImageEncoding::kJpeg  ? storage::ImageEncoding::kJpeg
-                                                             : storage::ImageEncoding::kPng;
+  frame.encoding = ToStorage(view->encoding);
   frame.width = static_cast<int>(std::min(image.width(), 1u << 30));
   frame.height = static_cast<int>(std::min(image.height(), 1u << 30));
   frame.data = image.data();
