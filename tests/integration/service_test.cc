@@ -196,6 +196,11 @@ TEST_F(ServiceTest, EightConcurrentStreamsAccountForEveryResponse) {
   EXPECT_EQ(sent.load(), answered.load());
   EXPECT_GT(answered.load(), 80u);
   EXPECT_EQ(Counter(id, &v1::Counters::frames), answered.load() * 4);
+  auto server_wide = client_->GetStats("");
+  ASSERT_TRUE(server_wide.ok());
+  EXPECT_EQ(server_wide->sessions(), 1u);
+  EXPECT_EQ(server_wide->counters().frames(), answered.load() * 4);
+  EXPECT_GT(server_wide->replay().capacity_bytes(), 0u);
 }
 
 // Every RPC with bad input answers with the right code and a message naming the problem,

@@ -526,30 +526,60 @@ grpc::Status RewardServiceImpl::ImportCheckpoint(grpc::ServerContext* context,
   });
 }
 
+namespace {
+
+void AddCounters(const v1::Counters& from, v1::Counters* to) {
+  to->set_frames(to->frames() + from.frames());
+  to->set_frame_errors(to->frame_errors() + from.frame_errors());
+  to->set_env_steps(to->env_steps() + from.env_steps());
+  to->set_queries_sampled(to->queries_sampled() + from.queries_sampled());
+  to->set_queries_pending(to->queries_pending() + from.queries_pending());
+  to->set_queries_leased(to->queries_leased() + from.queries_leased());
+  to->set_queries_labelled(to->queries_labelled() + from.queries_labelled());
+  to->set_queries_failed(to->queries_failed() + from.queries_failed());
+  to->set_labels(to->labels() + from.labels());
+  to->set_labels_duplicate(to->labels_duplicate() + from.labels_duplicate());
+  to->set_labels_rejected(to->labels_rejected() + from.labels_rejected());
+  to->set_train_updates(to->train_updates() + from.train_updates());
+  to->set_env_reward_sum(to->env_reward_sum() + from.env_reward_sum());
+  to->set_env_reward_frames(to->env_reward_frames() + from.env_reward_frames());
+}
+
+void AddReplay(const Session& session, v1::ReplayUsage* replay) {
+  const SessionCounters c = session.counters();
+  replay->set_episodes(replay->episodes() + c.replay_episodes);
+  replay->set_frames(replay->frames() + c.replay_frames);
+  replay->set_bytes(replay->bytes() + c.replay_bytes);
+  replay->set_capacity_episodes(replay->capacity_episodes() + session.settings().replay_episodes);
+  replay->set_capacity_bytes(replay->capacity_bytes() + session.settings().replay_bytes);
+}
+
+}  // namespace
+
 grpc::Status RewardServiceImpl::GetStats(grpc::ServerContext* context,
                                          const v1::GetStatsRequest* request, v1::Stats* response) {
   return Serve("GetStats", context, [&]() -> Status {
-    const auto sessions = manager_->List();
-    response->set_sessions(static_cast<uint32_t>(sessions.size()));
     response->set_server_start_unix_ms(start_unix_ms_);
     response->set_server_version(options_.server_version);
-    if (request->session_id().empty()) return Status::Ok();
-    auto session = manager_->Get(request->session_id());
-    if (!session.ok()) return session.status();
-    response->set_session_id((*session)->id());
-    const auto models = (*session)->models();
-    response->set_model_version(models->version());
-    MetricsToProto(models->metrics(), response->mutable_training());
-    v1::Session filled;
-    AR3L_RETURN_IF_ERROR(FillSession(**session, &filled));
-    *response->mutable_counters() = filled.counters();
-    const SessionCounters c = (*session)->counters();
-    v1::ReplayUsage* replay = response->mutable_replay();
-    replay->set_episodes(c.replay_episodes);
-    replay->set_frames(c.replay_frames);
-    replay->set_bytes(c.replay_bytes);
-    replay->set_capacity_episodes((*session)->settings().replay_episodes);
-    replay->set_capacity_bytes((*session)->settings().replay_bytes);
+    std::vector<std::shared_ptr<Session>> sessions;
+    if (request->session_id().empty()) {
+      sessions = manager_->List();  // server-wide: sums over every session
+    } else {
+      auto session = manager_->Get(request->session_id());
+      if (!session.ok()) return session.status();
+      sessions.push_back(std::move(*session));
+      response->set_session_id(request->session_id());
+      const auto models = sessions.front()->models();
+      response->set_model_version(models->version());
+      MetricsToProto(models->metrics(), response->mutable_training());
+    }
+    response->set_sessions(static_cast<uint32_t>(sessions.size()));
+    for (const auto& session : sessions) {
+      v1::Session filled;
+      AR3L_RETURN_IF_ERROR(FillSession(*session, &filled));
+      AddCounters(filled.counters(), response->mutable_counters());
+      AddReplay(*session, response->mutable_replay());
+    }
     return Status::Ok();
   });
 }
