@@ -51,13 +51,16 @@ void BM_DualReward(benchmark::State& state) {
   auto models = RewardModels::Create(ModelConfig{});
   const RewardRule rule;
   const auto frames = RandomFrames(batch, (*models)->frame_floats(), 1);
-  const auto earlier = (*models)->Encode(RandomFrames(batch, (*models)->frame_floats(), 2).data(), batch);
+  const auto earlier =
+      (*models)->Encode(RandomFrames(batch, (*models)->frame_floats(), 2).data(), batch);
   std::vector<float> dual(batch);
   for (auto _ : state) {
     auto encoded = (*models)->Encode(frames.data(), batch);
-    auto compared = (*models)->Compare(earlier->embeddings.data(), encoded->embeddings.data(), batch);
+    auto compared =
+        (*models)->Compare(earlier->embeddings.data(), encoded->embeddings.data(), batch);
     for (int i = 0; i < batch; ++i) {
-      const float relative = RelativeReward((*compared)[i].forward, (*compared)[i].backward, rule.tau);
+      const float relative =
+          RelativeReward((*compared)[i].forward, (*compared)[i].backward, rule.tau);
       dual[i] = DualReward(encoded->absolute[i], relative, rule.alpha);
     }
     benchmark::DoNotOptimize(dual.data());
@@ -83,7 +86,8 @@ void BM_CompareOnly(benchmark::State& state) {
   const auto a = (*models)->Encode(RandomFrames(batch, (*models)->frame_floats(), 1).data(), batch);
   const auto b = (*models)->Encode(RandomFrames(batch, (*models)->frame_floats(), 2).data(), batch);
   for (auto _ : state) {
-    benchmark::DoNotOptimize((*models)->Compare(a->embeddings.data(), b->embeddings.data(), batch).ok());
+    benchmark::DoNotOptimize(
+        (*models)->Compare(a->embeddings.data(), b->embeddings.data(), batch).ok());
   }
   state.SetItemsProcessed(state.iterations() * batch);
 }
@@ -107,7 +111,12 @@ void BM_SessionStep(benchmark::State& state) {
   for (auto _ : state) {
     std::vector<ObservationView> batch;
     for (int e = 0; e < envs; ++e) {
-      batch.push_back({env_ids[e], "ep", step, {ImageEncoding::kRawRgb8, raw.data(), raw.size(), 84, 84}, {}, {}});
+      batch.push_back({env_ids[e],
+                       "ep",
+                       step,
+                       {ImageEncoding::kRawRgb8, raw.data(), raw.size(), 84, 84},
+                       {},
+                       {}});
     }
     benchmark::DoNotOptimize((*session)->ComputeRewards(batch).size());
     ++step;
@@ -152,8 +161,8 @@ void BM_Gemm(benchmark::State& state) {
   at::Tensor c = at::empty({n, n});
   for (auto _ : state) at::mm_out(c, a, b);
   ConfigureComputeThreads(serving_threads);  // back to the serving layout
-  state.counters["gflops"] = benchmark::Counter(2.0 * n * n * n * state.iterations() / 1e9,
-                                                benchmark::Counter::kIsRate);
+  state.counters["gflops"] =
+      benchmark::Counter(2.0 * n * n * n * state.iterations() / 1e9, benchmark::Counter::kIsRate);
 }
 BENCHMARK(BM_Gemm)->Arg(1024)->MinTime(2.0)->UseRealTime();
 
@@ -194,9 +203,12 @@ int main(int argc, char** argv) {
   std::vector<char*> args;
   for (int i = 0; i < argc; ++i) {
     const std::string arg = argv[i];
-    if (arg.rfind("--flat_json=", 0) == 0) flat_json = arg.substr(12);
-    else if (arg.rfind("--threads=", 0) == 0) threads = std::stoi(arg.substr(10));
-    else args.push_back(argv[i]);
+    if (arg.rfind("--flat_json=", 0) == 0)
+      flat_json = arg.substr(12);
+    else if (arg.rfind("--threads=", 0) == 0)
+      threads = std::stoi(arg.substr(10));
+    else
+      args.push_back(argv[i]);
   }
   int count = static_cast<int>(args.size());
   ar3l::reward::ConfigureComputeThreads(threads);

@@ -10,16 +10,14 @@
 #include <atomic>
 #include <chrono>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <map>
-#include <random>
-#include <thread>
-
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
-
-#include <cstring>
+#include <random>
+#include <thread>
 
 #include "clients/cpp/observation.h"
 #include "clients/cpp/reward_client.h"
@@ -135,7 +133,8 @@ double Drive(const ar3l::client::RewardClient& client, const std::string& sessio
           failed = true;
           return;
         }
-        latencies[s].push_back(std::chrono::duration<double, std::milli>(Clock::now() - sent).count());
+        latencies[s].push_back(
+            std::chrono::duration<double, std::milli>(Clock::now() - sent).count());
         frames_done += envs;
       }
       (void)stream.Close();
@@ -180,9 +179,12 @@ int main(int argc, char** argv) {
   const std::string warm = NewSession(*client);
   Drive(*client, warm, 1, 16, raw84, 1 << 30, 1.0);  // warm up allocator and caches
 
-  f["service_frames_per_s_1x16_raw84"] = Drive(*client, NewSession(*client), 1, 16, raw84, 1 << 30, seconds);
-  f["service_frames_per_s_4x16_raw84"] = Drive(*client, NewSession(*client), 4, 16, raw84, 1 << 30, seconds);
-  f["service_frames_per_s_4x16_png200"] = Drive(*client, NewSession(*client), 4, 16, png200, 1 << 30, seconds);
+  f["service_frames_per_s_1x16_raw84"] =
+      Drive(*client, NewSession(*client), 1, 16, raw84, 1 << 30, seconds);
+  f["service_frames_per_s_4x16_raw84"] =
+      Drive(*client, NewSession(*client), 4, 16, raw84, 1 << 30, seconds);
+  f["service_frames_per_s_4x16_png200"] =
+      Drive(*client, NewSession(*client), 4, 16, png200, 1 << 30, seconds);
   std::vector<double> latencies;
   Drive(*client, NewSession(*client), 1, 1, raw84, 3000, seconds, &latencies);
   f["service_p50_ms_single_env"] = Percentile(latencies, 0.50);
@@ -202,7 +204,8 @@ int main(int argc, char** argv) {
     std::ofstream out(flat_json);
     out << "{\n";
     size_t i = 0;
-    for (const auto& [name, value] : f) out << "  \"" << name << "\": " << value << (++i < f.size() ? ",\n" : "\n");
+    for (const auto& [name, value] : f)
+      out << "  \"" << name << "\": " << value << (++i < f.size() ? ",\n" : "\n");
     out << "}\n";
   }
   return 0;

@@ -69,8 +69,9 @@ int main() {
   for (size_t i = 0; i < train.labels.size(); ++i) {
     (void)(*trainer)->AddPair(&train.first[i * n], &train.second[i * n], train.labels[i]);
   }
-  std::printf("RingWorld: %d positions, %zu labelled pairs from the scripted teacher, 3+3 CNN ensembles\n",
-              kRingPositions, train.labels.size());
+  std::printf(
+      "RingWorld: %d positions, %zu labelled pairs from the scripted teacher, 3+3 CNN ensembles\n",
+      kRingPositions, train.labels.size());
   for (int round = 1; round <= 12; ++round) {
     auto m = (*trainer)->Train(50);
     if (!m.ok()) return 1;
@@ -79,8 +80,9 @@ int main() {
                 m->relative_loss, m->relative_accuracy);
   }
   auto models = (*trainer)->Snapshot();
-  auto accuracy = models->Evaluate(held_out.first.data(), held_out.second.data(),
-                                   held_out.labels.data(), static_cast<int>(held_out.labels.size()));
+  auto accuracy =
+      models->Evaluate(held_out.first.data(), held_out.second.data(), held_out.labels.data(),
+                       static_cast<int>(held_out.labels.size()));
   auto encoded = models->Encode(all_frames.data(), kRingPositions);
   if (!accuracy.ok() || !encoded.ok()) return 1;
 
@@ -94,12 +96,15 @@ int main() {
     counter_right += ccw < 0;
     std::printf("%8d  %+8.3f  %+19.0f  %+17.0f  %+4.0f\n", p, encoded->absolute[p], cw, ccw, stay);
   }
-  std::printf("\nheld-out pair accuracy: relative %.3f, absolute %.3f (no global score can exceed 0.75)\n",
-              accuracy->relative, accuracy->absolute);
-  std::printf("relative reward: +1 for %d/12 clockwise steps, -1 for %d/12 counter-clockwise steps\n",
-              clockwise_right, counter_right);
-  std::printf("the absolute model's best state is position %d: an agent maximising it parks there\n",
-              static_cast<int>(std::max_element(encoded->absolute.begin(), encoded->absolute.end()) -
-                               encoded->absolute.begin()));
+  std::printf(
+      "\nheld-out pair accuracy: relative %.3f, absolute %.3f (no global score can exceed 0.75)\n",
+      accuracy->relative, accuracy->absolute);
+  std::printf(
+      "relative reward: +1 for %d/12 clockwise steps, -1 for %d/12 counter-clockwise steps\n",
+      clockwise_right, counter_right);
+  std::printf(
+      "the absolute model's best state is position %d: an agent maximising it parks there\n",
+      static_cast<int>(std::max_element(encoded->absolute.begin(), encoded->absolute.end()) -
+                       encoded->absolute.begin()));
   return 0;
 }

@@ -86,8 +86,7 @@ Status ModelConfig::Validate() const {
                                 " must be in (0, 1)");
   }
   if (batch_size < 1 || batch_size > 4096) {
-    return InvalidArgumentError("batch_size " + std::to_string(batch_size) +
-                                " is outside 1..4096");
+    return InvalidArgumentError("batch_size " + std::to_string(batch_size) + " is outside 1..4096");
   }
   return Status::Ok();
 }
@@ -111,7 +110,8 @@ StatusOr<ModelConfig> ModelConfig::FromText(const std::string& text) {
   std::string item;
   while (std::getline(in, item, ';')) {
     const size_t eq = item.find('=');
-    if (eq == std::string::npos) return InvalidArgumentError("model config: '" + item + "' has no '='");
+    if (eq == std::string::npos)
+      return InvalidArgumentError("model config: '" + item + "' has no '='");
     const std::string key = item.substr(0, eq);
     const std::string value = item.substr(eq + 1);
     if (key == "backbone") {
@@ -127,14 +127,22 @@ StatusOr<ModelConfig> ModelConfig::FromText(const std::string& text) {
     } else {
       auto number = ParseInt(key, value);
       if (!number.ok()) return number.status();
-      if (key == "input_width") config.input_width = static_cast<int>(*number);
-      else if (key == "input_height") config.input_height = static_cast<int>(*number);
-      else if (key == "ensemble_size") config.ensemble_size = static_cast<int>(*number);
-      else if (key == "embedding_dim") config.embedding_dim = static_cast<int>(*number);
-      else if (key == "head_hidden") config.head_hidden = static_cast<int>(*number);
-      else if (key == "batch_size") config.batch_size = static_cast<int>(*number);
-      else if (key == "seed") config.seed = static_cast<uint64_t>(*number);
-      else return InvalidArgumentError("model config: unknown key '" + key + "'");
+      if (key == "input_width")
+        config.input_width = static_cast<int>(*number);
+      else if (key == "input_height")
+        config.input_height = static_cast<int>(*number);
+      else if (key == "ensemble_size")
+        config.ensemble_size = static_cast<int>(*number);
+      else if (key == "embedding_dim")
+        config.embedding_dim = static_cast<int>(*number);
+      else if (key == "head_hidden")
+        config.head_hidden = static_cast<int>(*number);
+      else if (key == "batch_size")
+        config.batch_size = static_cast<int>(*number);
+      else if (key == "seed")
+        config.seed = static_cast<uint64_t>(*number);
+      else
+        return InvalidArgumentError("model config: unknown key '" + key + "'");
     }
   }
   AR3L_RETURN_IF_ERROR(config.Validate());

@@ -39,8 +39,8 @@ torch::Tensor FramesTensor(const float* frames, int count, const ModelConfig& c)
 
 // [N, M*E] frame-major embeddings -> [M, N, E] as the ensembles take them.
 torch::Tensor MemberMajor(const float* embeddings, int count, const ModelConfig& c) {
-  return torch::from_blob(const_cast<float*>(embeddings),
-                          {count, c.ensemble_size, c.embedding_dim}, torch::kFloat32)
+  return torch::from_blob(const_cast<float*>(embeddings), {count, c.ensemble_size, c.embedding_dim},
+                          torch::kFloat32)
       .permute({1, 0, 2});
 }
 
@@ -58,14 +58,17 @@ ShapeList StateShapes(const torch::nn::Module& module) {
 Status CheckLoadedState(const torch::nn::Module& module, const ShapeList& expected,
                         const std::string& what) {
   if (StateShapes(module) != expected) {
-    return InvalidArgumentError("checkpoint: " + what + " tensors do not have the shapes its config implies");
+    return InvalidArgumentError("checkpoint: " + what +
+                                " tensors do not have the shapes its config implies");
   }
   for (const auto& p : module.named_parameters()) {
     if (p.value().scalar_type() != torch::kFloat32) {
-      return InvalidArgumentError("checkpoint: " + what + " parameter " + p.key() + " is not float32");
+      return InvalidArgumentError("checkpoint: " + what + " parameter " + p.key() +
+                                  " is not float32");
     }
     if (!torch::isfinite(p.value()).all().item<bool>()) {
-      return InvalidArgumentError("checkpoint: " + what + " parameter " + p.key() + " is not finite");
+      return InvalidArgumentError("checkpoint: " + what + " parameter " + p.key() +
+                                  " is not finite");
     }
   }
   return Status::Ok();
@@ -75,7 +78,8 @@ Status LoadModule(torch::serialize::InputArchive& archive, const std::string& ke
                   torch::nn::Module& module) {
   const ShapeList expected = StateShapes(module);
   torch::serialize::InputArchive sub;
-  if (!archive.try_read(key, sub)) return InvalidArgumentError("checkpoint: no '" + key + "' models");
+  if (!archive.try_read(key, sub))
+    return InvalidArgumentError("checkpoint: no '" + key + "' models");
   module.load(sub);
   return CheckLoadedState(module, expected, key);
 }
@@ -188,9 +192,7 @@ StatusOr<std::unique_ptr<RewardModels>> RewardModels::Create(const ModelConfig& 
 
 const ModelConfig& RewardModels::config() const { return nets_->config; }
 
-int RewardModels::frame_floats() const {
-  return 3 * config().input_height * config().input_width;
-}
+int RewardModels::frame_floats() const { return 3 * config().input_height * config().input_width; }
 
 int RewardModels::embedding_width() const {
   return config().ensemble_size * config().embedding_dim;
@@ -220,7 +222,7 @@ StatusOr<EncodedFrames> RewardModels::Encode(const float* frames, int count) con
       absolute = (absolute / static_cast<double>(packed_->absolute.size())).contiguous();
       embeddings = torch::stack(member_embeddings, 1).contiguous();  // [N, M, E]
     } else {
-      absolute = nets_->absolute->forward(images).contiguous();                   // [N]
+      absolute = nets_->absolute->forward(images).contiguous();                     // [N]
       embeddings = nets_->relative->embed(images).permute({1, 0, 2}).contiguous();  // [N, M, E]
     }
     out.absolute.assign(absolute.data_ptr<float>(), absolute.data_ptr<float>() + count);
@@ -274,8 +276,8 @@ StatusOr<PairAccuracy> RewardModels::Evaluate(const float* first, const float* s
       const torch::Tensor x2 = FramesTensor(second + offset, n, config());
       const torch::Tensor y =
           torch::from_blob(const_cast<int*>(labels + start), {n}, torch::kInt32).to(torch::kLong);
-      const auto absolute = nn::BradleyTerryLoss(nets_->absolute->forward(x1),
-                                                 nets_->absolute->forward(x2), y);
+      const auto absolute =
+          nn::BradleyTerryLoss(nets_->absolute->forward(x1), nets_->absolute->forward(x2), y);
       const auto relative = nn::RelativeLoss(
           nets_->relative->compare(nets_->relative->embed(x1), nets_->relative->embed(x2)), y);
       absolute_correct += absolute.correct;

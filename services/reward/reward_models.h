@@ -17,7 +17,7 @@ namespace ar3l::reward {
 namespace nn {
 struct ModelSet;
 struct PackedEncoders;
-}
+}  // namespace nn
 class PreferenceTrainer;
 
 struct TrainingMetrics {
@@ -66,8 +66,8 @@ class RewardModels {
   const ModelConfig& config() const;
   uint64_t version() const { return version_; }
   const TrainingMetrics& metrics() const { return metrics_; }
-  int frame_floats() const;      // 3 * input_height * input_width
-  int embedding_width() const;   // ensemble_size * embedding_dim
+  int frame_floats() const;     // 3 * input_height * input_width
+  int embedding_width() const;  // ensemble_size * embedding_dim
 
   // frames: [count, 3, H, W] floats in [0, 1], H x W = the model input size.
   StatusOr<EncodedFrames> Encode(const float* frames, int count) const;
@@ -75,8 +75,8 @@ class RewardModels {
   StatusOr<std::vector<Comparison>> Compare(const float* earlier, const float* later,
                                             int count) const;
   // Held-out accuracy on labelled pairs: first/second [count, 3, H, W], labels in {-1, 0, 1}.
-  StatusOr<PairAccuracy> Evaluate(const float* first, const float* second,
-                                  const int* labels, int count) const;
+  StatusOr<PairAccuracy> Evaluate(const float* first, const float* second, const int* labels,
+                                  int count) const;
 
   // Both ensembles, the config, the version and the metrics as bytes. Round trips exactly.
   StatusOr<std::string> Serialize() const;

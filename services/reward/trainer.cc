@@ -63,10 +63,11 @@ uint8_t Quantize(float v) {
 // Rows `index` of an [pairs, 3, H, W] uint8 buffer as float images in [0, 1].
 torch::Tensor GatherImages(const std::vector<uint8_t>& pixels, const torch::Tensor& index,
                            const ModelConfig& c) {
-  const int64_t pairs = static_cast<int64_t>(pixels.size()) / (3LL * c.input_height * c.input_width);
-  const torch::Tensor all = torch::from_blob(const_cast<uint8_t*>(pixels.data()),
-                                             {pairs, 3, c.input_height, c.input_width},
-                                             torch::kUInt8);
+  const int64_t pairs =
+      static_cast<int64_t>(pixels.size()) / (3LL * c.input_height * c.input_width);
+  const torch::Tensor all =
+      torch::from_blob(const_cast<uint8_t*>(pixels.data()),
+                       {pairs, 3, c.input_height, c.input_width}, torch::kUInt8);
   return all.index_select(0, index).to(torch::kFloat32).div_(255.0);
 }
 
@@ -129,7 +130,8 @@ Status PreferenceTrainer::AddPair(const float* first, const float* second, int l
       return InvalidArgumentError("pair: non-finite pixel value");
     }
   }
-  for (const auto& [image, pixels] : {std::pair{first, &first_pixels_}, {second, &second_pixels_}}) {
+  for (const auto& [image, pixels] :
+       {std::pair{first, &first_pixels_}, {second, &second_pixels_}}) {
     const size_t start = pixels->size();
     pixels->resize(start + n);
     std::transform(image, image + n, pixels->begin() + start, Quantize);
@@ -167,11 +169,12 @@ StatusOr<TrainingMetrics> PreferenceTrainer::Train(int updates) {
             state_->relative_shuffles[m].Draw(labels_.size(), c.batch_size), torch::kLong);
         const int64_t rb = rel_index.size(0);
         auto siamese = state_->nets.relative->member(m);
-        const torch::Tensor embeddings = siamese->embed(torch::cat(
-            {GatherImages(first_pixels_, rel_index, c), GatherImages(second_pixels_, rel_index, c)}));
-        const auto r = nn::RelativeLoss(
-            siamese->compare(embeddings.slice(0, 0, rb), embeddings.slice(0, rb)),
-            all_labels.index_select(0, rel_index));
+        const torch::Tensor embeddings =
+            siamese->embed(torch::cat({GatherImages(first_pixels_, rel_index, c),
+                                       GatherImages(second_pixels_, rel_index, c)}));
+        const auto r =
+            nn::RelativeLoss(siamese->compare(embeddings.slice(0, 0, rb), embeddings.slice(0, rb)),
+                             all_labels.index_select(0, rel_index));
         relative.Add(r);
         relative_loss = relative_loss.defined() ? relative_loss + r.loss : r.loss;
       }

@@ -1,7 +1,7 @@
 // The k-offset bookkeeping: which earlier frame each step is compared with.
-#include <gtest/gtest.h>
-
 #include "services/reward/engine/env_streams.h"
+
+#include <gtest/gtest.h>
 
 namespace ar3l::reward {
 namespace {
@@ -92,8 +92,8 @@ TEST(EnvStreamsTest, LeastRecentlyUsedEnvIsForgottenPastTheCap) {
   EnvStreams streams(1, 1, /*max_envs=*/2);
   Step(streams, "a", "ep", 0, 1);
   Step(streams, "b", "ep", 0, 2);
-  Step(streams, "a", "ep", 1, 3);                           // a is now the most recent
-  Step(streams, "c", "ep", 0, 4);                           // evicts b
+  Step(streams, "a", "ep", 1, 3);  // a is now the most recent
+  Step(streams, "c", "ep", 0, 4);  // evicts b
   EXPECT_EQ(streams.env_count(), 2u);
   EXPECT_EQ(Step(streams, "b", "ep", 1, 5), std::nullopt);  // b starts afresh
   EXPECT_EQ(Step(streams, "b", "ep", 2, 6), 5.0f);

@@ -1,8 +1,8 @@
+#include "services/reward/engine/replay_buffer.h"
+
 #include <gtest/gtest.h>
 
 #include <map>
-
-#include "services/reward/engine/replay_buffer.h"
 
 namespace ar3l::reward {
 namespace {

@@ -1,9 +1,10 @@
+#include "services/reward/engine/session_manager.h"
+
 #include <gtest/gtest.h>
 
 #include <filesystem>
 #include <thread>
 
-#include "services/reward/engine/session_manager.h"
 #include "tests/support/synthetic_frames.h"
 
 namespace ar3l::reward {
@@ -14,8 +15,9 @@ namespace fs = std::filesystem;
 class SessionManagerTest : public ::testing::Test {
  protected:
   void SetUp() override {
-    dir_ = fs::temp_directory_path() / ("ar3l-manager-" + std::to_string(::getpid()) + "-" +
-                                        ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    dir_ = fs::temp_directory_path() /
+           ("ar3l-manager-" + std::to_string(::getpid()) + "-" +
+            ::testing::UnitTest::GetInstance()->current_test_info()->name());
     fs::remove_all(dir_);
     fs::create_directories(dir_);
     Reopen();
@@ -117,7 +119,8 @@ TEST_F(SessionManagerTest, IngestGivesPerItemOutcomes) {
   EXPECT_EQ((*outcomes)[1].kind, Kind::kRejected);
   EXPECT_NE((*outcomes)[1].reason.find("missing"), std::string::npos) << (*outcomes)[1].reason;
   EXPECT_EQ((*outcomes)[2].kind, Kind::kRejected);
-  EXPECT_NE((*outcomes)[2].reason.find("labels[2].second"), std::string::npos) << (*outcomes)[2].reason;
+  EXPECT_NE((*outcomes)[2].reason.find("labels[2].second"), std::string::npos)
+      << (*outcomes)[2].reason;
   EXPECT_EQ((*outcomes)[3].kind, Kind::kRejected);  // label 2
   EXPECT_EQ((*outcomes)[4].kind, Kind::kRejected);  // unknown query
   EXPECT_EQ(*db_->labels().CountForSession("s"), 1);

@@ -1,6 +1,8 @@
 // A session end to end on a real SQLite file: rewards, per-item errors, query sampling at the
 // configured rate, labels -> training -> a new model version, restart, frozen sessions,
 // checkpoint import, and inference that does not wait for training.
+#include "services/reward/engine/session.h"
+
 #include <gtest/gtest.h>
 
 #include <atomic>
@@ -8,7 +10,6 @@
 #include <filesystem>
 #include <thread>
 
-#include "services/reward/engine/session.h"
 #include "tests/support/synthetic_frames.h"
 
 namespace ar3l::reward {
@@ -76,8 +77,10 @@ class SessionTest : public ::testing::Test {
   void Run(Session& session, int envs, int steps, int start_step = 0) {
     for (int t = start_step; t < start_step + steps; ++t) {
       std::vector<ObservationView> batch;
-      for (int e = 0; e < envs; ++e) batch.push_back(Obs("env" + std::to_string(e), t, (t + e) % kRingPositions));
-      for (const auto& r : session.ComputeRewards(batch)) ASSERT_TRUE(r.ok()) << r.status().ToString();
+      for (int e = 0; e < envs; ++e)
+        batch.push_back(Obs("env" + std::to_string(e), t, (t + e) % kRingPositions));
+      for (const auto& r : session.ComputeRewards(batch))
+        ASSERT_TRUE(r.ok()) << r.status().ToString();
       env_names_.clear();
     }
   }

@@ -31,7 +31,10 @@ class ServiceTest : public ::testing::Test {
     client_ = std::make_unique<RewardClient>(std::move(*c));
   }
   void Restart(bool kill) {
-    if (kill) server_.Kill(); else EXPECT_EQ(server_.Stop(), 0) << server_.ReadLog();
+    if (kill)
+      server_.Kill();
+    else
+      EXPECT_EQ(server_.Stop(), 0) << server_.ReadLog();
     ASSERT_TRUE(server_.Start());
     Connect();
   }
@@ -66,8 +69,10 @@ class ServiceTest : public ::testing::Test {
       if (!leased.ok() || leased->empty()) return labelled;
       std::vector<client::QueryLabel> labels;
       for (const auto& q : *leased) {
-        labels.push_back({q.id, RingWorldLabel(static_cast<int>(*q.ground_truth_first),
-                                               static_cast<int>(*q.ground_truth_second)), {}});
+        labels.push_back({q.id,
+                          RingWorldLabel(static_cast<int>(*q.ground_truth_first),
+                                         static_cast<int>(*q.ground_truth_second)),
+                          {}});
       }
       auto outcomes = client_->IngestLabels(labels);
       EXPECT_TRUE(outcomes.ok());
@@ -81,7 +86,8 @@ class ServiceTest : public ::testing::Test {
   }
   template <typename Predicate>
   static bool WaitFor(Predicate done, int seconds = 60) {
-    for (int i = 0; i < seconds * 10 && !done(); ++i) std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    for (int i = 0; i < seconds * 10 && !done(); ++i)
+      std::this_thread::sleep_for(std::chrono::milliseconds(100));
     return done();
   }
 
@@ -150,7 +156,8 @@ TEST_F(ServiceTest, SigkillDuringIngestionLosesNoAcknowledgedLabel) {
     auto db = storage::Database::Open(server_.db_path());
     ASSERT_TRUE(db.ok()) << db.status().ToString();
     EXPECT_TRUE((*db)->CheckIntegrity().ok());
-    for (int64_t label_id : acknowledged) EXPECT_TRUE((*db)->labels().Get(label_id).ok()) << label_id;
+    for (int64_t label_id : acknowledged)
+      EXPECT_TRUE((*db)->labels().Get(label_id).ok()) << label_id;
   }
   ASSERT_TRUE(server_.Start());
   Connect();
@@ -173,8 +180,8 @@ TEST_F(ServiceTest, EightConcurrentStreamsAccountForEveryResponse) {
       while (std::chrono::steady_clock::now() < until) {
         std::vector<v1::Observation> batch;
         for (int e = 0; e < 4; ++e) {
-          batch.push_back(RingObservation("c" + std::to_string(c) + "e" + std::to_string(e), "0", step,
-                                          static_cast<int>((step + e) % 12)));
+          batch.push_back(RingObservation("c" + std::to_string(c) + "e" + std::to_string(e), "0",
+                                          step, static_cast<int>((step + e) % 12)));
         }
         ++sent;
         auto result = stream.Step(std::move(batch));
@@ -190,7 +197,8 @@ TEST_F(ServiceTest, EightConcurrentStreamsAccountForEveryResponse) {
     });
   }
   for (auto& t : clients) t.join();
-  std::printf("8 streams: %llu requests, %llu answered\n", static_cast<unsigned long long>(sent.load()),
+  std::printf("8 streams: %llu requests, %llu answered\n",
+              static_cast<unsigned long long>(sent.load()),
               static_cast<unsigned long long>(answered.load()));
   EXPECT_EQ(errors.load(), 0u);
   EXPECT_EQ(sent.load(), answered.load());
@@ -230,39 +238,82 @@ TEST_F(ServiceTest, BadInputTableOverEveryRpc) {
     return out;
   };
   std::vector<Case> cases = {
-      {"CreateSession alpha", [&] { return as_void(client_->CreateSession("a", config([](auto& c) { c.set_alpha(2); }))); }, StatusCode::INVALID_ARGUMENT, "alpha"},
-      {"CreateSession backbone", [&] { return as_void(client_->CreateSession("b", config([](auto& c) { c.set_backbone("vgg"); }))); }, StatusCode::INVALID_ARGUMENT, "backbone"},
-      {"CreateSession goal", [&] { return as_void(client_->CreateSession("c", config([](auto& c) { c.clear_goal(); }))); }, StatusCode::INVALID_ARGUMENT, "goal"},
-      {"CreateSession input", [&] { return as_void(client_->CreateSession("d", config([](auto& c) { c.set_input_width(10); }))); }, StatusCode::INVALID_ARGUMENT, "model input"},
-      {"CreateSession id", [&] { return as_void(client_->CreateSession("no spaces", config([](auto&) {}))); }, StatusCode::INVALID_ARGUMENT, "session_id"},
-      {"CreateSession duplicate", [&] { return as_void(client_->CreateSession(id, config([](auto&) {}))); }, StatusCode::ALREADY_EXISTS, "already exists"},
-      {"GetSession unknown", [&] { return as_void(client_->GetSession("nope")); }, StatusCode::NOT_FOUND, "nope"},
-      {"GetSession empty", [&] { return as_void(client_->GetSession("")); }, StatusCode::INVALID_ARGUMENT, "session_id"},
-      {"DeleteSession unknown", [&] { return client_->DeleteSession("nope"); }, StatusCode::NOT_FOUND, "nope"},
-      {"ComputeRewards unknown", [&] { return as_void(client_->ComputeRewards("nope", observations(1))); }, StatusCode::NOT_FOUND, "nope"},
-      {"ComputeRewards too many", [&] {
-         std::vector<v1::Observation> many(4097, client::ObservationBuilder("e").RawRgb8(std::string(3, '\0'), 1, 1).Build());
+      {"CreateSession alpha",
+       [&] {
+         return as_void(client_->CreateSession("a", config([](auto& c) { c.set_alpha(2); })));
+       },
+       StatusCode::INVALID_ARGUMENT, "alpha"},
+      {"CreateSession backbone",
+       [&] {
+         return as_void(
+             client_->CreateSession("b", config([](auto& c) { c.set_backbone("vgg"); })));
+       },
+       StatusCode::INVALID_ARGUMENT, "backbone"},
+      {"CreateSession goal",
+       [&] {
+         return as_void(client_->CreateSession("c", config([](auto& c) { c.clear_goal(); })));
+       },
+       StatusCode::INVALID_ARGUMENT, "goal"},
+      {"CreateSession input",
+       [&] {
+         return as_void(
+             client_->CreateSession("d", config([](auto& c) { c.set_input_width(10); })));
+       },
+       StatusCode::INVALID_ARGUMENT, "model input"},
+      {"CreateSession id",
+       [&] { return as_void(client_->CreateSession("no spaces", config([](auto&) {}))); },
+       StatusCode::INVALID_ARGUMENT, "session_id"},
+      {"CreateSession duplicate",
+       [&] { return as_void(client_->CreateSession(id, config([](auto&) {}))); },
+       StatusCode::ALREADY_EXISTS, "already exists"},
+      {"GetSession unknown", [&] { return as_void(client_->GetSession("nope")); },
+       StatusCode::NOT_FOUND, "nope"},
+      {"GetSession empty", [&] { return as_void(client_->GetSession("")); },
+       StatusCode::INVALID_ARGUMENT, "session_id"},
+      {"DeleteSession unknown", [&] { return client_->DeleteSession("nope"); },
+       StatusCode::NOT_FOUND, "nope"},
+      {"ComputeRewards unknown",
+       [&] { return as_void(client_->ComputeRewards("nope", observations(1))); },
+       StatusCode::NOT_FOUND, "nope"},
+      {"ComputeRewards too many",
+       [&] {
+         std::vector<v1::Observation> many(
+             4097, client::ObservationBuilder("e").RawRgb8(std::string(3, '\0'), 1, 1).Build());
          return as_void(client_->ComputeRewards(id, many));
-       }, StatusCode::RESOURCE_EXHAUSTED, "4097"},
-      {"LeaseQueries max", [&] { return as_void(client_->LeaseQueries(id, 5000)); }, StatusCode::INVALID_ARGUMENT, "max_queries"},
-      {"LeaseQueries unknown", [&] { return as_void(client_->LeaseQueries("nope", 5)); }, StatusCode::NOT_FOUND, "nope"},
-      {"IngestLabels too many", [&] { return as_void(client_->IngestLabels(std::vector<client::QueryLabel>(1001))); }, StatusCode::RESOURCE_EXHAUSTED, "1001"},
-      {"GetModelInfo unknown", [&] { return as_void(client_->GetModelInfo("nope")); }, StatusCode::NOT_FOUND, "nope"},
-      {"Train without labels", [&] { return as_void(client_->Train(id, 5)); }, StatusCode::FAILED_PRECONDITION, "no labels"},
-      {"Train too many", [&] { return as_void(client_->Train(id, 200000)); }, StatusCode::INVALID_ARGUMENT, "updates"},
-      {"ExportCheckpoint version", [&] { return as_void(client_->ExportCheckpoint(id, 99)); }, StatusCode::NOT_FOUND, "99"},
-      {"ImportCheckpoint garbage", [&] {
+       },
+       StatusCode::RESOURCE_EXHAUSTED, "4097"},
+      {"LeaseQueries max", [&] { return as_void(client_->LeaseQueries(id, 5000)); },
+       StatusCode::INVALID_ARGUMENT, "max_queries"},
+      {"LeaseQueries unknown", [&] { return as_void(client_->LeaseQueries("nope", 5)); },
+       StatusCode::NOT_FOUND, "nope"},
+      {"IngestLabels too many",
+       [&] { return as_void(client_->IngestLabels(std::vector<client::QueryLabel>(1001))); },
+       StatusCode::RESOURCE_EXHAUSTED, "1001"},
+      {"GetModelInfo unknown", [&] { return as_void(client_->GetModelInfo("nope")); },
+       StatusCode::NOT_FOUND, "nope"},
+      {"Train without labels", [&] { return as_void(client_->Train(id, 5)); },
+       StatusCode::FAILED_PRECONDITION, "no labels"},
+      {"Train too many", [&] { return as_void(client_->Train(id, 200000)); },
+       StatusCode::INVALID_ARGUMENT, "updates"},
+      {"ExportCheckpoint version", [&] { return as_void(client_->ExportCheckpoint(id, 99)); },
+       StatusCode::NOT_FOUND, "99"},
+      {"ImportCheckpoint garbage",
+       [&] {
          v1::Checkpoint checkpoint;
          checkpoint.set_session_id(id);
          checkpoint.set_data("definitely not a checkpoint");
          return as_void(client_->ImportCheckpoint(checkpoint));
-       }, StatusCode::INVALID_ARGUMENT, "checkpoint"},
-      {"GetStats unknown", [&] { return as_void(client_->GetStats("nope")); }, StatusCode::NOT_FOUND, "nope"},
-      {"ComputeRewards over the message limit", [&] {
+       },
+       StatusCode::INVALID_ARGUMENT, "checkpoint"},
+      {"GetStats unknown", [&] { return as_void(client_->GetStats("nope")); },
+       StatusCode::NOT_FOUND, "nope"},
+      {"ComputeRewards over the message limit",
+       [&] {
          std::vector<v1::Observation> big = {RingObservation("e", "0", 0, 0)};
          big[0].mutable_frame()->set_data(std::string(70 << 20, 'x'));
          return as_void(client_->ComputeRewards(id, big));
-       }, StatusCode::RESOURCE_EXHAUSTED, ""},
+       },
+       StatusCode::RESOURCE_EXHAUSTED, ""},
   };
   for (const Case& c : cases) {
     auto result = c.call();
@@ -273,8 +324,9 @@ TEST_F(ServiceTest, BadInputTableOverEveryRpc) {
   }
 
   // Per-item problems: bad frames, bad labels, unknown queries.
-  std::vector<v1::Observation> mixed = {RingObservation("e", "0", 0, 0), RingObservation("f", "0", 0, 0),
-                                        RingObservation("g", "0", 0, 0), RingObservation("h", "0", 0, 0)};
+  std::vector<v1::Observation> mixed = {
+      RingObservation("e", "0", 0, 0), RingObservation("f", "0", 0, 0),
+      RingObservation("g", "0", 0, 0), RingObservation("h", "0", 0, 0)};
   mixed[1].mutable_frame()->set_data("short");
   mixed[2].mutable_frame()->set_encoding(v1::Image::ENCODING_UNSPECIFIED);
   mixed[3].mutable_frame()->set_encoding(v1::Image::PNG);  // raw bytes claimed as PNG
@@ -285,7 +337,8 @@ TEST_F(ServiceTest, BadInputTableOverEveryRpc) {
     ASSERT_FALSE(rewards->items[i].ok()) << i;
     EXPECT_EQ(rewards->items[i].error->code, StatusCode::INVALID_ARGUMENT);
     EXPECT_NE(rewards->items[i].error->message.find("observations[" + std::to_string(i) + "]"),
-              std::string::npos) << rewards->items[i].error->message;
+              std::string::npos)
+        << rewards->items[i].error->message;
   }
   auto labels = client_->IngestLabels(std::vector<client::QueryLabel>{{123456, 1, {}}, {1, 7, {}}});
   ASSERT_TRUE(labels.ok());

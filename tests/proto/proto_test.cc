@@ -2,15 +2,14 @@
 // `optional` scalars keep "unset" apart from "0", the services have the RPCs and streaming
 // shapes clients rely on, and every message, field, enum value, service and RPC of the
 // contract has a doc comment.
-#include <gtest/gtest.h>
-
 #include <google/protobuf/descriptor.h>
 #include <google/protobuf/descriptor.pb.h>
 #include <google/protobuf/util/message_differencer.h>
+#include <gtest/gtest.h>
 
 #include <fstream>
-#include <sstream>
 #include <memory>
+#include <sstream>
 #include <string>
 #include <type_traits>
 #include <utility>
@@ -108,8 +107,8 @@ TEST(ProtoTest, OptionalScalarsKeepUnsetApartFromZero) {
   EXPECT_TRUE(parsed.has_query_image_max_side());
   EXPECT_FALSE(parsed.has_tau());
   EXPECT_FALSE(parsed.has_updates_per_1000_steps());
-  EXPECT_FALSE(parsed.GetReflection()->HasField(
-      parsed, parsed.GetDescriptor()->FindFieldByName("k")));
+  EXPECT_FALSE(
+      parsed.GetReflection()->HasField(parsed, parsed.GetDescriptor()->FindFieldByName("k")));
   ar3l::v1::SessionConfig cleared = parsed;
   cleared.clear_alpha();
   EXPECT_FALSE(cleared.has_alpha());
@@ -187,8 +186,8 @@ TEST(ProtoTest, ServicesHaveTheContractRpcs) {
                 {{"LabelPair", false, false}, {"GetLabelerStats", false, false}});
   // The generated stubs exist with the expected signatures (compile-time check).
   using Stub = ar3l::v1::RewardService::Stub;
-  using StreamReaderWriter = std::unique_ptr<grpc::ClientReaderWriter<
-      ar3l::v1::ComputeRewardsRequest, ar3l::v1::ComputeRewardsResponse>>;
+  using StreamReaderWriter = std::unique_ptr<
+      grpc::ClientReaderWriter<ar3l::v1::ComputeRewardsRequest, ar3l::v1::ComputeRewardsResponse>>;
   static_assert(std::is_same_v<decltype(std::declval<Stub&>().StreamRewards(
                                    std::declval<grpc::ClientContext*>())),
                                StreamReaderWriter>);

@@ -1,7 +1,6 @@
 // Checkpoints: exact round trips, config checks, and a table of bad inputs that must be
 // rejected with INVALID_ARGUMENT (never a crash).
 #include <gtest/gtest.h>
-
 #include <torch/serialize/archive.h>
 
 #include <cstring>
@@ -173,8 +172,10 @@ TEST(CheckpointTest, BadInputsAreRejected) {
       {"one flipped bit", flipped},
       {"garbage payload", Envelope(std::string(4096, '\x5a'))},
       {"bad config text", Envelope(CraftedArchive("backbone=vgg", default_nets, true))},
-      {"missing relative ensemble", Envelope(CraftedArchive(ModelConfig{}.ToText(), default_nets, false))},
-      {"tensor shapes that lie", Envelope(CraftedArchive(ModelConfig{}.ToText(), narrow_nets, true))},
+      {"missing relative ensemble",
+       Envelope(CraftedArchive(ModelConfig{}.ToText(), default_nets, false))},
+      {"tensor shapes that lie",
+       Envelope(CraftedArchive(ModelConfig{}.ToText(), narrow_nets, true))},
   };
   for (const auto& [name, bytes] : cases) {
     auto result = RewardModels::Deserialize(bytes, nullptr);

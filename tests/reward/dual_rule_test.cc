@@ -1,10 +1,10 @@
 // Every branch and boundary of the relative (symmetric tau) rule, the dual mix, and the
 // choice of the frame compared against.
+#include "services/reward/dual_rule.h"
+
 #include <gtest/gtest.h>
 
 #include <cmath>
-
-#include "services/reward/dual_rule.h"
 
 namespace ar3l::reward {
 namespace {
@@ -34,7 +34,7 @@ TEST(RelativeRewardTest, ZeroWhenOneOrderIsUnsure) {
 
 TEST(RelativeRewardTest, InequalitiesAreStrictAtTau) {
   // Exactly tau is not "greater than tau", in either condition of either branch.
-  const PairProbabilities at_tau{1.0f - kTau, kTau};           // better == tau
+  const PairProbabilities at_tau{1.0f - kTau, kTau};             // better == tau
   const PairProbabilities not_better_at_tau{kTau, 1.0f - kTau};  // not_better == tau
   EXPECT_EQ(RelativeReward(at_tau, P(0.1f), kTau), 0.0f);
   EXPECT_EQ(RelativeReward(P(0.9f), not_better_at_tau, kTau), 0.0f);
@@ -54,7 +54,7 @@ TEST(RelativeRewardTest, ThresholdFollowsTau) {
 TEST(DualRewardTest, MixesWithAlpha) {
   EXPECT_FLOAT_EQ(DualReward(0.4f, 1.0f, 0.5f), 0.7f);
   EXPECT_FLOAT_EQ(DualReward(0.4f, -1.0f, 0.5f), -0.3f);
-  EXPECT_FLOAT_EQ(DualReward(0.4f, 1.0f, 1.0f), 0.4f);   // absolute only
+  EXPECT_FLOAT_EQ(DualReward(0.4f, 1.0f, 1.0f), 0.4f);    // absolute only
   EXPECT_FLOAT_EQ(DualReward(0.4f, -1.0f, 0.0f), -1.0f);  // relative only
   EXPECT_FLOAT_EQ(DualReward(0.4f, 0.0f, 0.25f), 0.1f);
 }

@@ -2,11 +2,10 @@
 // RingWorld (relative learns, absolute cannot), and real CartPole frames from the paper's set.
 #include <gtest/gtest.h>
 
-#include <opencv2/imgcodecs.hpp>
-
 #include <algorithm>
 #include <filesystem>
 #include <fstream>
+#include <opencv2/imgcodecs.hpp>
 #include <random>
 
 #include "services/common/image.h"
@@ -40,8 +39,8 @@ void AddAll(PreferenceTrainer& trainer, const PairSet& pairs) {
 
 PairAccuracy Evaluate(PreferenceTrainer& trainer, const PairSet& pairs) {
   auto models = trainer.Snapshot();
-  auto accuracy = models->Evaluate(pairs.first.data(), pairs.second.data(), pairs.labels.data(),
-                                   pairs.size());
+  auto accuracy =
+      models->Evaluate(pairs.first.data(), pairs.second.data(), pairs.labels.data(), pairs.size());
   EXPECT_TRUE(accuracy.ok()) << accuracy.status().ToString();
   return accuracy.ok() ? *accuracy : PairAccuracy{};
 }
@@ -166,8 +165,8 @@ TEST(LearningTest, RealCartPoleFramesTrainingLossFalls) {
   std::shuffle(files.begin(), files.end(), std::mt19937(2024));
   PairSet train, held_out;
   for (size_t i = 0; i < files.size(); ++i) {
-    (i < 80 ? train : held_out).Add(LoadFrame(files[i].first), LoadFrame(files[i].second),
-                                    files[i].label);
+    (i < 80 ? train : held_out)
+        .Add(LoadFrame(files[i].first), LoadFrame(files[i].second), files[i].label);
   }
   auto trainer = PreferenceTrainer::Create(TestConfig(3));
   ASSERT_TRUE(trainer.ok());

@@ -1,6 +1,6 @@
-#include <gtest/gtest.h>
-
 #include "services/reward/model_config.h"
+
+#include <gtest/gtest.h>
 
 namespace ar3l::reward {
 namespace {
@@ -66,8 +66,7 @@ INSTANTIATE_TEST_SUITE_P(
 
 TEST(ModelConfigTest, FromTextRejectsGarbage) {
   EXPECT_EQ(ModelConfig::FromText("backbone=vgg").status().code(), StatusCode::kInvalidArgument);
-  EXPECT_EQ(ModelConfig::FromText("input_width=abc").status().code(),
-            StatusCode::kInvalidArgument);
+  EXPECT_EQ(ModelConfig::FromText("input_width=abc").status().code(), StatusCode::kInvalidArgument);
   EXPECT_EQ(ModelConfig::FromText("nonsense").status().code(), StatusCode::kInvalidArgument);
   EXPECT_EQ(ModelConfig::FromText("colour=blue").status().code(), StatusCode::kInvalidArgument);
 }

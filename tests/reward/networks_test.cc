@@ -1,7 +1,6 @@
 // Shapes and semantics of the networks: the paper's CNN, ResNet-18, ensembles, losses.
-#include <gtest/gtest.h>
-
 #include <ATen/CPUGeneratorImpl.h>
+#include <gtest/gtest.h>
 #include <torch/torch.h>
 
 #include "services/reward/nn/model_set.h"
@@ -112,7 +111,8 @@ TEST(EnsembleTest, RelativeAveragesLogitsBeforeSoftmax) {
 TEST(LossTest, BradleyTerryMasksEqualLabels) {
   const torch::Tensor r1 = torch::tensor({0.2f, 0.9f}), r2 = torch::tensor({0.7f, -0.3f});
   const auto both = nn::BradleyTerryLoss(r1, r2, torch::tensor({1L, -1L}));
-  const auto first = nn::BradleyTerryLoss(r1.slice(0, 0, 1), r2.slice(0, 0, 1), torch::tensor({1L}));
+  const auto first =
+      nn::BradleyTerryLoss(r1.slice(0, 0, 1), r2.slice(0, 0, 1), torch::tensor({1L}));
   EXPECT_EQ(both.counted, 1);
   EXPECT_EQ(both.correct, 1);
   EXPECT_NEAR(both.loss.item<float>(), first.loss.item<float>(), 1e-6);
@@ -146,8 +146,8 @@ TEST(InitTest, SeededAndIndependentOfGlobalState) {
   for (size_t i = 0; i < pa.size(); ++i) EXPECT_TRUE(torch::equal(pa[i], pb[i]));
   EXPECT_FALSE(torch::equal(pa[0], pc[0]));
   // Members of one ensemble start from different weights.
-  EXPECT_FALSE(torch::equal(a.absolute->member(0)->parameters()[0],
-                            a.absolute->member(1)->parameters()[0]));
+  EXPECT_FALSE(
+      torch::equal(a.absolute->member(0)->parameters()[0], a.absolute->member(1)->parameters()[0]));
 }
 
 TEST(RewardModelsTest, EncodeAndCompareMatchTheNetworks) {

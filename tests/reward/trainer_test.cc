@@ -1,11 +1,12 @@
 // The trainer: reproducible from its seed, loss falls, bad pairs rejected, versions advance.
+#include "services/reward/trainer.h"
+
 #include <gtest/gtest.h>
 
 #include <cmath>
 #include <cstring>
 #include <random>
 
-#include "services/reward/trainer.h"
 #include "tests/support/synthetic_frames.h"
 
 namespace ar3l::reward {

@@ -1,8 +1,7 @@
 #include "tests/support/synthetic_frames.h"
 
-#include <opencv2/imgproc.hpp>
-
 #include <cmath>
+#include <opencv2/imgproc.hpp>
 #include <random>
 #include <stdexcept>
 

@@ -5,7 +5,9 @@
 namespace ar3l::reward {
 
 EnvStreams::EnvStreams(uint32_t k, int embedding_width, size_t max_envs)
-    : k_(std::max<uint32_t>(1, k)), width_(embedding_width), max_envs_(std::max<size_t>(1, max_envs)) {}
+    : k_(std::max<uint32_t>(1, k)),
+      width_(embedding_width),
+      max_envs_(std::max<size_t>(1, max_envs)) {}
 
 EnvStreams::Env& EnvStreams::Touch(const std::string& env_id) {
   auto it = envs_.find(env_id);
@@ -47,9 +49,9 @@ const std::vector<float>& EnvStreams::Reference(const Env& env, uint64_t step) c
 }
 
 StatusOr<std::optional<std::vector<float>>> EnvStreams::Advance(const std::string& env_id,
-                                                               const std::string& episode_id,
-                                                               uint64_t step,
-                                                               const float* embedding) {
+                                                                const std::string& episode_id,
+                                                                uint64_t step,
+                                                                const float* embedding) {
   Env& env = Touch(env_id);
   const bool new_episode = step == 0 || env.first_embedding.empty() || env.episode_id != episode_id;
   if (new_episode) {
@@ -69,7 +71,8 @@ StatusOr<std::optional<std::vector<float>>> EnvStreams::Advance(const std::strin
   }
   std::optional<std::vector<float>> reference = Reference(env, step);
   env.newest_step = step;
-  env.ring[step % env.ring.size()] = {true, step, std::vector<float>(embedding, embedding + width_)};
+  env.ring[step % env.ring.size()] = {true, step,
+                                      std::vector<float>(embedding, embedding + width_)};
   return reference;
 }
 

@@ -34,8 +34,8 @@ class EnvStreams {
   // that step's. Returns the reference embedding, or nullopt when there is no comparison
   // (first frame of an episode). INVALID_ARGUMENT when the step goes backwards.
   StatusOr<std::optional<std::vector<float>>> Advance(const std::string& env_id,
-                                                      const std::string& episode_id,
-                                                      uint64_t step, const float* embedding);
+                                                      const std::string& episode_id, uint64_t step,
+                                                      const float* embedding);
 
   size_t env_count() const { return envs_.size(); }
   uint32_t k() const { return k_; }

@@ -16,7 +16,8 @@ constexpr int kSampleAttempts = 8;
 constexpr auto kWorkerPeriod = std::chrono::milliseconds(50);
 
 void LogWarning(const std::string& session, const std::string& what, const Status& status) {
-  std::fprintf(stderr, "{\"level\":\"warning\",\"session\":\"%s\",\"event\":\"%s\",\"error\":\"%s\"}\n",
+  std::fprintf(stderr,
+               "{\"level\":\"warning\",\"session\":\"%s\",\"event\":\"%s\",\"error\":\"%s\"}\n",
                session.c_str(), what.c_str(), status.ToString().c_str());
 }
 
@@ -51,7 +52,8 @@ StatusOr<std::unique_ptr<Session>> Session::Open(std::string id, SessionSettings
       new Session(std::move(id), std::move(settings), db, limits, std::move(clock)));
   AR3L_RETURN_IF_ERROR(session->Restore());
   session->inference_ = std::thread([s = session.get()] { s->InferenceLoop(); });
-  if (!session->settings_.frozen) session->worker_ = std::thread([s = session.get()] { s->WorkerLoop(); });
+  if (!session->settings_.frozen)
+    session->worker_ = std::thread([s = session.get()] { s->WorkerLoop(); });
   return session;
 }
 
@@ -145,8 +147,8 @@ void Session::InferenceLoop() {
       if (jobs_.empty()) return;  // stopping, and nothing left to answer
       // Everything queued, up to the batch cap: concurrent streams share one encoder pass.
       size_t frames = 0;
-      while (!jobs_.empty() &&
-             (jobs.empty() || frames + jobs_.front()->batch->valid.size() <= limits_.max_inference_batch)) {
+      while (!jobs_.empty() && (jobs.empty() || frames + jobs_.front()->batch->valid.size() <=
+                                                    limits_.max_inference_batch)) {
         frames += jobs_.front()->batch->valid.size();
         jobs.push_back(jobs_.front());
         jobs_.pop_front();
@@ -166,8 +168,10 @@ void Session::Infer(const std::vector<PreparedBatch*>& batches) {
   size_t frames = 0;
   for (const PreparedBatch* b : batches) frames += b->valid.size();
   if (batches.size() > 1) {
-    merged.reserve(frames * (batches.front()->pixels.size() / std::max<size_t>(1, batches.front()->valid.size())));
-    for (const PreparedBatch* b : batches) merged.insert(merged.end(), b->pixels.begin(), b->pixels.end());
+    merged.reserve(frames * (batches.front()->pixels.size() /
+                             std::max<size_t>(1, batches.front()->valid.size())));
+    for (const PreparedBatch* b : batches)
+      merged.insert(merged.end(), b->pixels.begin(), b->pixels.end());
     pixels = merged.data();
   }
   const std::shared_ptr<const RewardModels> snapshot = models();
@@ -199,7 +203,8 @@ void Session::Infer(const std::vector<PreparedBatch*>& batches) {
                                           obs.step, embedding);
         const Item item{b, i, row++};
         if (!reference.ok()) {
-          b->results[i] = Status(reference.status().code(), "step: " + reference.status().message());
+          b->results[i] =
+              Status(reference.status().code(), "step: " + reference.status().message());
           continue;
         }
         accepted.push_back(item);
@@ -210,7 +215,8 @@ void Session::Infer(const std::vector<PreparedBatch*>& batches) {
       }
     }
   }
-  auto comparisons = snapshot->Compare(earlier.data(), later.data(), static_cast<int>(compared.size()));
+  auto comparisons =
+      snapshot->Compare(earlier.data(), later.data(), static_cast<int>(compared.size()));
   if (!comparisons.ok()) return fail_all(comparisons.status());
   std::vector<float> relative(frames, 0.0f);
   for (size_t c = 0; c < compared.size(); ++c) {
@@ -250,7 +256,8 @@ void Session::Finish(PreparedBatch& prepared) {
 void Session::KeepForReplay(const ObservationView& obs, const cv::Mat*) {
   {
     std::lock_guard<std::mutex> lock(replay_mutex_);
-    if (std::uniform_real_distribution<double>(0, 1)(replay_rng_) >= settings_.replay_keep_fraction) {
+    if (std::uniform_real_distribution<double>(0, 1)(replay_rng_) >=
+        settings_.replay_keep_fraction) {
       return;
     }
   }
@@ -264,7 +271,8 @@ void Session::KeepForReplay(const ObservationView& obs, const cv::Mat*) {
     // of a 256x256 render costs ~1.4 ms here, a JPEG ~0.3 ms: replay_keep_fraction bounds it).
     const cv::Mat rgb(static_cast<int>(obs.frame.height), static_cast<int>(obs.frame.width),
                       CV_8UC3, const_cast<uint8_t*>(obs.frame.data));
-    const ImageEncoding encoding = settings_.query_image_jpeg ? ImageEncoding::kJpeg : ImageEncoding::kPng;
+    const ImageEncoding encoding =
+        settings_.query_image_jpeg ? ImageEncoding::kJpeg : ImageEncoding::kPng;
     auto encoded = EncodeRgb(rgb, encoding, static_cast<int>(settings_.query_image_jpeg_quality),
                              settings_.query_image_max_side);
     if (!encoded.ok()) return;
@@ -339,20 +347,25 @@ Status Session::SampleQueries(uint64_t pairs) {
 
       std::vector<storage::Frame> frames;
       for (ReplayFrame* f : {&first, &second}) {
-        storage::Frame out{f->env_id, f->episode_id, static_cast<int64_t>(f->step),
-                           ToStorage(f->encoding), static_cast<int>(f->width),
-                           static_cast<int>(f->height), std::move(f->data), f->ground_truth};
+        storage::Frame out{f->env_id,
+                           f->episode_id,
+                           static_cast<int64_t>(f->step),
+                           ToStorage(f->encoding),
+                           static_cast<int>(f->width),
+                           static_cast<int>(f->height),
+                           std::move(f->data),
+                           f->ground_truth};
         const uint32_t max_side = settings_.query_image_max_side;
         if (max_side != 0 && std::max(f->width, f->height) > max_side) {  // shrink for the VLM
           auto rgb = DecodeRgb(ViewOf(out), limits_.decode);
           if (!rgb.ok()) break;
           const ImageEncoding encoding =
               settings_.query_image_jpeg ? ImageEncoding::kJpeg : ImageEncoding::kPng;
-          auto encoded = EncodeRgb(*rgb, encoding, static_cast<int>(settings_.query_image_jpeg_quality),
-                               max_side);
+          auto encoded = EncodeRgb(*rgb, encoding,
+                                   static_cast<int>(settings_.query_image_jpeg_quality), max_side);
           if (!encoded.ok()) break;
-          auto size = ProbeImageSize(reinterpret_cast<const uint8_t*>(encoded->data()), encoded->size(),
-                                     encoding);
+          auto size = ProbeImageSize(reinterpret_cast<const uint8_t*>(encoded->data()),
+                                     encoded->size(), encoding);
           if (!size.ok()) break;
           out.encoding = ToStorage(encoding);
           out.data = std::move(*encoded);
@@ -425,7 +438,8 @@ Status Session::Checkpoint(const RewardModels& models) {
 }
 
 StatusOr<TrainingMetrics> Session::TrainNow(int updates) {
-  if (settings_.frozen) return FailedPreconditionError("session " + id_ + " is frozen (inference only)");
+  if (settings_.frozen)
+    return FailedPreconditionError("session " + id_ + " is frozen (inference only)");
   if (updates < 1 || updates > 100000) {
     return InvalidArgumentError("updates: " + std::to_string(updates) + " is outside 1..100000");
   }

@@ -51,14 +51,14 @@ struct RewardValues {
 };
 
 struct SessionCounters {
-  uint64_t frames = 0;            // observations rewarded
-  uint64_t frame_errors = 0;      // observations rejected
-  uint64_t env_steps = 0;         // = frames: each rewarded observation is one env step
-  uint64_t queries_sampled = 0;   // pairs written as pending queries
-  uint64_t labels_loaded = 0;     // labels in the trainer's set
+  uint64_t frames = 0;           // observations rewarded
+  uint64_t frame_errors = 0;     // observations rejected
+  uint64_t env_steps = 0;        // = frames: each rewarded observation is one env step
+  uint64_t queries_sampled = 0;  // pairs written as pending queries
+  uint64_t labels_loaded = 0;    // labels in the trainer's set
   uint64_t train_updates = 0;
   uint64_t replay_frames = 0, replay_episodes = 0, replay_bytes = 0;
-  double env_reward_sum = 0;      // of observations that carried one
+  double env_reward_sum = 0;       // of observations that carried one
   uint64_t env_reward_frames = 0;  // observations that carried one
 };
 

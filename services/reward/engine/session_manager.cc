@@ -10,7 +10,8 @@ namespace {
 bool ValidId(const std::string& id) {
   if (id.empty() || id.size() > 128) return false;
   for (char c : id) {
-    if (!std::isalnum(static_cast<unsigned char>(c)) && c != '.' && c != '_' && c != '-') return false;
+    if (!std::isalnum(static_cast<unsigned char>(c)) && c != '.' && c != '_' && c != '-')
+      return false;
   }
   return true;
 }
@@ -37,8 +38,8 @@ StatusOr<std::unique_ptr<SessionManager>> SessionManager::Open(storage::Database
   for (const storage::Session& row : *stored) {
     auto settings = SessionSettings::FromText(row.config);
     if (!settings.ok()) {
-      return DataLossError("session " + row.id + ": stored config unreadable: " +
-                           settings.status().message());
+      return DataLossError("session " + row.id +
+                           ": stored config unreadable: " + settings.status().message());
     }
     auto session = Session::Open(row.id, *settings, db, limits, manager->clock_);
     if (!session.ok()) return session.status();

@@ -6,9 +6,9 @@
 #include <map>
 #include <memory>
 #include <mutex>
-#include <thread>
 #include <optional>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "services/reward/engine/session.h"
@@ -19,8 +19,8 @@ namespace ar3l::reward {
 class SessionManager {
  public:
   // Opens every session stored in `db` (newest checkpoint, labels, pending queries).
-  static StatusOr<std::unique_ptr<SessionManager>> Open(storage::Database* db,
-                                                        EngineLimits limits, Clock clock);
+  static StatusOr<std::unique_ptr<SessionManager>> Open(storage::Database* db, EngineLimits limits,
+                                                        Clock clock);
   ~SessionManager();
 
   // `id` empty: one is generated. ALREADY_EXISTS for a taken id, INVALID_ARGUMENT for bad

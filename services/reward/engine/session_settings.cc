@@ -96,7 +96,8 @@ StatusOr<SessionSettings> SessionSettings::FromText(const std::string& text) {
   while (std::getline(in, line)) {
     if (line.empty()) continue;
     const size_t eq = line.find('=');
-    if (eq == std::string::npos) return InvalidArgumentError("session settings: bad line '" + line + "'");
+    if (eq == std::string::npos)
+      return InvalidArgumentError("session settings: bad line '" + line + "'");
     const std::string key = line.substr(0, eq), value = line.substr(eq + 1);
     if (key == "goal") {
       s.goal = value;
@@ -111,21 +112,36 @@ StatusOr<SessionSettings> SessionSettings::FromText(const std::string& text) {
     auto number = ParseNumber(key, value);
     if (!number.ok()) return number.status();
     const double v = *number;
-    if (key == "alpha") s.rule.alpha = static_cast<float>(v);
-    else if (key == "tau") s.rule.tau = static_cast<float>(v);
-    else if (key == "k") s.rule.k = static_cast<uint32_t>(v);
-    else if (key == "pairs_per_1000_steps") s.pairs_per_1000_steps = static_cast<uint32_t>(v);
-    else if (key == "updates_per_1000_steps") s.updates_per_1000_steps = static_cast<uint32_t>(v);
-    else if (key == "replay_episodes") s.replay_episodes = static_cast<uint32_t>(v);
-    else if (key == "replay_bytes") s.replay_bytes = static_cast<uint64_t>(v);
-    else if (key == "replay_keep_fraction") s.replay_keep_fraction = v;
-    else if (key == "query_image_max_side") s.query_image_max_side = static_cast<uint32_t>(v);
-    else if (key == "checkpoint_every_versions") s.checkpoint_every_versions = static_cast<uint32_t>(v);
-    else if (key == "frozen") s.frozen = v != 0;
-    else if (key == "query_image_jpeg") s.query_image_jpeg = v != 0;
-    else if (key == "query_image_jpeg_quality") s.query_image_jpeg_quality = static_cast<uint32_t>(v);
-    else if (key == "keep_checkpoints") s.keep_checkpoints = static_cast<uint32_t>(v);
-    else return InvalidArgumentError("session settings: unknown key '" + key + "'");
+    if (key == "alpha")
+      s.rule.alpha = static_cast<float>(v);
+    else if (key == "tau")
+      s.rule.tau = static_cast<float>(v);
+    else if (key == "k")
+      s.rule.k = static_cast<uint32_t>(v);
+    else if (key == "pairs_per_1000_steps")
+      s.pairs_per_1000_steps = static_cast<uint32_t>(v);
+    else if (key == "updates_per_1000_steps")
+      s.updates_per_1000_steps = static_cast<uint32_t>(v);
+    else if (key == "replay_episodes")
+      s.replay_episodes = static_cast<uint32_t>(v);
+    else if (key == "replay_bytes")
+      s.replay_bytes = static_cast<uint64_t>(v);
+    else if (key == "replay_keep_fraction")
+      s.replay_keep_fraction = v;
+    else if (key == "query_image_max_side")
+      s.query_image_max_side = static_cast<uint32_t>(v);
+    else if (key == "checkpoint_every_versions")
+      s.checkpoint_every_versions = static_cast<uint32_t>(v);
+    else if (key == "frozen")
+      s.frozen = v != 0;
+    else if (key == "query_image_jpeg")
+      s.query_image_jpeg = v != 0;
+    else if (key == "query_image_jpeg_quality")
+      s.query_image_jpeg_quality = static_cast<uint32_t>(v);
+    else if (key == "keep_checkpoints")
+      s.keep_checkpoints = static_cast<uint32_t>(v);
+    else
+      return InvalidArgumentError("session settings: unknown key '" + key + "'");
   }
   AR3L_RETURN_IF_ERROR(s.Validate());
   return s;

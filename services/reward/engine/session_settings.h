@@ -23,12 +23,12 @@ struct SessionSettings {
   // Share of frames kept in the replay buffer, each independently: the held set stays a
   // uniform sample of (episode, step) while compression costs only this share of frames.
   double replay_keep_fraction = 0.1;
-  uint32_t query_image_max_side = 512;   // frames sent to the VLM are shrunk to this (0: as is)
-  bool query_image_jpeg = false;         // re-encode shrunk query frames as JPEG (else PNG)
+  uint32_t query_image_max_side = 512;  // frames sent to the VLM are shrunk to this (0: as is)
+  bool query_image_jpeg = false;        // re-encode shrunk query frames as JPEG (else PNG)
   uint32_t query_image_jpeg_quality = 90;
   uint32_t checkpoint_every_versions = 10;
-  uint32_t keep_checkpoints = 3;         // newest checkpoints kept in the database
-  bool frozen = false;                   // inference only: no sampling, no training
+  uint32_t keep_checkpoints = 3;  // newest checkpoints kept in the database
+  bool frozen = false;            // inference only: no sampling, no training
 
   Status Validate() const;
   std::string ToText() const;  // "key=value" lines

@@ -27,7 +27,8 @@ inline ImageEncoding FromStorage(storage::ImageEncoding encoding) {
 // A view into `frame`'s bytes (which must outlive it).
 inline ImageView ViewOf(const storage::Frame& frame) {
   return {FromStorage(frame.encoding), reinterpret_cast<const uint8_t*>(frame.data.data()),
-          frame.data.size(), static_cast<uint32_t>(frame.width), static_cast<uint32_t>(frame.height)};
+          frame.data.size(), static_cast<uint32_t>(frame.width),
+          static_cast<uint32_t>(frame.height)};
 }
 
 }  // namespace ar3l::reward

@@ -1,19 +1,18 @@
 #include "services/reward/nn/encoders.h"
 
+#include <ATen/Context.h>
+#include <ATen/Functions.h>
 #include <torch/nn/functional/activation.h>
 #include <torch/nn/functional/pooling.h>
 #include <torch/nn/modules/pooling.h>
-
-#include <ATen/Context.h>
-#include <ATen/Functions.h>
 
 namespace ar3l::reward::nn {
 namespace F = torch::nn::functional;
 
 namespace {
 
-torch::nn::Conv2d Conv(int64_t in, int64_t out, int64_t kernel, int64_t stride,
-                       int64_t padding = 0, bool bias = true) {
+torch::nn::Conv2d Conv(int64_t in, int64_t out, int64_t kernel, int64_t stride, int64_t padding = 0,
+                       bool bias = true) {
   return torch::nn::Conv2d(
       torch::nn::Conv2dOptions(in, out, kernel).stride(stride).padding(padding).bias(bias));
 }

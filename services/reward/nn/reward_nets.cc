@@ -24,10 +24,10 @@ torch::Tensor AbsoluteNetImpl::score(torch::Tensor features) {
 
 SiameseNetImpl::SiameseNetImpl(const ModelConfig& config) {
   encoder_ = register_module("encoder", MakeEncoder(config));
-  embedding_ = register_module(
-      "embedding", torch::nn::Linear(encoder_->output_dim(), config.embedding_dim));
-  hidden_ = register_module(
-      "hidden", torch::nn::Linear(2 * config.embedding_dim, config.head_hidden));
+  embedding_ =
+      register_module("embedding", torch::nn::Linear(encoder_->output_dim(), config.embedding_dim));
+  hidden_ =
+      register_module("hidden", torch::nn::Linear(2 * config.embedding_dim, config.head_hidden));
   logits_ = register_module("logits", torch::nn::Linear(config.head_hidden, 2));
 }
 

@@ -31,8 +31,8 @@ TORCH_MODULE(AbsoluteNet);
 class SiameseNetImpl : public torch::nn::Module {
  public:
   explicit SiameseNetImpl(const ModelConfig& config);
-  torch::Tensor embed(torch::Tensor images);                        // [N,3,H,W] -> [N,E]
-  torch::Tensor embed_features(torch::Tensor features);             // [N,flat] -> [N,E]
+  torch::Tensor embed(torch::Tensor images);             // [N,3,H,W] -> [N,E]
+  torch::Tensor embed_features(torch::Tensor features);  // [N,flat] -> [N,E]
   const EncoderImpl& encoder() const { return *encoder_; }
   torch::Tensor compare(torch::Tensor first, torch::Tensor second);  // [N,E] x2 -> [N,2] logits
   torch::Tensor forward(torch::Tensor first_images, torch::Tensor second_images);

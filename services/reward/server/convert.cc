@@ -18,14 +18,20 @@ StatusOr<SessionSettings> SettingsFromProto(const v1::SessionConfig& c) {
   if (c.ensemble_size() != 0) s.model.ensemble_size = static_cast<int>(c.ensemble_size());
   if (!c.backbone().empty()) {
     auto backbone = ParseBackbone(c.backbone());
-    if (!backbone.ok()) return InvalidArgumentError("config.backbone: " + backbone.status().message());
+    if (!backbone.ok())
+      return InvalidArgumentError("config.backbone: " + backbone.status().message());
     s.model.backbone = *backbone;
   }
-  if (c.input_width() != 0) s.model.input_width = static_cast<int>(std::min(c.input_width(), 1u << 20));
-  if (c.input_height() != 0) s.model.input_height = static_cast<int>(std::min(c.input_height(), 1u << 20));
-  if (c.embedding_dim() != 0) s.model.embedding_dim = static_cast<int>(std::min(c.embedding_dim(), 1u << 20));
-  if (c.head_hidden() != 0) s.model.head_hidden = static_cast<int>(std::min(c.head_hidden(), 1u << 20));
-  if (c.batch_size() != 0) s.model.batch_size = static_cast<int>(std::min(c.batch_size(), 1u << 20));
+  if (c.input_width() != 0)
+    s.model.input_width = static_cast<int>(std::min(c.input_width(), 1u << 20));
+  if (c.input_height() != 0)
+    s.model.input_height = static_cast<int>(std::min(c.input_height(), 1u << 20));
+  if (c.embedding_dim() != 0)
+    s.model.embedding_dim = static_cast<int>(std::min(c.embedding_dim(), 1u << 20));
+  if (c.head_hidden() != 0)
+    s.model.head_hidden = static_cast<int>(std::min(c.head_hidden(), 1u << 20));
+  if (c.batch_size() != 0)
+    s.model.batch_size = static_cast<int>(std::min(c.batch_size(), 1u << 20));
   if (c.learning_rate() != 0) s.model.learning_rate = c.learning_rate();
   if (c.has_seed()) s.model.seed = c.seed();
   if (c.has_pairs_per_1000_steps()) s.pairs_per_1000_steps = c.pairs_per_1000_steps();
@@ -38,11 +44,11 @@ StatusOr<SessionSettings> SettingsFromProto(const v1::SessionConfig& c) {
     case v1::Image::ENCODING_UNSPECIFIED:
     case v1::Image::PNG: s.query_image_jpeg = false; break;
     case v1::Image::JPEG: s.query_image_jpeg = true; break;
-    default:
-      return InvalidArgumentError("config.query_image_encoding: must be PNG or JPEG");
+    default: return InvalidArgumentError("config.query_image_encoding: must be PNG or JPEG");
   }
   if (c.query_image_jpeg_quality() != 0) s.query_image_jpeg_quality = c.query_image_jpeg_quality();
-  if (c.checkpoint_every_versions() != 0) s.checkpoint_every_versions = c.checkpoint_every_versions();
+  if (c.checkpoint_every_versions() != 0)
+    s.checkpoint_every_versions = c.checkpoint_every_versions();
   if (c.keep_checkpoints() != 0) s.keep_checkpoints = c.keep_checkpoints();
   s.frozen = c.frozen();
   AR3L_RETURN_IF_ERROR(s.Validate());
@@ -84,8 +90,7 @@ StatusOr<ImageView> ViewOf(const v1::Image& image, const std::string& where) {
     case v1::Image::RAW_RGB8: view.encoding = ImageEncoding::kRawRgb8; break;
     case v1::Image::PNG: view.encoding = ImageEncoding::kPng; break;
     case v1::Image::JPEG: view.encoding = ImageEncoding::kJpeg; break;
-    default:
-      return InvalidArgumentError(where + ".encoding: must be RAW_RGB8, PNG or JPEG");
+    default: return InvalidArgumentError(where + ".encoding: must be RAW_RGB8, PNG or JPEG");
   }
   view.data = reinterpret_cast<const uint8_t*>(image.data().data());
   view.size = image.data().size();

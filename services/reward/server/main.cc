@@ -24,9 +24,11 @@ namespace ar3l::reward::server {
 namespace {
 
 void Log(const char* level, const std::string& event, const std::string& fields = "") {
-  std::fprintf(stderr, "{\"ts_ms\":%lld,\"level\":\"%s\",\"component\":\"reward-server\",\"event\":\"%s\"%s%s}\n",
-               static_cast<long long>(SystemNowMs()), level, event.c_str(), fields.empty() ? "" : ",",
-               fields.c_str());
+  std::fprintf(
+      stderr,
+      "{\"ts_ms\":%lld,\"level\":\"%s\",\"component\":\"reward-server\",\"event\":\"%s\"%s%s}\n",
+      static_cast<long long>(SystemNowMs()), level, event.c_str(), fields.empty() ? "" : ",",
+      fields.c_str());
 }
 
 std::string Quoted(const std::string& s) {
@@ -54,7 +56,8 @@ StatusOr<std::string> AuthToken(const ServerOptions& options) {
     if (token.empty()) return InvalidArgumentError("--auth-token-file: the first line is empty");
     return token;
   }
-  const char* env = options.auth_token_env.empty() ? nullptr : std::getenv(options.auth_token_env.c_str());
+  const char* env =
+      options.auth_token_env.empty() ? nullptr : std::getenv(options.auth_token_env.c_str());
   return std::string(env ? env : "");
 }
 
@@ -77,7 +80,8 @@ StatusOr<std::shared_ptr<grpc::ServerCredentials>> Credentials(const ServerOptio
 
 StatusOr<std::pair<std::string, uint16_t>> SplitHostPort(const std::string& address) {
   const size_t colon = address.rfind(':');
-  if (colon == std::string::npos) return InvalidArgumentError("--metrics-listen: expected HOST:PORT");
+  if (colon == std::string::npos)
+    return InvalidArgumentError("--metrics-listen: expected HOST:PORT");
   try {
     const int port = std::stoi(address.substr(colon + 1));
     if (port < 0 || port > 65535) throw std::out_of_range("port");
@@ -101,11 +105,13 @@ int Run(const ServerOptions& options) {
   // own compute, and decoding and gRPC need a core too; on 2 cores one compute thread per pool
   // measured 20% more frames/s with 4 streams and a 3x lower single-env p99 than two.
   const int cores = std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
-  ConfigureComputeThreads(options.compute_threads > 0 ? options.compute_threads : std::max(1, cores / 2));
+  ConfigureComputeThreads(options.compute_threads > 0 ? options.compute_threads
+                                                      : std::max(1, cores / 2));
   auto token = AuthToken(options);
   auto credentials = Credentials(options);
   if (!token.ok() || !credentials.ok()) {
-    Log("error", "bad_options", "\"error\":" + Quoted((!token.ok() ? token.status() : credentials.status()).ToString()));
+    Log("error", "bad_options",
+        "\"error\":" + Quoted((!token.ok() ? token.status() : credentials.status()).ToString()));
     return 2;
   }
   auto db = storage::Database::Open(options.db);
@@ -121,8 +127,9 @@ int Run(const ServerOptions& options) {
     Log("error", "restore", "\"error\":" + Quoted(manager.status().ToString()));
     return 1;
   }
-  Log("info", "restored", "\"sessions\":" + std::to_string((*manager)->List().size()) +
-                              ",\"db\":" + Quoted(options.db));
+  Log("info", "restored",
+      "\"sessions\":" + std::to_string((*manager)->List().size()) +
+          ",\"db\":" + Quoted(options.db));
 
   MetricsRegistry metrics;
   ServiceOptions service_options;
@@ -167,10 +174,11 @@ int Run(const ServerOptions& options) {
     std::ofstream(options.port_file + ".tmp") << port << "\n";
     std::rename((options.port_file + ".tmp").c_str(), options.port_file.c_str());
   }
-  Log("info", "serving", "\"grpc_port\":" + std::to_string(port) + ",\"metrics_port\":" +
-                             std::to_string(http ? http->port() : 0) + ",\"tls\":" +
-                             (options.tls_cert.empty() ? "false" : "true") + ",\"auth\":" +
-                             (token->empty() ? "false" : "true"));
+  Log("info", "serving",
+      "\"grpc_port\":" + std::to_string(port) +
+          ",\"metrics_port\":" + std::to_string(http ? http->port() : 0) +
+          ",\"tls\":" + (options.tls_cert.empty() ? "false" : "true") +
+          ",\"auth\":" + (token->empty() ? "false" : "true"));
 
   int signal_number = 0;
   sigwait(&signals, &signal_number);

@@ -10,7 +10,9 @@ namespace {
 
 using Clock = std::chrono::steady_clock;
 
-const char* CodeName(grpc::StatusCode code) { return StatusCodeName(static_cast<StatusCode>(code)); }
+const char* CodeName(grpc::StatusCode code) {
+  return StatusCodeName(static_cast<StatusCode>(code));
+}
 
 // Constant-time comparison, so a wrong token's timing says nothing about the right one.
 bool SameToken(const std::string& a, const std::string& b) {
@@ -30,8 +32,10 @@ void QueryToProto(const storage::LeasedQuery& leased, v1::Query* out) {
   out->set_goal(leased.goal);
   FrameToProto(leased.first, out->mutable_first());
   FrameToProto(leased.second, out->mutable_second());
-  if (leased.first.frame.ground_truth) out->set_ground_truth_first(*leased.first.frame.ground_truth);
-  if (leased.second.frame.ground_truth) out->set_ground_truth_second(*leased.second.frame.ground_truth);
+  if (leased.first.frame.ground_truth)
+    out->set_ground_truth_first(*leased.first.frame.ground_truth);
+  if (leased.second.frame.ground_truth)
+    out->set_ground_truth_second(*leased.second.frame.ground_truth);
   if (leased.query.lease_deadline_unix_ms) {
     out->set_lease_deadline_unix_ms(*leased.query.lease_deadline_unix_ms);
   }
@@ -76,8 +80,7 @@ StatusOr<storage::LabelSubmission> SubmissionFromProto(const v1::LabelRecord& re
       return storage::LabelSubmission(
           storage::InlineLabel{pair.session_id(), std::move(*first), std::move(*second), stored});
     }
-    default:
-      return InvalidArgumentError(where + ": set query_id or inline_pair");
+    default: return InvalidArgumentError(where + ": set query_id or inline_pair");
   }
 }
 
@@ -85,7 +88,9 @@ StatusOr<storage::LabelSubmission> SubmissionFromProto(const v1::LabelRecord& re
 
 RewardServiceImpl::RewardServiceImpl(SessionManager* manager, MetricsRegistry* metrics,
                                      ServiceOptions options)
-    : manager_(manager), metrics_(metrics), options_(std::move(options)),
+    : manager_(manager),
+      metrics_(metrics),
+      options_(std::move(options)),
       start_unix_ms_(SystemNowMs()) {
   RegisterMetrics();
 }
@@ -98,7 +103,8 @@ void RewardServiceImpl::RegisterMetrics() {
                                         *ExponentialBuckets(0.0001, 2, 17), {"rpc"});
   auto frames = metrics_->AddCounter("ar3l_frames_total", "Observations rewarded.");
   auto frame_errors = metrics_->AddCounter("ar3l_frame_errors_total", "Observations rejected.");
-  auto labels = metrics_->AddCounter("ar3l_labels_total", "Labels ingested by outcome.", {"outcome"});
+  auto labels =
+      metrics_->AddCounter("ar3l_labels_total", "Labels ingested by outcome.", {"outcome"});
   if (requests.ok()) requests_ = *requests;
   if (latency.ok()) latency_ = *latency;
   if (frames.ok()) frames_ = &(*frames)->WithLabels({});
@@ -107,51 +113,53 @@ void RewardServiceImpl::RegisterMetrics() {
   storage::Database* db = manager_->db();
   (void)metrics_->AddCallbackFamily(MetricType::kGauge, "ar3l_queries", "Queries by status.",
                                     {"status"}, [db] {
-    std::vector<LabeledValue> out;
-    auto counts = db->queries().CountAllByStatus();
-    if (!counts.ok()) return out;
-    out.push_back({{"pending"}, double(counts->pending)});
-    out.push_back({{"leased"}, double(counts->leased)});
-    out.push_back({{"labelled"}, double(counts->labelled)});
-    out.push_back({{"failed"}, double(counts->failed)});
-    return out;
-  });
+                                      std::vector<LabeledValue> out;
+                                      auto counts = db->queries().CountAllByStatus();
+                                      if (!counts.ok()) return out;
+                                      out.push_back({{"pending"}, double(counts->pending)});
+                                      out.push_back({{"leased"}, double(counts->leased)});
+                                      out.push_back({{"labelled"}, double(counts->labelled)});
+                                      out.push_back({{"failed"}, double(counts->failed)});
+                                      return out;
+                                    });
   SessionManager* manager = manager_;
   (void)metrics_->AddCallbackFamily(MetricType::kGauge, "ar3l_model_version",
                                     "Model version served, by session.", {"session"}, [manager] {
-    std::vector<LabeledValue> out;
-    for (const auto& s : manager->List()) out.push_back({{s->id()}, double(s->models()->version())});
-    return out;
-  });
-  (void)metrics_->AddCallbackFamily(
-      MetricType::kGauge, "ar3l_training_loss", "Mean training loss of the last round.",
-      {"session", "model"}, [manager] {
-        std::vector<LabeledValue> out;
-        for (const auto& s : manager->List()) {
-          const TrainingMetrics m = s->models()->metrics();
-          out.push_back({{s->id(), "absolute"}, m.absolute_loss});
-          out.push_back({{s->id(), "relative"}, m.relative_loss});
-        }
-        return out;
-      });
-  (void)metrics_->AddCallbackFamily(
-      MetricType::kGauge, "ar3l_training_accuracy", "Training pair accuracy of the last round.",
-      {"session", "model"}, [manager] {
-        std::vector<LabeledValue> out;
-        for (const auto& s : manager->List()) {
-          const TrainingMetrics m = s->models()->metrics();
-          out.push_back({{s->id(), "absolute"}, m.absolute_accuracy});
-          out.push_back({{s->id(), "relative"}, m.relative_accuracy});
-        }
-        return out;
-      });
-  (void)metrics_->AddCallbackFamily(MetricType::kCounter, "ar3l_labels_used",
-                                    "Labels in each session's training set.", {"session"},
+                                      std::vector<LabeledValue> out;
+                                      for (const auto& s : manager->List())
+                                        out.push_back({{s->id()}, double(s->models()->version())});
+                                      return out;
+                                    });
+  (void)metrics_->AddCallbackFamily(MetricType::kGauge, "ar3l_training_loss",
+                                    "Mean training loss of the last round.", {"session", "model"},
                                     [manager] {
-    std::vector<LabeledValue> out;
-    for (const auto& s : manager->List()) out.push_back({{s->id()}, double(s->counters().labels_loaded)});
-    return out;
-  });
+                                      std::vector<LabeledValue> out;
+                                      for (const auto& s : manager->List()) {
+                                        const TrainingMetrics m = s->models()->metrics();
+                                        out.push_back({{s->id(), "absolute"}, m.absolute_loss});
+                                        out.push_back({{s->id(), "relative"}, m.relative_loss});
+                                      }
+                                      return out;
+                                    });
+  (void)metrics_->AddCallbackFamily(MetricType::kGauge, "ar3l_training_accuracy",
+                                    "Training pair accuracy of the last round.",
+                                    {"session", "model"}, [manager] {
+                                      std::vector<LabeledValue> out;
+                                      for (const auto& s : manager->List()) {
+                                        const TrainingMetrics m = s->models()->metrics();
+                                        out.push_back({{s->id(), "absolute"}, m.absolute_accuracy});
+                                        out.push_back({{s->id(), "relative"}, m.relative_accuracy});
+                                      }
+                                      return out;
+                                    });
+  (void)metrics_->AddCallbackFamily(
+      MetricType::kCounter, "ar3l_labels_used", "Labels in each session's training set.",
+      {"session"}, [manager] {
+        std::vector<LabeledValue> out;
+        for (const auto& s : manager->List())
+          out.push_back({{s->id()}, double(s->counters().labels_loaded)});
+        return out;
+      });
 }
 
 template <typename Body>
@@ -161,7 +169,8 @@ grpc::Status RewardServiceImpl::Serve(const char* rpc, grpc::ServerContext* cont
   if (!options_.auth_token.empty()) {
     const auto& metadata = context->client_metadata();
     auto it = metadata.find("authorization");
-    const std::string given = it == metadata.end() ? "" : std::string(it->second.data(), it->second.size());
+    const std::string given =
+        it == metadata.end() ? "" : std::string(it->second.data(), it->second.size());
     if (!SameToken(given, "Bearer " + options_.auth_token)) {
       result = grpc::Status(grpc::StatusCode::UNAUTHENTICATED,
                             "missing or wrong bearer token in 'authorization' metadata");
@@ -176,7 +185,8 @@ grpc::Status RewardServiceImpl::Serve(const char* rpc, grpc::ServerContext* cont
   }
   if (requests_) requests_->WithLabels({rpc, CodeName(result.error_code())}).Increment();
   if (latency_) {
-    latency_->WithLabels({rpc}).Observe(std::chrono::duration<double>(Clock::now() - start).count());
+    latency_->WithLabels({rpc}).Observe(
+        std::chrono::duration<double>(Clock::now() - start).count());
   }
   return result;
 }
@@ -250,7 +260,8 @@ grpc::Status RewardServiceImpl::ListSessions(grpc::ServerContext* context,
                                              v1::ListSessionsResponse* response) {
   return Serve("ListSessions", context, [&]() -> Status {
     if (request->page_size() > 1000) return InvalidArgumentError("page_size: at most 1000");
-    if (request->page_token().size() > 128) return InvalidArgumentError("page_token: not a session id");
+    if (request->page_token().size() > 128)
+      return InvalidArgumentError("page_token: not a session id");
     const uint32_t page_size = request->page_size() == 0 ? 100 : request->page_size();
     for (const auto& session : manager_->List()) {  // ordered by id
       if (!request->page_token().empty() && session->id() <= request->page_token()) continue;
@@ -299,7 +310,10 @@ Status RewardServiceImpl::Compute(const v1::ComputeRewardsRequest& request,
       invalid[i] = view.status();
       continue;
     }
-    batch[i] = {obs.env_id(), obs.episode_id(), obs.step(), *view,
+    batch[i] = {obs.env_id(),
+                obs.episode_id(),
+                obs.step(),
+                *view,
                 obs.has_ground_truth() ? std::optional<double>(obs.ground_truth()) : std::nullopt,
                 obs.has_env_reward() ? std::optional<double>(obs.env_reward()) : std::nullopt};
   }
@@ -320,9 +334,9 @@ Status RewardServiceImpl::Compute(const v1::ComputeRewardsRequest& request,
     const Status status = invalid[i] ? *invalid[i] : by_item[i]->status();
     if (!status.ok()) {
       item->mutable_error()->set_code(static_cast<int32_t>(status.code()));
-      item->mutable_error()->set_message(
-          invalid[i] ? status.message()
-                     : "observations[" + std::to_string(i) + "]." + status.message());
+      item->mutable_error()->set_message(invalid[i] ? status.message()
+                                                    : "observations[" + std::to_string(i) + "]." +
+                                                          status.message());
       continue;
     }
     const RewardValues& r = by_item[i]->value();
@@ -372,10 +386,12 @@ grpc::Status RewardServiceImpl::LeaseQueries(grpc::ServerContext* context,
                                              const v1::LeaseQueriesRequest* request,
                                              v1::LeaseQueriesResponse* response) {
   return Serve("LeaseQueries", context, [&]() -> Status {
-    const int max_queries = request->max_queries() == 0 ? 1 : static_cast<int>(request->max_queries());
+    const int max_queries =
+        request->max_queries() == 0 ? 1 : static_cast<int>(request->max_queries());
     if (max_queries > 1000) return InvalidArgumentError("max_queries: at most 1000");
     if (request->max_wait_ms() > 30000) return InvalidArgumentError("max_wait_ms: at most 30000");
-    if (request->labeler_id().size() > 256) return InvalidArgumentError("labeler_id: over 256 bytes");
+    if (request->labeler_id().size() > 256)
+      return InvalidArgumentError("labeler_id: over 256 bytes");
     const int64_t lease_ms = request->lease_ms() == 0 ? 300000 : request->lease_ms();
     std::optional<std::string> session_id;
     if (!request->session_id().empty()) session_id = request->session_id();
@@ -384,7 +400,8 @@ grpc::Status RewardServiceImpl::LeaseQueries(grpc::ServerContext* context,
       auto leased = manager_->Lease(session_id, max_queries, lease_ms, request->labeler_id());
       if (!leased.ok()) return leased.status();
       for (const auto& query : *leased) QueryToProto(query, response->add_queries());
-      if (!leased->empty() || Clock::now() >= deadline || context->IsCancelled()) return Status::Ok();
+      if (!leased->empty() || Clock::now() >= deadline || context->IsCancelled())
+        return Status::Ok();
       std::this_thread::sleep_for(std::chrono::milliseconds(50));  // long-poll
     }
   });
@@ -402,7 +419,8 @@ grpc::Status RewardServiceImpl::IngestLabels(grpc::ServerContext* context,
     std::vector<size_t> position;
     std::vector<std::string> early(request->labels_size());
     for (int i = 0; i < request->labels_size(); ++i) {
-      auto submission = SubmissionFromProto(request->labels(i), "labels[" + std::to_string(i) + "]");
+      auto submission =
+          SubmissionFromProto(request->labels(i), "labels[" + std::to_string(i) + "]");
       if (!submission.ok()) {
         early[i] = submission.status().message();
         continue;
@@ -422,15 +440,17 @@ grpc::Status RewardServiceImpl::IngestLabels(grpc::ServerContext* context,
       const storage::LabelOutcome& outcome = (*outcomes)[j];
       v1::IngestLabelsResponse::Item* item = response->mutable_items(static_cast<int>(position[j]));
       using Kind = storage::LabelOutcome::Kind;
-      item->set_outcome(outcome.kind == Kind::kAccepted    ? v1::IngestLabelsResponse::Item::ACCEPTED
-                        : outcome.kind == Kind::kDuplicate ? v1::IngestLabelsResponse::Item::DUPLICATE
-                                                           : v1::IngestLabelsResponse::Item::REJECTED);
+      item->set_outcome(outcome.kind == Kind::kAccepted ? v1::IngestLabelsResponse::Item::ACCEPTED
+                        : outcome.kind == Kind::kDuplicate
+                            ? v1::IngestLabelsResponse::Item::DUPLICATE
+                            : v1::IngestLabelsResponse::Item::REJECTED);
       item->set_reason(outcome.reason);
       item->set_label_id(outcome.label_id);
     }
     if (labels_) {
       for (const auto& item : response->items()) {
-        labels_->WithLabels({v1::IngestLabelsResponse::Item::Outcome_Name(item.outcome())}).Increment();
+        labels_->WithLabels({v1::IngestLabelsResponse::Item::Outcome_Name(item.outcome())})
+            .Increment();
       }
     }
     return Status::Ok();
@@ -445,7 +465,8 @@ grpc::Status RewardServiceImpl::FailQueries(grpc::ServerContext* context,
       return ResourceExhaustedError("failures: at most " + std::to_string(options_.max_labels));
     }
     for (const auto& failure : request->failures()) {
-      auto query = manager_->db()->queries().Fail(failure.query_id(), failure.reason(), SystemNowMs());
+      auto query =
+          manager_->db()->queries().Fail(failure.query_id(), failure.reason(), SystemNowMs());
       v1::FailQueriesResponse::Item* item = response->add_items();
       if (query.ok()) {
         item->set_status(StatusToProto(query->status));
@@ -476,7 +497,8 @@ grpc::Status RewardServiceImpl::Train(grpc::ServerContext* context, const v1::Tr
     auto session = manager_->Get(request->session_id());
     if (!session.ok()) return session.status();
     const uint32_t updates = request->updates();
-    if (updates < 1 || updates > 100000) return InvalidArgumentError("updates: must be in 1..100000");
+    if (updates < 1 || updates > 100000)
+      return InvalidArgumentError("updates: must be in 1..100000");
     auto metrics = (*session)->TrainNow(static_cast<int>(updates));
     if (!metrics.ok()) return metrics.status();
     return FillModelInfo(**session, response);

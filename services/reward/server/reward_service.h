@@ -14,9 +14,9 @@
 namespace ar3l::reward::server {
 
 struct ServiceOptions {
-  std::string auth_token;           // empty: no authentication
-  uint32_t max_observations = 4096; // per ComputeRewards request or stream message
-  uint32_t max_labels = 1000;       // per IngestLabels / FailQueries call
+  std::string auth_token;            // empty: no authentication
+  uint32_t max_observations = 4096;  // per ComputeRewards request or stream message
+  uint32_t max_labels = 1000;        // per IngestLabels / FailQueries call
   std::string server_version = "0.1.0";
 };
 
@@ -25,8 +25,10 @@ class RewardServiceImpl final : public v1::RewardService::Service {
   // `metrics` may be null (no metrics); both pointers must outlive the service.
   RewardServiceImpl(SessionManager* manager, MetricsRegistry* metrics, ServiceOptions options);
 
-  grpc::Status CreateSession(grpc::ServerContext*, const v1::CreateSessionRequest*, v1::Session*) override;
-  grpc::Status GetSession(grpc::ServerContext*, const v1::GetSessionRequest*, v1::Session*) override;
+  grpc::Status CreateSession(grpc::ServerContext*, const v1::CreateSessionRequest*,
+                             v1::Session*) override;
+  grpc::Status GetSession(grpc::ServerContext*, const v1::GetSessionRequest*,
+                          v1::Session*) override;
   grpc::Status ListSessions(grpc::ServerContext*, const v1::ListSessionsRequest*,
                             v1::ListSessionsResponse*) override;
   grpc::Status DeleteSession(grpc::ServerContext*, const v1::DeleteSessionRequest*,
@@ -42,11 +44,13 @@ class RewardServiceImpl final : public v1::RewardService::Service {
                             v1::IngestLabelsResponse*) override;
   grpc::Status FailQueries(grpc::ServerContext*, const v1::FailQueriesRequest*,
                            v1::FailQueriesResponse*) override;
-  grpc::Status GetModelInfo(grpc::ServerContext*, const v1::GetModelInfoRequest*, v1::ModelInfo*) override;
+  grpc::Status GetModelInfo(grpc::ServerContext*, const v1::GetModelInfoRequest*,
+                            v1::ModelInfo*) override;
   grpc::Status Train(grpc::ServerContext*, const v1::TrainRequest*, v1::ModelInfo*) override;
   grpc::Status ExportCheckpoint(grpc::ServerContext*, const v1::ExportCheckpointRequest*,
                                 v1::Checkpoint*) override;
-  grpc::Status ImportCheckpoint(grpc::ServerContext*, const v1::Checkpoint*, v1::ModelInfo*) override;
+  grpc::Status ImportCheckpoint(grpc::ServerContext*, const v1::Checkpoint*,
+                                v1::ModelInfo*) override;
   grpc::Status GetStats(grpc::ServerContext*, const v1::GetStatsRequest*, v1::Stats*) override;
 
  private:

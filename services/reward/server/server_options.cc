@@ -77,7 +77,8 @@ Status ReadConfigFile(ServerOptions& options, const std::string& path) {
     const size_t eq = line.find('=');
     const std::string where = path + ":" + std::to_string(number);
     if (eq == std::string::npos) return InvalidArgumentError(where + ": expected key = value");
-    AR3L_RETURN_IF_ERROR(Apply(options, Trim(line.substr(0, eq)), Trim(line.substr(eq + 1)), where));
+    AR3L_RETURN_IF_ERROR(
+        Apply(options, Trim(line.substr(0, eq)), Trim(line.substr(eq + 1)), where));
   }
   return Status::Ok();
 }

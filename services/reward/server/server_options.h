@@ -11,19 +11,19 @@
 namespace ar3l::reward::server {
 
 struct ServerOptions {
-  std::string listen = "127.0.0.1:50051";  // gRPC address; port 0 picks a free one
-  std::string db = "./ar3l.db";            // SQLite database file
+  std::string listen = "127.0.0.1:50051";         // gRPC address; port 0 picks a free one
+  std::string db = "./ar3l.db";                   // SQLite database file
   std::string metrics_listen = "127.0.0.1:9464";  // Prometheus /metrics; "off" disables
-  std::string port_file;                   // if set, the bound gRPC port is written here
-  int64_t max_message_bytes = 64 << 20;    // per gRPC message, both directions
-  int compute_threads = 0;                 // LibTorch threads per compute pool; 0 = half the cores
-  uint64_t max_pixels = 4096ull * 4096ull; // per decoded frame (decompression bombs)
-  uint32_t max_side = 16384;               // per frame side
-  std::string tls_cert, tls_key;           // PEM files; both set = TLS
-  std::string tls_client_ca;               // PEM file; set = clients must present a cert
-  std::string auth_token_file;             // bearer token file (first line)
+  std::string port_file;                          // if set, the bound gRPC port is written here
+  int64_t max_message_bytes = 64 << 20;           // per gRPC message, both directions
+  int compute_threads = 0;                  // LibTorch threads per compute pool; 0 = half the cores
+  uint64_t max_pixels = 4096ull * 4096ull;  // per decoded frame (decompression bombs)
+  uint32_t max_side = 16384;                // per frame side
+  std::string tls_cert, tls_key;            // PEM files; both set = TLS
+  std::string tls_client_ca;                // PEM file; set = clients must present a cert
+  std::string auth_token_file;              // bearer token file (first line)
   std::string auth_token_env = "AR3L_AUTH_TOKEN";  // or this environment variable
-  int shutdown_grace_seconds = 10;         // in-flight RPCs get this long on SIGTERM
+  int shutdown_grace_seconds = 10;                 // in-flight RPCs get this long on SIGTERM
 
   // argv minus argv[0]; --config FILE is read first wherever it appears.
   static StatusOr<ServerOptions> Parse(const std::vector<std::string>& args);
