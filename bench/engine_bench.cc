@@ -11,22 +11,18 @@
 #include <string>
 #include <thread>
 
+#include "bench/flat_json.h"
 #include "services/common/image.h"
 #include "services/reward/dual_rule.h"
 #include "services/reward/engine/session.h"
 #include "services/reward/reward_models.h"
 #include "services/reward/trainer.h"
+#include "tests/support/synthetic_frames.h"
 
 namespace ar3l::reward {
 namespace {
 
-std::vector<float> RandomFrames(int count, int floats, unsigned seed) {
-  std::mt19937 rng(seed);
-  std::uniform_real_distribution<float> u(0.0f, 1.0f);
-  std::vector<float> frames(size_t(count) * floats);
-  for (float& v : frames) v = u(rng);
-  return frames;
-}
+using ar3l::testing::RandomFrames;
 
 // FLOPs of one frame through every encoder of both ensembles once (convs + linear layers).
 double MflopPerFrame(const ModelConfig& c) {
@@ -224,14 +220,6 @@ int main(int argc, char** argv) {
     f["engine_fraction_of_gemm_peak_b64"] = f["engine_gflops_b64"] / f["gemm_gflops"];
   }
   f["engine_mflop_per_frame"] = mflop;
-  if (!flat_json.empty()) {
-    std::ofstream out(flat_json);
-    out << "{\n";
-    size_t i = 0;
-    for (const auto& [name, value] : f) {
-      out << "  \"" << name << "\": " << value << (++i < f.size() ? ",\n" : "\n");
-    }
-    out << "}\n";
-  }
+  ar3l::bench::WriteFlatJson(flat_json, f);
   return 0;
 }

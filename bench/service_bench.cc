@@ -19,6 +19,7 @@
 #include <random>
 #include <thread>
 
+#include "bench/flat_json.h"
 #include "clients/cpp/observation.h"
 #include "clients/cpp/reward_client.h"
 #include "tests/support/synthetic_frames.h"
@@ -200,13 +201,6 @@ int main(int argc, char** argv) {
   if (stats.ok()) f["service_replay_mib_100k_steps"] = stats->replay().bytes() / 1048576.0;
 
   for (const auto& [name, value] : f) std::printf("%-36s %12.3f\n", name.c_str(), value);
-  if (!flat_json.empty()) {
-    std::ofstream out(flat_json);
-    out << "{\n";
-    size_t i = 0;
-    for (const auto& [name, value] : f)
-      out << "  \"" << name << "\": " << value << (++i < f.size() ? ",\n" : "\n");
-    out << "}\n";
-  }
+  ar3l::bench::WriteFlatJson(flat_json, f);
   return 0;
 }

@@ -10,17 +10,12 @@
 #include "services/reward/nn/model_set.h"
 #include "services/reward/reward_models.h"
 #include "services/reward/trainer.h"
+#include "tests/support/synthetic_frames.h"
 
 namespace ar3l::reward {
 namespace {
 
-std::vector<float> RandomFrames(int count, int floats, unsigned seed) {
-  std::mt19937 rng(seed);
-  std::uniform_real_distribution<float> u(0.0f, 1.0f);
-  std::vector<float> frames(size_t(count) * floats);
-  for (float& v : frames) v = u(rng);
-  return frames;
-}
+using ar3l::testing::RandomFrames;
 
 // A trained (non-initial) snapshot, so the round trip carries real weights and metrics.
 std::unique_ptr<RewardModels> TrainedModels(const ModelConfig& config) {

@@ -44,6 +44,14 @@ int RingWorldLabel(int first, int second) {
   return (ahead > 0 && ahead < kRingPositions / 2) ? 1 : 0;
 }
 
+std::vector<float> RandomFrames(int count, int floats, unsigned seed) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<float> u(0.0f, 1.0f);
+  std::vector<float> frames(size_t(count) * floats);
+  for (float& v : frames) v = u(rng);
+  return frames;
+}
+
 std::vector<float> ToModelInput(const cv::Mat& rgb, int width, int height) {
   std::vector<float> out(3 * size_t(width) * height);
   const Status status = RgbToChwFloat(rgb, width, height, out.data());

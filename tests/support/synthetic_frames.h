@@ -19,6 +19,9 @@ cv::Mat RenderRingWorld(int position, int size = 256);
 // Label "second is clockwise-ahead of first by less than half a turn" (1) or not (0).
 int RingWorldLabel(int first, int second);
 
+// `count` frames of `floats` uniform random values in [0, 1] (model inputs with no content).
+std::vector<float> RandomFrames(int count, int floats, unsigned seed);
+
 // [3, H, W] floats in [0, 1] at the model input size, through the production image path.
 std::vector<float> ToModelInput(const cv::Mat& rgb, int width, int height);
 
