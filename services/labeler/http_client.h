@@ -1,0 +1,67 @@
+// HTTPS POST over libcurl for the VLM backends: a pool of easy handles reused across calls (so
+// connections, TLS sessions and DNS answers are kept alive), connect and total timeouts, TLS
+// verification on. Safe to call from many threads at once: each call borrows its own handle.
+#pragma once
+
+#include <atomic>
+#include <chrono>
+#include <memory>
+#include <mutex>
+#include <string>
+#include <string_view>
+#include <utility>
+#include <vector>
+
+#include "services/common/status.h"
+
+namespace ar3l::labeler {
+
+struct HttpClientOptions {
+  std::chrono::milliseconds connect_timeout{10'000};
+  std::chrono::milliseconds total_timeout{120'000};  // per attempt, body included
+  bool verify_tls = true;     // off only for a self-signed local server, never by default
+  std::string ca_file;        // extra CA bundle (PEM); empty = the system's
+  std::string user_agent = "ar3l-labeler/1";
+};
+
+struct HttpPost {
+  std::string url;
+  // Request headers. Values may be secrets (API keys): they are never logged or echoed.
+  std::vector<std::pair<std::string, std::string>> headers;
+  std::string body;
+};
+
+struct HttpReply {
+  long status = 0;
+  std::vector<std::pair<std::string, std::string>> headers;  // names lower-cased
+  std::string body;
+
+  // The last header of that lower-case name, or nullptr.
+  const std::string* Header(std::string_view lower_case_name) const;
+};
+
+class HttpClient {
+ public:
+  explicit HttpClient(HttpClientOptions options);
+  ~HttpClient();
+  HttpClient(const HttpClient&) = delete;
+  HttpClient& operator=(const HttpClient&) = delete;
+
+  // Any HTTP status is a reply (the caller classifies it). Transport failures are errors:
+  // DEADLINE_EXCEEDED for a timeout, UNAVAILABLE for connect/DNS/TLS/reset failures,
+  // CANCELLED when `cancel` became true. Messages name the host, never headers or bodies.
+  StatusOr<HttpReply> Post(const HttpPost& post, const std::atomic<bool>* cancel = nullptr);
+
+  const HttpClientOptions& options() const { return options_; }
+
+ private:
+  struct Handle;
+  std::unique_ptr<Handle> Borrow();
+  void Return(std::unique_ptr<Handle> handle);
+
+  HttpClientOptions options_;
+  std::mutex mutex_;  // guards idle_
+  std::vector<std::unique_ptr<Handle>> idle_;
+};
+
+}  // namespace ar3l::labeler

@@ -1,0 +1,478 @@
+#include "services/labeler/vlm_wire.h"
+
+#include <cctype>
+#include <cmath>
+#include <ctime>
+#include <nlohmann/json.hpp>
+#include <regex>
+
+#include "services/common/codec.h"
+#include "services/labeler/prompts.h"
+
+namespace ar3l::labeler {
+namespace {
+
+using nlohmann::json;
+using std::chrono::milliseconds;
+
+// ---- shared helpers -------------------------------------------------------------------------
+
+// The JSON body, or null when it is not JSON.
+json ParseJsonBody(const std::string& body) {
+  return json::parse(body, /*cb=*/nullptr, /*allow_exceptions=*/false);
+}
+
+std::string StringAt(const json& object, const char* key) {
+  if (!object.is_object()) return "";
+  auto it = object.find(key);
+  return it != object.end() && it->is_string() ? it->get<std::string>() : "";
+}
+
+uint32_t UintAt(const json& object, const char* key) {
+  if (!object.is_object()) return 0;
+  auto it = object.find(key);
+  if (it == object.end() || !it->is_number()) return 0;
+  const double value = it->get<double>();
+  return value > 0 && value < 4e9 ? static_cast<uint32_t>(value) : 0;
+}
+
+// A reply that is not JSON (or not the expected shape) after a 2xx: the server misbehaved,
+// and trying again may well help.
+void MarkMalformed(ChatReply& reply, const std::string& what) {
+  reply.failure = Failure::kRetryable;
+  reply.failure_code = StatusCode::kUnavailable;
+  reply.failure_reason = "malformed response from the VLM API (" + what + ")";
+}
+
+void FinishErrorReply(ChatReply& reply, const std::string& provider_message) {
+  wire::ClassifyHttpStatus(reply.http_status, reply);
+  std::string reason = "HTTP " + std::to_string(reply.http_status);
+  if (!provider_message.empty()) reason += ": " + wire::RedactSecrets(provider_message);
+  reply.failure_reason = reason;
+}
+
+// ---- Gemini generateContent -----------------------------------------------------------------
+
+class GeminiFormat final : public WireFormat {
+ public:
+  const char* name() const override { return "gemini"; }
+  std::string default_base_url() const override {
+    return "https://generativelanguage.googleapis.com";
+  }
+
+  HttpPost BuildRequest(const ChatRequest& request, const std::string& base_url,
+                        const std::string& api_key) const override {
+    json contents = json::array();
+    for (size_t i = 0; i < request.turns.size(); ++i) {
+      const ChatTurn& turn = request.turns[i];
+      json parts = json::array();
+      if (i == 0) {
+        parts.push_back({{"text", kImage1Intro}});
+        parts.push_back(InlineData(*request.first));
+        parts.push_back({{"text", kImage2Intro}});
+        parts.push_back(InlineData(*request.second));
+      }
+      parts.push_back({{"text", turn.text}});
+      contents.push_back({{"role", turn.from_model ? "model" : "user"}, {"parts", parts}});
+    }
+    json body = {{"contents", contents},
+                 {"generationConfig",
+                  {{"temperature", request.temperature},
+                   {"maxOutputTokens", request.max_output_tokens}}}};
+    if (!request.system_prompt.empty()) {
+      body["systemInstruction"] = {{"parts", json::array({{{"text", request.system_prompt}}})}};
+    }
+    HttpPost post;
+    post.url = wire::JoinUrl(base_url, "/v1beta/models/" + request.model + ":generateContent");
+    post.headers = {{"Content-Type", "application/json"}};
+    if (!api_key.empty()) post.headers.emplace_back("x-goog-api-key", api_key);
+    post.body = body.dump();
+    return post;
+  }
+
+  ChatReply ParseReply(const HttpReply& http) const override {
+    ChatReply reply;
+    reply.http_status = http.status;
+    const json body = ParseJsonBody(http.body);
+    if (http.status / 100 != 2) {
+      ParseError(http, body, reply);
+      return reply;
+    }
+    if (!body.is_object()) {
+      MarkMalformed(reply, "not JSON");
+      return reply;
+    }
+    if (auto usage = body.find("usageMetadata"); usage != body.end()) {
+      reply.input_tokens = UintAt(*usage, "promptTokenCount");
+      // Thinking tokens are billed as output.
+      reply.output_tokens = UintAt(*usage, "candidatesTokenCount") + UintAt(*usage, "thoughtsTokenCount");
+    }
+    if (auto feedback = body.find("promptFeedback"); feedback != body.end()) {
+      const std::string block = StringAt(*feedback, "blockReason");
+      if (!block.empty()) {
+        reply.blocked = true;
+        reply.block_reason = block;
+        return reply;
+      }
+    }
+    auto candidates = body.find("candidates");
+    if (candidates == body.end() || !candidates->is_array() || candidates->empty()) {
+      MarkMalformed(reply, "no candidates");
+      return reply;
+    }
+    const json& candidate = (*candidates)[0];
+    reply.finish_reason = StringAt(candidate, "finishReason");
+    if (auto content = candidate.find("content"); content != candidate.end() && content->is_object()) {
+      if (auto parts = content->find("parts"); parts != content->end() && parts->is_array()) {
+        for (const json& part : *parts) {
+          // Thought summaries are not the answer.
+          if (part.is_object() && part.value("thought", false)) continue;
+          reply.text += StringAt(part, "text");
+        }
+      }
+    }
+    if (reply.text.empty() && (reply.finish_reason == "SAFETY" || reply.finish_reason == "RECITATION" ||
+                               reply.finish_reason == "BLOCKLIST" ||
+                               reply.finish_reason == "PROHIBITED_CONTENT")) {
+      reply.blocked = true;
+      reply.block_reason = reply.finish_reason;
+    }
+    return reply;
+  }
+
+ private:
+  static json InlineData(const VlmImage& image) {
+    return {{"inline_data", {{"mime_type", image.mime_type}, {"data", Base64Encode(image.bytes)}}}};
+  }
+
+  static void ParseError(const HttpReply& http, const json& body, ChatReply& reply) {
+    const json error = body.is_object() && body.contains("error") ? body["error"] : json();
+    FinishErrorReply(reply, StringAt(error, "message"));
+    const std::string status = StringAt(error, "status");
+    if (!status.empty()) reply.failure_reason += " (" + status + ")";
+    if (error.is_object() && error.contains("details") && error["details"].is_array()) {
+      for (const json& detail : error["details"]) {
+        const std::string type = StringAt(detail, "@type");
+        if (type.find("RetryInfo") != std::string::npos) {
+          reply.retry_after = wire::ParseDurationString(StringAt(detail, "retryDelay"));
+        }
+        if (type.find("QuotaFailure") != std::string::npos && detail.contains("violations") &&
+            detail["violations"].is_array()) {
+          for (const json& violation : detail["violations"]) {
+            const std::string quota = StringAt(violation, "quotaId");
+            if (quota.find("PerDay") != std::string::npos) {
+              reply.failure = Failure::kBackendPaused;
+              reply.failure_code = StatusCode::kResourceExhausted;
+              reply.failure_reason += "; daily quota exhausted (" + quota + ")";
+            }
+          }
+        }
+      }
+    }
+    if (!reply.retry_after) reply.retry_after = wire::RetryAfterFromHeaders(http);
+  }
+};
+
+// ---- OpenAI chat completions (and compatible local servers) ---------------------------------
+
+class OpenAiFormat final : public WireFormat {
+ public:
+  const char* name() const override { return "openai"; }
+  std::string default_base_url() const override { return "https://api.openai.com"; }
+
+  HttpPost BuildRequest(const ChatRequest& request, const std::string& base_url,
+                        const std::string& api_key) const override {
+    json messages = json::array();
+    if (!request.system_prompt.empty()) {
+      messages.push_back({{"role", "system"}, {"content", request.system_prompt}});
+    }
+    for (size_t i = 0; i < request.turns.size(); ++i) {
+      const ChatTurn& turn = request.turns[i];
+      if (turn.from_model) {
+        messages.push_back({{"role", "assistant"}, {"content", turn.text}});
+        continue;
+      }
+      json content = json::array();
+      if (i == 0) {
+        content.push_back({{"type", "text"}, {"text", kImage1Intro}});
+        content.push_back(ImageUrl(*request.first, request.image_detail));
+        content.push_back({{"type", "text"}, {"text", kImage2Intro}});
+        content.push_back(ImageUrl(*request.second, request.image_detail));
+      }
+      content.push_back({{"type", "text"}, {"text", turn.text}});
+      messages.push_back({{"role", "user"}, {"content", content}});
+    }
+    // OpenAI wants max_completion_tokens; vLLM, Ollama, llama.cpp and older servers read
+    // max_tokens: send both (OpenAI accepts both for non-reasoning models).
+    json body = {{"model", request.model},
+                 {"messages", messages},
+                 {"temperature", request.temperature},
+                 {"max_completion_tokens", request.max_output_tokens},
+                 {"max_tokens", request.max_output_tokens}};
+    HttpPost post;
+    post.url = wire::JoinUrl(base_url, "/v1/chat/completions");
+    post.headers = {{"Content-Type", "application/json"}};
+    if (!api_key.empty()) post.headers.emplace_back("Authorization", "Bearer " + api_key);
+    post.body = body.dump();
+    return post;
+  }
+
+  ChatReply ParseReply(const HttpReply& http) const override {
+    ChatReply reply;
+    reply.http_status = http.status;
+    const json body = ParseJsonBody(http.body);
+    if (http.status / 100 != 2) {
+      const json error = body.is_object() && body.contains("error") ? body["error"] : json();
+      // Some compatible servers send {"error": "text"}.
+      FinishErrorReply(reply, error.is_string() ? error.get<std::string>() : StringAt(error, "message"));
+      const std::string code = StringAt(error, "code");
+      const std::string type = StringAt(error, "type");
+      if (code == "insufficient_quota" || type == "insufficient_quota") {
+        reply.failure = Failure::kBackendPaused;
+        reply.failure_code = StatusCode::kResourceExhausted;
+        reply.failure_reason += " (insufficient_quota: billing)";
+      } else if (code == "invalid_api_key") {
+        reply.failure = Failure::kBackendPaused;
+        reply.failure_code = StatusCode::kFailedPrecondition;
+      }
+      reply.retry_after = wire::RetryAfterFromHeaders(http);
+      return reply;
+    }
+    if (!body.is_object()) {
+      MarkMalformed(reply, "not JSON");
+      return reply;
+    }
+    if (auto usage = body.find("usage"); usage != body.end()) {
+      reply.input_tokens = UintAt(*usage, "prompt_tokens");
+      reply.output_tokens = UintAt(*usage, "completion_tokens");
+    }
+    auto choices = body.find("choices");
+    if (choices == body.end() || !choices->is_array() || choices->empty() ||
+        !(*choices)[0].is_object()) {
+      MarkMalformed(reply, "no choices");
+      return reply;
+    }
+    const json& choice = (*choices)[0];
+    reply.finish_reason = StringAt(choice, "finish_reason");
+    const json message = choice.value("message", json::object());
+    if (message.is_object()) {
+      const json content = message.value("content", json());
+      if (content.is_string()) {
+        reply.text = content.get<std::string>();
+      } else if (content.is_array()) {  // some servers return content parts
+        for (const json& part : content) reply.text += StringAt(part, "text");
+      }
+      const std::string refusal = StringAt(message, "refusal");
+      if (reply.text.empty() && !refusal.empty()) {
+        reply.blocked = true;
+        reply.block_reason = "refusal";
+      }
+    }
+    if (reply.text.empty() && reply.finish_reason == "content_filter") {
+      reply.blocked = true;
+      reply.block_reason = "content_filter";
+    }
+    return reply;
+  }
+
+ private:
+  static json ImageUrl(const VlmImage& image, const std::string& detail) {
+    json url = {{"url", "data:" + image.mime_type + ";base64," + Base64Encode(image.bytes)}};
+    if (!detail.empty()) url["detail"] = detail;
+    return {{"type", "image_url"}, {"image_url", url}};
+  }
+};
+
+// ---- Anthropic messages ---------------------------------------------------------------------
+
+class AnthropicFormat final : public WireFormat {
+ public:
+  const char* name() const override { return "anthropic"; }
+  std::string default_base_url() const override { return "https://api.anthropic.com"; }
+
+  HttpPost BuildRequest(const ChatRequest& request, const std::string& base_url,
+                        const std::string& api_key) const override {
+    json messages = json::array();
+    for (size_t i = 0; i < request.turns.size(); ++i) {
+      const ChatTurn& turn = request.turns[i];
+      if (turn.from_model) {
+        messages.push_back({{"role", "assistant"}, {"content", turn.text}});
+        continue;
+      }
+      json content = json::array();
+      if (i == 0) {  // images before the question, each introduced by its own text
+        content.push_back({{"type", "text"}, {"text", kImage1Intro}});
+        content.push_back(ImageBlock(*request.first));
+        content.push_back({{"type", "text"}, {"text", kImage2Intro}});
+        content.push_back(ImageBlock(*request.second));
+      }
+      content.push_back({{"type", "text"}, {"text", turn.text}});
+      messages.push_back({{"role", "user"}, {"content", content}});
+    }
+    json body = {{"model", request.model},
+                 {"max_tokens", request.max_output_tokens},
+                 {"temperature", request.temperature},
+                 {"messages", messages}};
+    if (!request.system_prompt.empty()) body["system"] = request.system_prompt;
+    HttpPost post;
+    post.url = wire::JoinUrl(base_url, "/v1/messages");
+    post.headers = {{"Content-Type", "application/json"}, {"anthropic-version", "2023-06-01"}};
+    if (!api_key.empty()) post.headers.emplace_back("x-api-key", api_key);
+    post.body = body.dump();
+    return post;
+  }
+
+  ChatReply ParseReply(const HttpReply& http) const override {
+    ChatReply reply;
+    reply.http_status = http.status;
+    const json body = ParseJsonBody(http.body);
+    if (http.status / 100 != 2) {
+      const json error = body.is_object() && body.contains("error") ? body["error"] : json();
+      const std::string message = StringAt(error, "message");
+      FinishErrorReply(reply, message);
+      const std::string type = StringAt(error, "type");
+      if (!type.empty()) reply.failure_reason += " (" + type + ")";
+      if (type == "billing_error" || message.find("credit balance") != std::string::npos) {
+        reply.failure = Failure::kBackendPaused;
+        reply.failure_code = StatusCode::kResourceExhausted;
+      }
+      reply.retry_after = wire::RetryAfterFromHeaders(http);
+      return reply;
+    }
+    if (!body.is_object()) {
+      MarkMalformed(reply, "not JSON");
+      return reply;
+    }
+    if (auto usage = body.find("usage"); usage != body.end()) {
+      reply.input_tokens = UintAt(*usage, "input_tokens") +
+                           UintAt(*usage, "cache_read_input_tokens") +
+                           UintAt(*usage, "cache_creation_input_tokens");
+      reply.output_tokens = UintAt(*usage, "output_tokens");
+    }
+    reply.finish_reason = StringAt(body, "stop_reason");
+    auto content = body.find("content");
+    if (content == body.end() || !content->is_array()) {
+      MarkMalformed(reply, "no content");
+      return reply;
+    }
+    for (const json& block : *content) {
+      if (StringAt(block, "type") == "text") reply.text += StringAt(block, "text");
+    }
+    if (reply.finish_reason == "refusal") {
+      reply.blocked = true;
+      reply.block_reason = "refusal";
+    }
+    return reply;
+  }
+
+ private:
+  static json ImageBlock(const VlmImage& image) {
+    return {{"type", "image"},
+            {"source",
+             {{"type", "base64"}, {"media_type", image.mime_type}, {"data", Base64Encode(image.bytes)}}}};
+  }
+};
+
+}  // namespace
+
+StatusOr<std::unique_ptr<WireFormat>> MakeWireFormat(std::string_view backend) {
+  if (backend == "gemini") return std::unique_ptr<WireFormat>(std::make_unique<GeminiFormat>());
+  if (backend == "openai") return std::unique_ptr<WireFormat>(std::make_unique<OpenAiFormat>());
+  if (backend == "anthropic") {
+    return std::unique_ptr<WireFormat>(std::make_unique<AnthropicFormat>());
+  }
+  return InvalidArgumentError("unknown VLM backend \"" + std::string(backend) +
+                              "\" (expected gemini, openai, anthropic or scripted)");
+}
+
+namespace wire {
+
+void ClassifyHttpStatus(long status, ChatReply& reply) {
+  reply.rate_limited = status == 429;
+  switch (status) {
+    case 408: case 409: case 429: case 500: case 502: case 503: case 504: case 529:
+      reply.failure = Failure::kRetryable;
+      reply.failure_code = status == 429 ? StatusCode::kResourceExhausted : StatusCode::kUnavailable;
+      return;
+    case 401:
+    case 403:
+      reply.failure = Failure::kBackendPaused;  // a bad key or missing permission stays bad
+      reply.failure_code = StatusCode::kFailedPrecondition;
+      return;
+    case 404:
+      reply.failure = Failure::kBackendPaused;  // unknown model or wrong base URL
+      reply.failure_code = StatusCode::kFailedPrecondition;
+      return;
+    default:
+      if (status >= 500) {
+        reply.failure = Failure::kRetryable;
+        reply.failure_code = StatusCode::kUnavailable;
+      } else {
+        reply.failure = Failure::kQueryFailed;
+        reply.failure_code = StatusCode::kInvalidArgument;
+      }
+  }
+}
+
+std::optional<milliseconds> ParseDurationString(std::string_view text) {
+  while (!text.empty() && std::isspace(static_cast<unsigned char>(text.back()))) text.remove_suffix(1);
+  if (text.empty() || text.back() != 's') return std::nullopt;
+  text.remove_suffix(1);
+  const std::string number(text);
+  char* end = nullptr;
+  const double seconds = std::strtod(number.c_str(), &end);
+  if (end == number.c_str() || *end != '\0' || !std::isfinite(seconds) || seconds < 0) {
+    return std::nullopt;
+  }
+  return milliseconds(static_cast<int64_t>(std::ceil(seconds * 1000)));
+}
+
+std::optional<milliseconds> RetryAfterFromHeaders(const HttpReply& reply) {
+  if (const std::string* ms = reply.Header("retry-after-ms")) {
+    char* end = nullptr;
+    const double value = std::strtod(ms->c_str(), &end);
+    if (end != ms->c_str() && std::isfinite(value) && value >= 0) {
+      return milliseconds(static_cast<int64_t>(std::ceil(value)));
+    }
+  }
+  if (const std::string* after = reply.Header("retry-after")) {
+    char* end = nullptr;
+    const double seconds = std::strtod(after->c_str(), &end);
+    if (end != after->c_str() && *end == '\0' && std::isfinite(seconds) && seconds >= 0) {
+      return milliseconds(static_cast<int64_t>(std::ceil(seconds * 1000)));
+    }
+    std::tm tm{};
+    if (strptime(after->c_str(), "%a, %d %b %Y %H:%M:%S GMT", &tm) != nullptr) {
+      const time_t when = timegm(&tm);
+      const time_t now = std::time(nullptr);
+      return milliseconds(when > now ? int64_t(when - now) * 1000 : 0);
+    }
+  }
+  return std::nullopt;
+}
+
+std::string RedactSecrets(std::string text, const std::string& api_key) {
+  if (api_key.size() >= 4) {
+    for (size_t at = text.find(api_key); at != std::string::npos; at = text.find(api_key, at)) {
+      text.replace(at, api_key.size(), "[redacted]");
+    }
+  }
+  static const std::regex kKeyLike(R"((sk-[A-Za-z0-9_\-\*]{6,})|(AIza[0-9A-Za-z_\-]{10,}))");
+  return std::regex_replace(text, kKeyLike, "[redacted]");
+}
+
+std::string JoinUrl(const std::string& base, std::string_view path) {
+  std::string url = base;
+  while (!url.empty() && url.back() == '/') url.pop_back();
+  // A base that already ends in the version segment ("http://localhost:11434/v1") is common
+  // for OpenAI-compatible servers: do not repeat it.
+  if (path.rfind("/v1/", 0) == 0 && url.size() >= 3 && url.compare(url.size() - 3, 3, "/v1") == 0) {
+    path.remove_prefix(3);
+  }
+  if (path.empty() || path.front() != '/') url += '/';
+  url += path;
+  return url;
+}
+
+}  // namespace wire
+}  // namespace ar3l::labeler
