@@ -2,6 +2,7 @@
 add_library(ar3l_common
   status.cc
   codec.cc
+  log.cc
   image.cc
   metrics.cc
   http_server.cc

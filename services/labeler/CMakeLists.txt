@@ -5,6 +5,7 @@ find_package(nlohmann_json 3 REQUIRED)
 add_library(ar3l_labeler_core
   answer_parser.cc
   backends.cc
+  cli_options.cc
   http_client.cc
   labeler.cc
   limits.cc

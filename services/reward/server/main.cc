@@ -15,6 +15,7 @@
 #include <thread>
 
 #include "services/common/http_server.h"
+#include "services/common/log.h"
 #include "services/common/metrics.h"
 #include "services/reward/engine/session_manager.h"
 #include "services/reward/server/reward_service.h"
@@ -24,21 +25,10 @@ namespace ar3l::reward::server {
 namespace {
 
 void Log(const char* level, const std::string& event, const std::string& fields = "") {
-  std::fprintf(
-      stderr,
-      "{\"ts_ms\":%lld,\"level\":\"%s\",\"component\":\"reward-server\",\"event\":\"%s\"%s%s}\n",
-      static_cast<long long>(SystemNowMs()), level, event.c_str(), fields.empty() ? "" : ",",
-      fields.c_str());
+  LogEvent("reward-server", level, event, fields);
 }
 
-std::string Quoted(const std::string& s) {
-  std::string out = "\"";
-  for (char c : s) {
-    if (c == '"' || c == '\\') out += '\\';
-    if (static_cast<unsigned char>(c) >= 0x20) out += c;
-  }
-  return out + "\"";
-}
+std::string Quoted(const std::string& s) { return JsonQuoted(s); }
 
 StatusOr<std::string> ReadFile(const std::string& path) {
   std::ifstream in(path, std::ios::binary);
