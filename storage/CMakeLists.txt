@@ -1,5 +1,6 @@
 # ar3l_storage: the only place AR3L's SQL lives (schema, migrations, typed repositories).
 add_library(ar3l_storage
+  batch_labels.cc
   checkpoints.cc
   database.cc
   frames.cc

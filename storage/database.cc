@@ -98,7 +98,8 @@ Database::Database(PassKey, std::string path, std::unique_ptr<internal::SharedCo
       queries_(*shared_),
       labels_(*shared_),
       checkpoints_(*shared_),
-      vlm_cache_(*shared_) {}
+      vlm_cache_(*shared_),
+      batch_labels_(*shared_) {}
 
 Database::~Database() = default;
 

@@ -17,6 +17,7 @@
 #include <string>
 
 #include "services/common/status.h"
+#include "storage/batch_labels.h"
 #include "storage/checkpoints.h"
 #include "storage/frames.h"
 #include "storage/labels.h"
@@ -64,6 +65,7 @@ class Database {
   LabelRepository& labels() { return labels_; }
   CheckpointRepository& checkpoints() { return checkpoints_; }
   VlmCacheRepository& vlm_cache() { return vlm_cache_; }
+  BatchLabelRepository& batch_labels() { return batch_labels_; }
 
   // Copies the live database to `path` (overwriting it) with SQLite's online backup API, a
   // batch of pages at a time, letting other threads' calls run between batches. The copy is
@@ -85,6 +87,7 @@ class Database {
   LabelRepository labels_;
   CheckpointRepository checkpoints_;
   VlmCacheRepository vlm_cache_;
+  BatchLabelRepository batch_labels_;
 };
 
 }  // namespace ar3l::storage

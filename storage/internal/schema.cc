@@ -105,6 +105,47 @@ CREATE TABLE vlm_cache (
 ) STRICT, WITHOUT ROWID;
 )sql";
 
+// Version 2: results of offline labelling jobs (`ar3l-labeler batch` / `eval`), one row per
+// (job, item), and which labelled items went to which reward session. A labeler database has
+// these tables; a reward-server database simply leaves them empty.
+constexpr char kBatchLabels[] = R"sql(
+CREATE TABLE batch_labels (
+  job TEXT NOT NULL CHECK (length(job) > 0),
+  item_key TEXT NOT NULL CHECK (length(item_key) > 0),
+  ordinal INTEGER NOT NULL,
+  task TEXT NOT NULL,
+  first_ref TEXT NOT NULL,
+  second_ref TEXT NOT NULL,
+  truth INTEGER CHECK (truth IN (-1, 0, 1)),
+  status TEXT NOT NULL CHECK (status IN ('labelled', 'invalid', 'failed')),
+  label INTEGER CHECK (label IN (-1, 0, 1)),
+  error TEXT NOT NULL,
+  raw_answers TEXT NOT NULL,
+  backend TEXT NOT NULL,
+  model TEXT NOT NULL,
+  prompt_style TEXT NOT NULL,
+  latency_ms INTEGER NOT NULL CHECK (latency_ms >= 0),
+  input_tokens INTEGER NOT NULL CHECK (input_tokens >= 0),
+  output_tokens INTEGER NOT NULL CHECK (output_tokens >= 0),
+  attempts INTEGER NOT NULL CHECK (attempts >= 0),
+  cached INTEGER NOT NULL CHECK (cached IN (0, 1)),
+  created_unix_ms INTEGER NOT NULL,
+  CHECK ((status = 'labelled') = (label IS NOT NULL)),
+  PRIMARY KEY (job, item_key)
+) STRICT, WITHOUT ROWID;
+
+-- The foreign key's child columns are the primary key's prefix, so they are indexed.
+CREATE TABLE batch_pushes (
+  job TEXT NOT NULL,
+  item_key TEXT NOT NULL,
+  destination TEXT NOT NULL CHECK (length(destination) > 0),
+  label_id INTEGER NOT NULL,
+  pushed_unix_ms INTEGER NOT NULL,
+  PRIMARY KEY (job, item_key, destination),
+  FOREIGN KEY (job, item_key) REFERENCES batch_labels (job, item_key) ON DELETE CASCADE
+) STRICT, WITHOUT ROWID;
+)sql";
+
 StatusOr<int64_t> ReadUserVersion(Connection& conn) {
   return conn.QueryInt64("PRAGMA user_version");
 }
@@ -155,6 +196,7 @@ Status ApplyMigration(Connection& conn, const Migration& migration) {
 std::vector<Migration> Migrations() {
   return {
       {1, "initial schema", kInitialSchema},
+      {2, "batch labelling results", kBatchLabels},
   };
 }
 

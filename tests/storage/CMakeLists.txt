@@ -5,6 +5,7 @@ target_link_libraries(ar3l_storage_test_support PUBLIC ar3l_storage GTest::gtest
 ar3l_add_test(storage_test
   SOURCES
     bad_input_test.cc
+    batch_labels_test.cc
     checkpoints_test.cc
     database_test.cc
     frames_test.cc

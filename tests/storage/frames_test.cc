@@ -104,5 +104,32 @@ TEST_F(StorageFramesTest, MalformedFramesAreInvalidArgument) {
   EXPECT_EQ(count, 0);
 }
 
+TEST_F(StorageFramesTest, ListForSessionGivesSummariesInIdOrder) {
+  CreateSession("s2");
+  Frame first = MakeRawFrame(1);
+  first.env_id = "env-a";
+  first.episode_id = "ep-1";
+  first.step = 4;
+  first.ground_truth = 0.5;
+  Frame second = MakePngFrame(2);
+  second.ground_truth.reset();
+  AR3L_ASSERT_OK_AND_ASSIGN(int64_t id1, db_->frames().Insert("s1", first, 1));
+  AR3L_ASSERT_OK(db_->frames().Insert("s2", MakeRawFrame(3), 1));
+  AR3L_ASSERT_OK_AND_ASSIGN(int64_t id2, db_->frames().Insert("s1", second, 1));
+  AR3L_ASSERT_OK_AND_ASSIGN(std::vector<FrameSummary> frames, db_->frames().ListForSession("s1"));
+  ASSERT_EQ(frames.size(), 2u);
+  EXPECT_EQ(frames[0].id, id1);
+  EXPECT_EQ(frames[0].env_id, "env-a");
+  EXPECT_EQ(frames[0].episode_id, "ep-1");
+  EXPECT_EQ(frames[0].step, 4);
+  EXPECT_EQ(frames[0].ground_truth, std::optional<double>(0.5));
+  EXPECT_EQ(frames[1].id, id2);
+  EXPECT_FALSE(frames[1].ground_truth.has_value());
+  AR3L_EXPECT_CODE(db_->frames().ListForSession("nope"), StatusCode::kNotFound);
+  CreateSession("empty");
+  AR3L_ASSERT_OK_AND_ASSIGN(frames, db_->frames().ListForSession("empty"));
+  EXPECT_TRUE(frames.empty());
+}
+
 }  // namespace
 }  // namespace ar3l::storage
