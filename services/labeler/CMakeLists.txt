@@ -17,3 +17,16 @@ target_include_directories(ar3l_labeler_core PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(ar3l_labeler_core
   PUBLIC ar3l_common ar3l_storage Threads::Threads
   PRIVATE CURL::libcurl nlohmann_json::nlohmann_json)
+
+# gRPC front end (LabelerService), the pull loop over reward servers, and the binary.
+add_library(ar3l_labeler_grpc
+  labeler_service.cc
+  pull_loop.cc
+  serve_command.cc
+)
+target_include_directories(ar3l_labeler_grpc PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(ar3l_labeler_grpc
+  PUBLIC ar3l_labeler_core ar3l_client ar3l_proto ar3l_grpc_support ar3l_proto_image)
+
+add_executable(ar3l-labeler main.cc)
+target_link_libraries(ar3l-labeler PRIVATE ar3l_labeler_grpc Threads::Threads)

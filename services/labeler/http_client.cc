@@ -101,6 +101,17 @@ void HttpClient::Return(std::unique_ptr<Handle> handle) {
 }
 
 StatusOr<HttpReply> HttpClient::Post(const HttpPost& post, const std::atomic<bool>* cancel) {
+  return Perform(post, /*is_get=*/false, cancel);
+}
+
+StatusOr<HttpReply> HttpClient::Get(const std::string& url) {
+  HttpPost request;
+  request.url = url;
+  return Perform(request, /*is_get=*/true, nullptr);
+}
+
+StatusOr<HttpReply> HttpClient::Perform(const HttpPost& post, bool is_get,
+                                        const std::atomic<bool>* cancel) {
   std::unique_ptr<Handle> handle = Borrow();
   if (!handle->curl) return InternalError("curl_easy_init failed");
   CURL* curl = handle->curl.get();
@@ -125,9 +136,13 @@ StatusOr<HttpReply> HttpClient::Post(const HttpPost& post, const std::atomic<boo
   HttpReply reply;
   char error_buffer[CURL_ERROR_SIZE] = {0};
   curl_easy_setopt(curl, CURLOPT_URL, post.url.c_str());
-  curl_easy_setopt(curl, CURLOPT_POST, 1L);
-  curl_easy_setopt(curl, CURLOPT_POSTFIELDS, post.body.data());
-  curl_easy_setopt(curl, CURLOPT_POSTFIELDSIZE_LARGE, static_cast<curl_off_t>(post.body.size()));
+  if (is_get) {
+    curl_easy_setopt(curl, CURLOPT_HTTPGET, 1L);
+  } else {
+    curl_easy_setopt(curl, CURLOPT_POST, 1L);
+    curl_easy_setopt(curl, CURLOPT_POSTFIELDS, post.body.data());
+    curl_easy_setopt(curl, CURLOPT_POSTFIELDSIZE_LARGE, static_cast<curl_off_t>(post.body.size()));
+  }
   curl_easy_setopt(curl, CURLOPT_HTTPHEADER, headers.get());
   curl_easy_setopt(curl, CURLOPT_USERAGENT, options_.user_agent.c_str());
   curl_easy_setopt(curl, CURLOPT_ACCEPT_ENCODING, "");  // whatever libcurl can decode
@@ -156,7 +171,8 @@ StatusOr<HttpReply> HttpClient::Post(const HttpPost& post, const std::atomic<boo
   curl_easy_setopt(curl, CURLOPT_ERRORBUFFER, nullptr);
   if (code != CURLE_OK) {
     const std::string detail = error_buffer[0] != '\0' ? error_buffer : curl_easy_strerror(code);
-    const std::string where = "HTTP POST to " + HostOf(post.url) + ": ";
+    const std::string where =
+        std::string(is_get ? "HTTP GET from " : "HTTP POST to ") + HostOf(post.url) + ": ";
     // A failed transfer may leave the connection in any state; a fresh handle is safer.
     if (code == CURLE_ABORTED_BY_CALLBACK) return CancelledError(where + "cancelled");
     if (code == CURLE_OPERATION_TIMEDOUT) return DeadlineExceededError(where + detail);

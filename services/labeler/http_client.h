@@ -51,11 +51,14 @@ class HttpClient {
   // DEADLINE_EXCEEDED for a timeout, UNAVAILABLE for connect/DNS/TLS/reset failures,
   // CANCELLED when `cancel` became true. Messages name the host, never headers or bodies.
   StatusOr<HttpReply> Post(const HttpPost& post, const std::atomic<bool>* cancel = nullptr);
+  // A GET of `url` (control and health endpoints), same rules.
+  StatusOr<HttpReply> Get(const std::string& url);
 
   const HttpClientOptions& options() const { return options_; }
 
  private:
   struct Handle;
+  StatusOr<HttpReply> Perform(const HttpPost& request, bool is_get, const std::atomic<bool>* cancel);
   std::unique_ptr<Handle> Borrow();
   void Return(std::unique_ptr<Handle> handle);
 

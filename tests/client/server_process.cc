@@ -92,9 +92,16 @@ ServerProcess::~ServerProcess() {
 }
 
 ::testing::AssertionResult ServerProcess::Spawn() {
-  std::vector<std::string> args = {options_.binary, "--listen",         "127.0.0.1:0",
-                                   "--port-file",   port_file_,         "--db",
-                                   db_path_,        "--metrics-listen", "off"};
+  std::vector<std::string> args = {options_.binary};
+  args.insert(args.end(), options_.leading_args.begin(), options_.leading_args.end());
+  if (options_.standard_flags) {
+    for (const char* flag : {"--listen", "127.0.0.1:0", "--db"}) args.push_back(flag);
+    args.push_back(db_path_);
+    args.push_back("--metrics-listen");
+    args.push_back("off");
+  }
+  args.push_back("--port-file");
+  args.push_back(port_file_);
   args.insert(args.end(), options_.extra_args.begin(), options_.extra_args.end());
   std::vector<std::string> env = Environment(options_.env);
   std::vector<char*> argv = Pointers(args);

@@ -25,6 +25,12 @@ namespace ar3l::testing {
 struct ServerProcessOptions {
   // The server binary; the default is the build tree's (AR3L_REWARD_SERVER_PATH).
   std::string binary;
+  // Arguments right after the binary, before the fixture's flags: e.g. {"serve"} to run
+  // `ar3l-labeler serve`, which takes the same --listen/--port-file/--db/--metrics-listen.
+  std::vector<std::string> leading_args;
+  // false: of the fixture's flags only --port-file is passed (for other servers, e.g. the fake
+  // VLM: binary /usr/bin/python3, leading_args {script, "--port", "0"}).
+  bool standard_flags = true;
   // Flags appended after the fixture's own (--listen, --port-file, --db, --metrics-listen off),
   // e.g. {"--tls-cert", cert, "--tls-key", key}.
   std::vector<std::string> extra_args;

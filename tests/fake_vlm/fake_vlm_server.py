@@ -1205,10 +1205,11 @@ class Handler(http.server.BaseHTTPRequestHandler):
             self.close_connection = True
             entry["client_gone"] = True
         finally:
-            st.leave()
             entry["status"] = status
             entry["elapsed_ms"] = round((time.time() - t0) * 1000, 1)
+            # Recorded before in_flight drops, so "in_flight == 0" means every answer is counted.
             st.record(provider, status, entry)
+            st.leave()
 
     def _provider_inner(self, method, provider, model, raw, entry):
         st = self.state

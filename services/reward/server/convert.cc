@@ -1,13 +1,12 @@
 #include "services/reward/server/convert.h"
 
+#include "services/common/grpc_support.h"
+#include "services/common/proto_image.h"
 #include "services/reward/engine/stored_frames.h"
 
 namespace ar3l::reward::server {
 
-grpc::Status ToGrpc(const Status& status) {
-  if (status.ok()) return grpc::Status::OK;
-  return grpc::Status(static_cast<grpc::StatusCode>(status.code()), status.message());
-}
+grpc::Status ToGrpc(const Status& status) { return ToGrpcStatus(status); }
 
 StatusOr<SessionSettings> SettingsFromProto(const v1::SessionConfig& c) {
   SessionSettings s;
@@ -85,18 +84,7 @@ v1::SessionConfig SettingsToProto(const SessionSettings& s) {
 }
 
 StatusOr<ImageView> ViewOf(const v1::Image& image, const std::string& where) {
-  ImageView view;
-  switch (image.encoding()) {
-    case v1::Image::RAW_RGB8: view.encoding = ImageEncoding::kRawRgb8; break;
-    case v1::Image::PNG: view.encoding = ImageEncoding::kPng; break;
-    case v1::Image::JPEG: view.encoding = ImageEncoding::kJpeg; break;
-    default: return InvalidArgumentError(where + ".encoding: must be RAW_RGB8, PNG or JPEG");
-  }
-  view.data = reinterpret_cast<const uint8_t*>(image.data().data());
-  view.size = image.data().size();
-  view.width = image.width();
-  view.height = image.height();
-  return view;
+  return ViewOfProtoImage(image, where);
 }
 
 StatusOr<storage::Frame> FrameFromProto(const v1::Image& image, const std::string& where) {

@@ -14,6 +14,7 @@
 #include <sstream>
 #include <thread>
 
+#include "services/common/grpc_support.h"
 #include "services/common/http_server.h"
 #include "services/common/log.h"
 #include "services/common/metrics.h"
@@ -30,59 +31,6 @@ void Log(const char* level, const std::string& event, const std::string& fields 
 
 std::string Quoted(const std::string& s) { return JsonQuoted(s); }
 
-StatusOr<std::string> ReadFile(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) return InvalidArgumentError("cannot read " + path);
-  std::ostringstream out;
-  out << in.rdbuf();
-  return out.str();
-}
-
-StatusOr<std::string> AuthToken(const ServerOptions& options) {
-  if (!options.auth_token_file.empty()) {
-    auto text = ReadFile(options.auth_token_file);
-    if (!text.ok()) return InvalidArgumentError("--auth-token-file: " + text.status().message());
-    std::string token = text->substr(0, text->find('\n'));
-    if (token.empty()) return InvalidArgumentError("--auth-token-file: the first line is empty");
-    return token;
-  }
-  const char* env =
-      options.auth_token_env.empty() ? nullptr : std::getenv(options.auth_token_env.c_str());
-  return std::string(env ? env : "");
-}
-
-StatusOr<std::shared_ptr<grpc::ServerCredentials>> Credentials(const ServerOptions& options) {
-  if (options.tls_cert.empty()) return grpc::InsecureServerCredentials();
-  auto cert = ReadFile(options.tls_cert);
-  auto key = ReadFile(options.tls_key);
-  if (!cert.ok()) return InvalidArgumentError("--tls-cert: " + cert.status().message());
-  if (!key.ok()) return InvalidArgumentError("--tls-key: " + key.status().message());
-  grpc::SslServerCredentialsOptions ssl(GRPC_SSL_DONT_REQUEST_CLIENT_CERTIFICATE);
-  ssl.pem_key_cert_pairs.push_back({*key, *cert});
-  if (!options.tls_client_ca.empty()) {
-    auto ca = ReadFile(options.tls_client_ca);
-    if (!ca.ok()) return InvalidArgumentError("--tls-client-ca: " + ca.status().message());
-    ssl.pem_root_certs = *ca;
-    ssl.client_certificate_request = GRPC_SSL_REQUEST_AND_REQUIRE_CLIENT_CERTIFICATE_AND_VERIFY;
-  }
-  return grpc::SslServerCredentials(ssl);
-}
-
-StatusOr<std::pair<std::string, uint16_t>> SplitHostPort(const std::string& address) {
-  const size_t colon = address.rfind(':');
-  if (colon == std::string::npos)
-    return InvalidArgumentError("--metrics-listen: expected HOST:PORT");
-  try {
-    const int port = std::stoi(address.substr(colon + 1));
-    if (port < 0 || port > 65535) throw std::out_of_range("port");
-    std::string host = address.substr(0, colon);
-    if (host.size() > 2 && host.front() == '[') host = host.substr(1, host.size() - 2);
-    return std::make_pair(host, static_cast<uint16_t>(port));
-  } catch (const std::exception&) {
-    return InvalidArgumentError("--metrics-listen: bad port in '" + address + "'");
-  }
-}
-
 int Run(const ServerOptions& options) {
   // SIGTERM/SIGINT are taken by a waiting thread, never by an arbitrary one mid-call.
   sigset_t signals;
@@ -97,8 +45,9 @@ int Run(const ServerOptions& options) {
   const int cores = std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
   ConfigureComputeThreads(options.compute_threads > 0 ? options.compute_threads
                                                       : std::max(1, cores / 2));
-  auto token = AuthToken(options);
-  auto credentials = Credentials(options);
+  auto token = ReadBearerToken(options.auth_token_file, options.auth_token_env);
+  auto credentials =
+      ServerCredentialsFromFiles(options.tls_cert, options.tls_key, options.tls_client_ca);
   if (!token.ok() || !credentials.ok()) {
     Log("error", "bad_options",
         "\"error\":" + Quoted((!token.ok() ? token.status() : credentials.status()).ToString()));
@@ -144,7 +93,7 @@ int Run(const ServerOptions& options) {
 
   std::unique_ptr<HttpServer> http;
   if (options.metrics_listen != "off") {
-    auto host_port = SplitHostPort(options.metrics_listen);
+    auto host_port = SplitHostPort(options.metrics_listen, "--metrics-listen");
     if (!host_port.ok()) {
       Log("error", "bad_options", "\"error\":" + Quoted(host_port.status().ToString()));
       return 2;
@@ -161,8 +110,11 @@ int Run(const ServerOptions& options) {
     }
   }
   if (!options.port_file.empty()) {
-    std::ofstream(options.port_file + ".tmp") << port << "\n";
-    std::rename((options.port_file + ".tmp").c_str(), options.port_file.c_str());
+    Status written = WritePortFile(options.port_file, port);
+    if (!written.ok()) {
+      Log("error", "port_file", "\"error\":" + Quoted(written.ToString()));
+      return 1;
+    }
   }
   Log("info", "serving",
       "\"grpc_port\":" + std::to_string(port) +

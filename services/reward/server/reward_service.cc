@@ -3,6 +3,7 @@
 #include <cmath>
 #include <thread>
 
+#include "services/common/grpc_support.h"
 #include "services/reward/server/convert.h"
 
 namespace ar3l::reward::server {
@@ -15,13 +16,6 @@ const char* CodeName(grpc::StatusCode code) {
 }
 
 // Constant-time comparison, so a wrong token's timing says nothing about the right one.
-bool SameToken(const std::string& a, const std::string& b) {
-  if (a.size() != b.size()) return false;
-  unsigned char diff = 0;
-  for (size_t i = 0; i < a.size(); ++i) diff |= static_cast<unsigned char>(a[i] ^ b[i]);
-  return diff == 0;
-}
-
 Status RequireSessionId(const std::string& id) {
   return id.empty() ? InvalidArgumentError("session_id: must not be empty") : Status::Ok();
 }
@@ -166,16 +160,7 @@ template <typename Body>
 grpc::Status RewardServiceImpl::Serve(const char* rpc, grpc::ServerContext* context, Body body) {
   const auto start = Clock::now();
   grpc::Status result;
-  if (!options_.auth_token.empty()) {
-    const auto& metadata = context->client_metadata();
-    auto it = metadata.find("authorization");
-    const std::string given =
-        it == metadata.end() ? "" : std::string(it->second.data(), it->second.size());
-    if (!SameToken(given, "Bearer " + options_.auth_token)) {
-      result = grpc::Status(grpc::StatusCode::UNAUTHENTICATED,
-                            "missing or wrong bearer token in 'authorization' metadata");
-    }
-  }
+  result = CheckBearerToken(*context, options_.auth_token);
   if (result.ok()) {
     try {
       result = ToGrpc(body());

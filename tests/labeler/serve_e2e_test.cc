@@ -1,0 +1,245 @@
+// `ar3l-labeler serve` end to end: a real reward server, a real labeler process (scripted
+// teacher, or the fake VLM through the gemini and openai backends) and a trainer-like client
+// stepping RingWorld envs. Labels flow into the session and its model version advances; a
+// labeler killed mid-lease loses nothing; LabelerService answers LabelPair and stats.
+#include <gtest/gtest.h>
+
+#include <grpcpp/grpcpp.h>
+
+#include <thread>
+
+#include "ar3l/v1/labeler_service.grpc.pb.h"
+#include "clients/cpp/reward_client.h"
+#include "clients/cpp/reward_stream.h"
+#include "tests/client/server_process.h"
+#include "tests/client/test_frames.h"
+#include "tests/labeler/fake_vlm.h"
+
+namespace ar3l::testing {
+namespace {
+
+using client::RewardClient;
+
+constexpr char kKey[] = "e2e-key-0c4d2f";
+
+// The labeler's own gRPC API.
+class LabelerStub {
+ public:
+  explicit LabelerStub(const std::string& address)
+      : stub_(v1::LabelerService::NewStub(
+            grpc::CreateChannel(address, grpc::InsecureChannelCredentials()))) {}
+  v1::LabelerStats Stats() {
+    grpc::ClientContext context;
+    v1::LabelerStats stats;
+    grpc::Status status = stub_->GetLabelerStats(&context, {}, &stats);
+    EXPECT_TRUE(status.ok()) << status.error_message();
+    return stats;
+  }
+  grpc::Status LabelPair(const v1::LabelPairRequest& request, v1::LabelPairResponse* response) {
+    grpc::ClientContext context;
+    return stub_->LabelPair(&context, request, response);
+  }
+
+ private:
+  std::unique_ptr<v1::LabelerService::Stub> stub_;
+};
+
+ServerProcessOptions LabelerOptions(std::vector<std::string> args) {
+  ServerProcessOptions options;
+  options.binary = AR3L_LABELER_PATH;
+  options.leading_args = {"serve"};
+  options.extra_args = std::move(args);
+  options.env = {{"AR3L_TEST_VLM_KEY", kKey}};
+  return options;
+}
+
+class ServeTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    ASSERT_TRUE(reward_.Start());
+    auto c = RewardClient::Connect(reward_.address());
+    ASSERT_TRUE(c.ok());
+    client_ = std::make_unique<RewardClient>(std::move(*c));
+  }
+
+  void CreateSession(const std::string& id) {
+    v1::SessionConfig config;
+    config.set_goal(kRingGoal);
+    config.set_k(1);
+    config.set_seed(5);
+    auto session = client_->CreateSession(id, config);
+    ASSERT_TRUE(session.ok()) << session.error().ToString();
+  }
+
+  // `envs` RingWorld envs stepped `steps` times: 50 queries per 1000 env steps.
+  void Run(const std::string& session, int envs, int steps, unsigned seed) {
+    RingEnvs ring(envs, seed);
+    auto stream = client_->OpenStream(session);
+    for (int t = 0; t < steps; ++t) {
+      auto batch = stream.Step(ring.Step());
+      ASSERT_TRUE(batch.ok() && batch->ok());
+    }
+    ASSERT_TRUE(stream.Close().ok());
+  }
+
+  v1::Counters Counters(const std::string& session) {
+    auto stats = client_->GetStats(session);
+    return stats.ok() ? stats->counters() : v1::Counters();
+  }
+
+  template <typename Predicate>
+  static bool WaitFor(Predicate done, int seconds = 60) {
+    for (int i = 0; i < seconds * 20 && !done(); ++i) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    }
+    return done();
+  }
+
+  ServerProcess reward_;
+  std::unique_ptr<RewardClient> client_;
+};
+
+TEST_F(ServeTest, ScriptedTeacherLabelsFlowAndTheModelAdvances) {
+  CreateSession("ring");
+  ServerProcess labeler(LabelerOptions({"--reward-server", reward_.address(), "--backend",
+                                        "scripted", "--scripted-cyclic-period", "12",
+                                        "--in-flight", "4", "--lease-wait-ms", "200"}));
+  ASSERT_TRUE(labeler.Start());
+  Run("ring", 4, 1000, 1);  // 4000 env steps: 200 queries
+  // `labels` counts what the session's worker has loaded: it trails `queries_labelled`.
+  ASSERT_TRUE(WaitFor([&] { return Counters("ring").labels() >= 200; })) << labeler.ReadLog();
+  const v1::Counters counters = Counters("ring");
+  EXPECT_EQ(counters.queries_sampled(), 200u);
+  EXPECT_EQ(counters.queries_labelled(), 200u);
+  EXPECT_EQ(counters.labels(), 200u);
+  EXPECT_EQ(counters.queries_failed(), 0u);
+  Run("ring", 4, 500, 2);  // steps that owe training updates now that labels exist
+  ASSERT_TRUE(WaitFor([&] {
+    auto info = client_->GetModelInfo("ring");
+    return info.ok() && info->model_version() > 0;
+  })) << "the model version never advanced";
+
+  // The labeler's own API: stats, and a single pair.
+  LabelerStub stub(labeler.address());
+  const v1::LabelerStats stats = stub.Stats();
+  EXPECT_GE(stats.queries_leased(), 200u);
+  EXPECT_GE(stats.labels_accepted(), 200u);
+  ASSERT_EQ(stats.backends_size(), 1);
+  EXPECT_EQ(stats.backends(0).backend(), "scripted");
+  EXPECT_EQ(stats.labels_second_better() + stats.labels_first_better() + stats.labels_equal(),
+            stats.backends(0).labels());
+
+  v1::LabelPairRequest pair;
+  pair.set_goal(kRingGoal);
+  pair.mutable_first()->set_encoding(v1::Image::PNG);
+  pair.mutable_first()->set_data(RingPng(3));
+  pair.mutable_second()->set_encoding(v1::Image::PNG);
+  pair.mutable_second()->set_data(RingPng(4));
+  pair.set_ground_truth_first(3);
+  pair.set_ground_truth_second(4);
+  v1::LabelPairResponse answer;
+  ASSERT_TRUE(stub.LabelPair(pair, &answer).ok());
+  EXPECT_EQ(answer.label(), 1);
+  EXPECT_EQ(answer.source_backend(), "scripted");
+
+  pair.clear_ground_truth_second();
+  grpc::Status no_truth = stub.LabelPair(pair, &answer);
+  EXPECT_EQ(no_truth.error_code(), grpc::StatusCode::FAILED_PRECONDITION) << no_truth.error_message();
+  pair.mutable_second()->set_data("garbage");
+  pair.set_ground_truth_second(4);
+  grpc::Status bad = stub.LabelPair(pair, &answer);
+  EXPECT_EQ(bad.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_EQ(bad.error_message().rfind("second", 0), 0u) << bad.error_message();
+  EXPECT_EQ(labeler.Stop(), 0) << labeler.ReadLog();
+}
+
+TEST_F(ServeTest, FakeVlmThroughGeminiAndOpenAiBackends) {
+  FakeVlm fake({"--api-key", kKey});
+  ASSERT_TRUE(fake.Start());
+  for (const std::string kind : {"gemini", "openai"}) {
+    const std::string session = "vlm-" + kind;
+    CreateSession(session);
+    fake.Reset();
+    fake.Configure({{"style", "chatty"}});
+    ServerProcess labeler(LabelerOptions(
+        {"--reward-server", reward_.address(), "--session", session, "--backend", kind,
+         "--model", kind == "gemini" ? "gemini-2.0-flash" : "gpt-4.1-nano", "--base-url",
+         fake.base_url(), "--api-key-env", "AR3L_TEST_VLM_KEY", "--prompt", "S2", "--in-flight",
+         "8", "--lease-wait-ms", "200"}));
+    ASSERT_TRUE(labeler.Start());
+    Run(session, 4, 500, 3);  // 100 queries
+    ASSERT_TRUE(WaitFor([&] { return Counters(session).labels() >= 100; })) << labeler.ReadLog();
+    EXPECT_EQ(Counters(session).queries_labelled(), 100u);
+    // RingWorld has 12 distinct frames, so many sampled pairs repeat: the response cache
+    // answers those. Every miss costs two turns (S2) at the provider's endpoint.
+    LabelerStub stub(labeler.address());
+    const v1::LabelerStats stats = stub.Stats();
+    EXPECT_EQ(stats.cache_hits() + stats.cache_misses(), 100u);
+    EXPECT_GT(stats.cache_hits(), 0u);
+    EXPECT_EQ(fake.total_requests(), int64_t(2 * stats.cache_misses()));
+    EXPECT_EQ(stats.backends(0).requests(), 2 * stats.cache_misses());
+    EXPECT_EQ(labeler.Stop(), 0);
+    EXPECT_EQ(labeler.ReadLog().find(kKey), std::string::npos) << "the API key leaked into logs";
+  }
+}
+
+TEST_F(ServeTest, AKilledLabelerLosesNothing) {
+  FakeVlm fake({"--api-key", kKey});
+  ASSERT_TRUE(fake.Start());
+  CreateSession("durable");
+  Run("durable", 4, 500, 4);  // ~100 pending queries (50 per 1000 steps)
+  ASSERT_TRUE(WaitFor([&] { return Counters("durable").queries_pending() >= 95; }))
+      << Counters("durable").DebugString();
+
+  // The first labeler leases 8 queries and gets stuck on a slow VLM; then it is killed.
+  fake.Configure({{"latency_ms", 30000}});
+  ServerProcess stuck(LabelerOptions({"--reward-server", reward_.address(), "--backend", "gemini",
+                                      "--model", "gemini-2.0-flash", "--base-url", fake.base_url(),
+                                      "--api-key-env", "AR3L_TEST_VLM_KEY", "--in-flight", "8",
+                                      "--lease-ms", "2000"}));
+  ASSERT_TRUE(stuck.Start());
+  ASSERT_TRUE(WaitFor([&] { return fake.Stats(0)["in_flight"].get<int>() == 8; }));
+  EXPECT_EQ(Counters("durable").queries_leased(), 8u);
+  stuck.Kill();
+  // A second labeler takes over; the dead one's leases expire and come back to pending.
+  fake.Configure({{"latency_ms", 0}});
+  ServerProcess healthy(LabelerOptions({"--reward-server", reward_.address(), "--backend",
+                                        "gemini", "--model", "gemini-2.0-flash", "--base-url",
+                                        fake.base_url(), "--api-key-env", "AR3L_TEST_VLM_KEY",
+                                        "--lease-wait-ms", "200"}));
+  ASSERT_TRUE(healthy.Start());
+  // Everything sampled ends labelled once: nothing pending, leased, failed or duplicated.
+  ASSERT_TRUE(WaitFor([&] {
+    const v1::Counters c = Counters("durable");
+    return c.queries_pending() == 0 && c.queries_leased() == 0 &&
+           c.labels() == c.queries_sampled();
+  })) << Counters("durable").DebugString() << healthy.ReadLog();
+  const v1::Counters counters = Counters("durable");
+  EXPECT_GE(counters.queries_sampled(), 95u);
+  EXPECT_EQ(counters.queries_labelled(), counters.queries_sampled());
+  EXPECT_EQ(counters.queries_failed(), 0u);
+  EXPECT_EQ(counters.labels_duplicate(), 0u);
+  EXPECT_EQ(healthy.Stop(), 0);
+}
+
+TEST_F(ServeTest, SigtermGivesInFlightQueriesBack) {
+  FakeVlm fake({"--api-key", kKey});
+  ASSERT_TRUE(fake.Start());
+  CreateSession("handback");
+  Run("handback", 4, 200, 5);  // 40 queries
+  fake.Configure({{"latency_ms", 30000}});
+  ServerProcess labeler(LabelerOptions({"--reward-server", reward_.address(), "--backend",
+                                        "openai", "--model", "m", "--base-url", fake.base_url(),
+                                        "--api-key-env", "AR3L_TEST_VLM_KEY", "--in-flight", "4"}));
+  ASSERT_TRUE(labeler.Start());
+  ASSERT_TRUE(WaitFor([&] { return Counters("handback").queries_leased() == 4; }));
+  const auto start = std::chrono::steady_clock::now();
+  EXPECT_EQ(labeler.Stop(), 0) << labeler.ReadLog();
+  EXPECT_LT(std::chrono::steady_clock::now() - start, std::chrono::seconds(10));
+  // Given back at once (not after the 5-minute lease): pending again, one attempt counted.
+  EXPECT_EQ(Counters("handback").queries_leased(), 0u);
+  EXPECT_EQ(Counters("handback").queries_pending(), 40u);
+}
+
+}  // namespace
+}  // namespace ar3l::testing
