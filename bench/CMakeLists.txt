@@ -8,3 +8,12 @@ target_link_libraries(service_bench PRIVATE ar3l_client ar3l_test_support Thread
 target_compile_definitions(service_bench PRIVATE
   AR3L_REWARD_SERVER_PATH="$<TARGET_FILE:ar3l-reward-server>")
 add_dependencies(service_bench ar3l-reward-server)
+
+# The labeler against the fake VLM answering in 300 ms: labels/s with 32 in flight, CPU/query.
+add_executable(labeler_bench labeler_bench.cc)
+target_link_libraries(labeler_bench PRIVATE ar3l_client ar3l_proto Threads::Threads)
+target_compile_definitions(labeler_bench PRIVATE
+  AR3L_REWARD_SERVER_PATH="$<TARGET_FILE:ar3l-reward-server>"
+  AR3L_LABELER_PATH="$<TARGET_FILE:ar3l-labeler>"
+  AR3L_FAKE_VLM_SCRIPT="${PROJECT_SOURCE_DIR}/tests/fake_vlm/fake_vlm_server.py")
+add_dependencies(labeler_bench ar3l-reward-server ar3l-labeler)

@@ -20,60 +20,23 @@
 #include <thread>
 
 #include "bench/flat_json.h"
+#include "bench/subprocess.h"
 #include "clients/cpp/observation.h"
 #include "clients/cpp/reward_client.h"
 #include "tests/support/synthetic_frames.h"
 
 namespace {
 
-namespace fs = std::filesystem;
 using ar3l::client::ObservationBuilder;
 using Clock = std::chrono::steady_clock;
 
 // The server binary on a free port with a fresh database; SIGTERM on destruction.
-class Server {
+class Server : public ar3l::bench::Subprocess {
  public:
-  explicit Server(const std::string& binary) {
-    dir_ = fs::temp_directory_path() / ("ar3l-service-bench-" + std::to_string(getpid()));
-    fs::remove_all(dir_);
-    fs::create_directories(dir_);
-    const std::string port_file = (dir_ / "port").string();
-    pid_ = fork();
-    if (pid_ == 0) {
-      const std::string log = (dir_ / "server.log").string();
-      freopen(log.c_str(), "w", stderr);
-      execl(binary.c_str(), binary.c_str(), "--listen", "127.0.0.1:0", "--port-file",
-            port_file.c_str(), "--db", (dir_ / "bench.db").c_str(), "--metrics-listen", "off",
-            static_cast<char*>(nullptr));
-      _exit(127);
-    }
-    for (int i = 0; i < 600 && port_ == 0; ++i) {
-      std::this_thread::sleep_for(std::chrono::milliseconds(100));
-      std::ifstream(port_file) >> port_;
-    }
-  }
-  ~Server() {
-    if (pid_ > 0) {
-      kill(pid_, SIGTERM);
-      waitpid(pid_, nullptr, 0);
-    }
-    fs::remove_all(dir_);
-  }
-  bool ok() const { return port_ != 0; }
-  std::string address() const { return "127.0.0.1:" + std::to_string(port_); }
-  double RssMiB(const char* field) const {
-    std::ifstream status("/proc/" + std::to_string(pid_) + "/status");
-    std::string line;
-    while (std::getline(status, line)) {
-      if (line.rfind(field, 0) == 0) return std::stod(line.substr(std::strlen(field))) / 1024.0;
-    }
-    return 0;
-  }
-
- private:
-  fs::path dir_;
-  pid_t pid_ = -1;
-  int port_ = 0;
+  explicit Server(const std::string& binary)
+      : Subprocess("service", {binary, "--listen", "127.0.0.1:0", "--port-file", "{port_file}",
+                               "--db", "{dir}/bench.db", "--metrics-listen", "off"}) {}
+  double RssMiB(const char* field) const { return StatusMiB(field); }
 };
 
 // 12 RingWorld positions as raw RGB8 at `side` or as PNG files.
