@@ -116,13 +116,16 @@ StatusOr<LabelOutcome> IngestItem(Connection& conn, const QueryLabel& item,
   AR3L_STORAGE_ASSIGN_OR_RETURN(std::optional<int64_t> existing,
                                 ExistingLabelId(conn, item.query_id));
   if (existing.has_value()) {
-    return Outcome(LabelOutcome::Kind::kDuplicate, *existing,
-                   "query " + std::to_string(item.query_id) + " is already labelled");
+    LabelOutcome duplicate = Outcome(LabelOutcome::Kind::kDuplicate, *existing);
+    duplicate.session_id = target.session_id;
+    return duplicate;
   }
   AR3L_STORAGE_ASSIGN_OR_RETURN(int64_t label_id,
                                 InsertLabelRow(conn, target, item.record, now_ms));
   AR3L_RETURN_IF_ERROR(MarkLabelled(conn, item.query_id, now_ms));
-  return Outcome(LabelOutcome::Kind::kAccepted, label_id);
+  LabelOutcome accepted = Outcome(LabelOutcome::Kind::kAccepted, label_id);
+  accepted.session_id = target.session_id;
+  return accepted;
 }
 
 // An inline pair by reference, so InsertInline does not copy its frames.
@@ -147,7 +150,9 @@ StatusOr<LabelOutcome> IngestItem(Connection& conn, const InlineLabelView& item,
       target.second_frame_id, internal::InsertFrameRow(conn, item.session_id, item.second, now_ms));
   AR3L_STORAGE_ASSIGN_OR_RETURN(int64_t label_id,
                                 InsertLabelRow(conn, target, item.record, now_ms));
-  return Outcome(LabelOutcome::Kind::kAccepted, label_id);
+  LabelOutcome accepted = Outcome(LabelOutcome::Kind::kAccepted, label_id);
+  accepted.session_id = item.session_id;
+  return accepted;
 }
 
 StatusOr<LabelOutcome> IngestItem(Connection& conn, const InlineLabel& item,
@@ -162,6 +167,17 @@ StatusOr<LabelOutcome> IngestItem(Connection& conn, const LabelSubmission& item,
                     item);
 }
 
+// The session a rejected item was meant for, when it can be told (for its statistics).
+std::string SessionOfRejected(Connection& conn, const QueryLabel& item) {
+  StatusOr<LabelTarget> target = LoadQueryTarget(conn, item.query_id);
+  return target.ok() ? target->session_id : "";
+}
+std::string SessionOfRejected(Connection&, const InlineLabel& item) { return item.session_id; }
+std::string SessionOfRejected(Connection&, const InlineLabelView& item) { return item.session_id; }
+std::string SessionOfRejected(Connection& conn, const LabelSubmission& item) {
+  return std::visit([&](const auto& target) { return SessionOfRejected(conn, target); }, item);
+}
+
 // One item in its own savepoint, so a rejected item leaves none of its rows behind.
 template <typename Item>
 StatusOr<LabelOutcome> IngestInSavepoint(Connection& conn, const Item& item,
@@ -171,7 +187,9 @@ StatusOr<LabelOutcome> IngestInSavepoint(Connection& conn, const Item& item,
   StatusOr<LabelOutcome> outcome = IngestItem(conn, item, limits, now_ms);
   if (!outcome.ok()) {
     if (!IsItemProblem(outcome.status())) return outcome.status();
-    return Outcome(LabelOutcome::Kind::kRejected, 0, outcome.status().message());
+    LabelOutcome rejected = Outcome(LabelOutcome::Kind::kRejected, 0, outcome.status().message());
+    rejected.session_id = SessionOfRejected(conn, item);
+    return rejected;
   }
   AR3L_RETURN_IF_ERROR(savepoint.Release());
   return outcome;

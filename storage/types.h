@@ -137,6 +137,7 @@ struct LabelOutcome {
   Kind kind = Kind::kRejected;
   int64_t label_id = 0;  // the new label (kAccepted) or the one already stored (kDuplicate)
   std::string reason;    // why, for kRejected
+  std::string session_id;  // the session the label is for, when known (for statistics)
 };
 
 struct Checkpoint {

@@ -61,18 +61,19 @@ int CnnOutputSide(int side) {
 Status ModelConfig::Validate() const {
   auto side_ok = [](int s) { return s > 0 && s <= kMaxInputSide; };
   if (!side_ok(input_width) || !side_ok(input_height)) {
-    return InvalidArgumentError("model input " + std::to_string(input_width) + "x" +
-                                std::to_string(input_height) + " is outside 1.." +
-                                std::to_string(kMaxInputSide));
+    return InvalidArgumentError("input_width x input_height: model input " +
+                                std::to_string(input_width) + "x" + std::to_string(input_height) +
+                                " is outside 1.." + std::to_string(kMaxInputSide));
   }
   if (backbone == Backbone::kCnn &&
       (CnnOutputSide(input_width) <= 0 || CnnOutputSide(input_height) <= 0)) {
-    return InvalidArgumentError("model input " + std::to_string(input_width) + "x" +
-                                std::to_string(input_height) +
+    return InvalidArgumentError("input_width x input_height: model input " +
+                                std::to_string(input_width) + "x" + std::to_string(input_height) +
                                 " is too small for the cnn backbone (each side must be >= 47)");
   }
   if (backbone == Backbone::kResNet18 && (input_width < 32 || input_height < 32)) {
-    return InvalidArgumentError("resnet18 needs a model input of at least 32x32");
+    return InvalidArgumentError(
+        "input_width x input_height: resnet18 needs a model input of at least 32x32");
   }
   if (ensemble_size < 1 || ensemble_size > kMaxEnsemble) {
     return InvalidArgumentError("ensemble_size " + std::to_string(ensemble_size) +

@@ -39,6 +39,7 @@ void FakeVlm::Configure(const nlohmann::json& config) {
 }
 
 void FakeVlm::Reset() {
+  total_requests();  // lets answers still being recorded land before the counters are cleared
   labeler::HttpPost post;
   post.url = base_url() + "/_control/reset";
   post.headers = {{"Content-Type", "application/json"}};

@@ -87,6 +87,14 @@ class ServeTest : public ::testing::Test {
     return stats.ok() ? stats->counters() : v1::Counters();
   }
 
+  // Every sampled query labelled and loaded by the trainer; none pending or leased. (The
+  // sampler writes ~50 queries per 1000 env steps; the exact count varies by one or two.)
+  bool AllLabelled(const std::string& session) {
+    const v1::Counters c = Counters(session);
+    return c.queries_sampled() > 0 && c.queries_pending() == 0 && c.queries_leased() == 0 &&
+           c.labels() == c.queries_sampled();
+  }
+
   template <typename Predicate>
   static bool WaitFor(Predicate done, int seconds = 60) {
     for (int i = 0; i < seconds * 20 && !done(); ++i) {
@@ -105,13 +113,13 @@ TEST_F(ServeTest, ScriptedTeacherLabelsFlowAndTheModelAdvances) {
                                         "scripted", "--scripted-cyclic-period", "12",
                                         "--in-flight", "4", "--lease-wait-ms", "200"}));
   ASSERT_TRUE(labeler.Start());
-  Run("ring", 4, 1000, 1);  // 4000 env steps: 200 queries
+  Run("ring", 4, 1000, 1);  // 4000 env steps: ~200 queries
   // `labels` counts what the session's worker has loaded: it trails `queries_labelled`.
-  ASSERT_TRUE(WaitFor([&] { return Counters("ring").labels() >= 200; })) << labeler.ReadLog();
+  ASSERT_TRUE(WaitFor([&] { return AllLabelled("ring"); }))
+      << Counters("ring").DebugString() << labeler.ReadLog();
   const v1::Counters counters = Counters("ring");
-  EXPECT_EQ(counters.queries_sampled(), 200u);
-  EXPECT_EQ(counters.queries_labelled(), 200u);
-  EXPECT_EQ(counters.labels(), 200u);
+  EXPECT_GE(counters.queries_sampled(), 195u);
+  EXPECT_EQ(counters.queries_labelled(), counters.queries_sampled());
   EXPECT_EQ(counters.queries_failed(), 0u);
   Run("ring", 4, 500, 2);  // steps that owe training updates now that labels exist
   ASSERT_TRUE(WaitFor([&] {
@@ -122,8 +130,8 @@ TEST_F(ServeTest, ScriptedTeacherLabelsFlowAndTheModelAdvances) {
   // The labeler's own API: stats, and a single pair.
   LabelerStub stub(labeler.address());
   const v1::LabelerStats stats = stub.Stats();
-  EXPECT_GE(stats.queries_leased(), 200u);
-  EXPECT_GE(stats.labels_accepted(), 200u);
+  EXPECT_GE(stats.queries_leased(), counters.queries_sampled());
+  EXPECT_GE(stats.labels_accepted(), counters.queries_sampled());
   ASSERT_EQ(stats.backends_size(), 1);
   EXPECT_EQ(stats.backends(0).backend(), "scripted");
   EXPECT_EQ(stats.labels_second_better() + stats.labels_first_better() + stats.labels_equal(),
@@ -167,14 +175,16 @@ TEST_F(ServeTest, FakeVlmThroughGeminiAndOpenAiBackends) {
          fake.base_url(), "--api-key-env", "AR3L_TEST_VLM_KEY", "--prompt", "S2", "--in-flight",
          "8", "--lease-wait-ms", "200"}));
     ASSERT_TRUE(labeler.Start());
-    Run(session, 4, 500, 3);  // 100 queries
-    ASSERT_TRUE(WaitFor([&] { return Counters(session).labels() >= 100; })) << labeler.ReadLog();
-    EXPECT_EQ(Counters(session).queries_labelled(), 100u);
+    Run(session, 4, 500, 3);  // ~100 queries (50 per 1000 env steps)
+    ASSERT_TRUE(WaitFor([&] { return AllLabelled(session); }))
+        << Counters(session).DebugString() << labeler.ReadLog();
+    const uint64_t sampled = Counters(session).queries_sampled();
+    EXPECT_GE(sampled, 95u);
     // RingWorld has 12 distinct frames, so many sampled pairs repeat: the response cache
     // answers those. Every miss costs two turns (S2) at the provider's endpoint.
     LabelerStub stub(labeler.address());
     const v1::LabelerStats stats = stub.Stats();
-    EXPECT_EQ(stats.cache_hits() + stats.cache_misses(), 100u);
+    EXPECT_EQ(stats.cache_hits() + stats.cache_misses(), sampled);
     EXPECT_GT(stats.cache_hits(), 0u);
     EXPECT_EQ(fake.total_requests(), int64_t(2 * stats.cache_misses()));
     EXPECT_EQ(stats.backends(0).requests(), 2 * stats.cache_misses());
@@ -209,11 +219,8 @@ TEST_F(ServeTest, AKilledLabelerLosesNothing) {
                                         "--lease-wait-ms", "200"}));
   ASSERT_TRUE(healthy.Start());
   // Everything sampled ends labelled once: nothing pending, leased, failed or duplicated.
-  ASSERT_TRUE(WaitFor([&] {
-    const v1::Counters c = Counters("durable");
-    return c.queries_pending() == 0 && c.queries_leased() == 0 &&
-           c.labels() == c.queries_sampled();
-  })) << Counters("durable").DebugString() << healthy.ReadLog();
+  ASSERT_TRUE(WaitFor([&] { return AllLabelled("durable"); }))
+      << Counters("durable").DebugString() << healthy.ReadLog();
   const v1::Counters counters = Counters("durable");
   EXPECT_GE(counters.queries_sampled(), 95u);
   EXPECT_EQ(counters.queries_labelled(), counters.queries_sampled());

@@ -8,6 +8,7 @@ import shutil
 import struct
 import subprocess
 import threading
+import time
 import zlib
 from pathlib import Path
 from typing import Any, Dict, List, Tuple
@@ -220,15 +221,11 @@ def test_per_item_errors(make_session: Any) -> None:
     assert "finite" in nan.errors[0].message
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="server bug: an observation rejected for a non-finite env_reward/ground_truth is "
-    "not counted in Counters.frame_errors",
-)
 def test_frame_errors_count_non_finite_values(make_session: Any) -> None:
     session = make_session(frozen=True)
     batch = session.compute_rewards(random_frames(1, seed=3), steps=0, env_rewards=float("nan"))
     assert not batch.ok[0]
+    assert batch.errors[0].message == "observations[0].env_reward: must be finite"
     assert session.refresh().info.counters.frame_errors == 1
 
 
@@ -446,11 +443,6 @@ def test_lease_ingest_and_fail(client: ar3l.RewardClient, make_session: Any) -> 
     assert session.lease_queries(5) == []  # nothing pending: not an error
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="server bug: Counters.labels_duplicate and labels_rejected are never set "
-    "(always 0, per session and server-wide)",
-)
 def test_label_counters_count_duplicates_and_rejections(make_session: Any) -> None:
     session = make_session(pairs_per_1000_steps=1000, replay_keep_fraction=1.0)
     session.compute_rewards(random_frames(8, seed=16), steps=range(8), env_ids="a")
@@ -459,8 +451,15 @@ def test_label_counters_count_duplicates_and_rejections(make_session: Any) -> No
         [ar3l.QueryLabel(query.id, 1), ar3l.QueryLabel(query.id, 0), ar3l.QueryLabel(query.id, 7)]
     )
     assert [o.outcome for o in outcomes] == ["ACCEPTED", "DUPLICATE", "REJECTED"]
+    assert outcomes[1].reason == ""  # the proto: a reason only for REJECTED
+    assert outcomes[2].reason.startswith("labels[2]")
     counters = session.stats().counters
-    assert (counters.labels, counters.labels_duplicate, counters.labels_rejected) == (1, 1, 1)
+    assert (counters.labels_duplicate, counters.labels_rejected) == (1, 1)
+    # `labels` counts what the trainer has loaded, which trails ingestion a little.
+    deadline = time.monotonic() + 10
+    while session.stats().counters.labels < 1 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert session.stats().counters.labels == 1
 
 
 def test_inline_pairs(client: ar3l.RewardClient, make_session: Any) -> None:

@@ -291,6 +291,10 @@ void Session::KeepForReplay(const ObservationView& obs, const cv::Mat*) {
   replay_.Add(std::move(frame));
 }
 
+void Session::CountUnusedLabel(bool duplicate) {
+  (duplicate ? labels_duplicate_ : labels_rejected_).fetch_add(1);
+}
+
 void Session::NotifyLabels() {
   std::lock_guard<std::mutex> lock(wake_mutex_);
   labels_pending_ = true;
@@ -497,6 +501,8 @@ SessionCounters Session::counters() const {
   SessionCounters c;
   c.frames = c.env_steps = frames_.load();
   c.frame_errors = frame_errors_.load();
+  c.labels_duplicate = labels_duplicate_.load();
+  c.labels_rejected = labels_rejected_.load();
   c.queries_sampled = queries_sampled_.load();
   c.labels_loaded = labels_loaded_.load();
   c.train_updates = train_updates_.load();

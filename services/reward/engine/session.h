@@ -56,6 +56,8 @@ struct SessionCounters {
   uint64_t env_steps = 0;        // = frames: each rewarded observation is one env step
   uint64_t queries_sampled = 0;  // pairs written as pending queries
   uint64_t labels_loaded = 0;    // labels in the trainer's set
+  uint64_t labels_duplicate = 0;  // labels for already-labelled queries (nothing changed)
+  uint64_t labels_rejected = 0;   // labels refused (bad value, frames, record)
   uint64_t train_updates = 0;
   uint64_t replay_frames = 0, replay_episodes = 0, replay_bytes = 0;
   double env_reward_sum = 0;       // of observations that carried one
@@ -105,6 +107,10 @@ class Session {
 
   // New labels exist in storage: the worker loads them on its next round.
   void NotifyLabels();
+  // Counts an IngestLabels outcome that added nothing (kDuplicate or kRejected).
+  void CountUnusedLabel(bool duplicate);
+  // Counts observations a front end rejected before they reached ComputeRewards.
+  void CountFrameErrors(uint64_t count) { frame_errors_.fetch_add(count); }
   // Stops the worker, drains, writes a final checkpoint. Idempotent.
   Status Shutdown();
 
@@ -165,6 +171,7 @@ class Session {
   std::mt19937_64 sample_rng_;
 
   std::atomic<uint64_t> frames_{0}, frame_errors_{0}, queries_sampled_{0}, labels_loaded_{0};
+  std::atomic<uint64_t> labels_duplicate_{0}, labels_rejected_{0};
   std::atomic<uint64_t> train_updates_{0};
   std::mutex env_reward_mutex_;
   double env_reward_sum_ = 0;

@@ -141,7 +141,9 @@ StatusOr<std::vector<storage::LabelOutcome>> SessionManager::Ingest(
         early[i] = storage::LabelOutcome{storage::LabelOutcome::Kind::kRejected, 0,
                                          status.code() == StatusCode::kNotFound
                                              ? where + ": " + status.message()
-                                             : status.message()};
+                                             : status.message(),
+                                         status.code() == StatusCode::kNotFound ? ""
+                                                                                : pair->session_id};
         continue;
       }
     }
@@ -162,6 +164,15 @@ StatusOr<std::vector<storage::LabelOutcome>> SessionManager::Ingest(
   for (size_t j = 0; j < stored.size(); ++j) {
     outcomes[passed_index[j]] = stored[j];
     any_accepted |= stored[j].kind == storage::LabelOutcome::Kind::kAccepted;
+  }
+  for (const storage::LabelOutcome& outcome : outcomes) {
+    if (outcome.kind == storage::LabelOutcome::Kind::kAccepted || outcome.session_id.empty()) {
+      continue;
+    }
+    auto session = Get(outcome.session_id);
+    if (session.ok()) {
+      (*session)->CountUnusedLabel(outcome.kind == storage::LabelOutcome::Kind::kDuplicate);
+    }
   }
   if (any_accepted) {
     for (const auto& session : List()) session->NotifyLabels();

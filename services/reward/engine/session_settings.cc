@@ -14,6 +14,14 @@ std::string Number(double value) {
   return out.str();
 }
 
+// For messages: the value as a person wrote it (tau travels as a float: 0.3 stays "0.3").
+std::string Shown(double value) {
+  std::ostringstream out;
+  out.precision(7);
+  out << value;
+  return out.str();
+}
+
 StatusOr<double> ParseNumber(const std::string& key, const std::string& value) {
   try {
     size_t used = 0;
@@ -33,10 +41,10 @@ Status SessionSettings::Validate() const {
     return InvalidArgumentError("config.goal: must be one line");
   }
   if (!(rule.alpha >= 0.0f && rule.alpha <= 1.0f)) {
-    return InvalidArgumentError("config.alpha: " + Number(rule.alpha) + " is outside [0, 1]");
+    return InvalidArgumentError("config.alpha: " + Shown(rule.alpha) + " is outside [0, 1]");
   }
   if (!(rule.tau >= 0.5f && rule.tau < 1.0f)) {
-    return InvalidArgumentError("config.tau: " + Number(rule.tau) + " is outside [0.5, 1)");
+    return InvalidArgumentError("config.tau: " + Shown(rule.tau) + " is outside [0.5, 1)");
   }
   if (rule.k < 1 || rule.k > 10000) {
     return InvalidArgumentError("config.k: " + std::to_string(rule.k) + " is outside 1..10000");

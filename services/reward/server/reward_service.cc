@@ -192,6 +192,8 @@ Status RewardServiceImpl::FillSession(const Session& session, v1::Session* out) 
   counters->set_env_reward_sum(c.env_reward_sum);
   counters->set_env_reward_frames(c.env_reward_frames);
   counters->set_labels(c.labels_loaded);
+  counters->set_labels_duplicate(c.labels_duplicate);
+  counters->set_labels_rejected(c.labels_rejected);
   auto queries = manager_->db()->queries().CountByStatus(session.id());
   if (queries.ok()) {
     counters->set_queries_pending(queries->pending);
@@ -285,9 +287,12 @@ Status RewardServiceImpl::Compute(const v1::ComputeRewardsRequest& request,
   for (int i = 0; i < request.observations_size(); ++i) {
     const v1::Observation& obs = request.observations(i);
     const std::string where = "observations[" + std::to_string(i) + "]";
-    if ((obs.has_ground_truth() && !std::isfinite(obs.ground_truth())) ||
-        (obs.has_env_reward() && !std::isfinite(obs.env_reward()))) {
-      invalid[i] = InvalidArgumentError(where + ": ground_truth and env_reward must be finite");
+    if (obs.has_ground_truth() && !std::isfinite(obs.ground_truth())) {
+      invalid[i] = InvalidArgumentError(where + ".ground_truth: must be finite");
+      continue;
+    }
+    if (obs.has_env_reward() && !std::isfinite(obs.env_reward())) {
+      invalid[i] = InvalidArgumentError(where + ".env_reward: must be finite");
       continue;
     }
     auto view = ViewOf(obs.frame(), where + ".frame");
@@ -310,6 +315,7 @@ Status RewardServiceImpl::Compute(const v1::ComputeRewardsRequest& request,
     usable.push_back(batch[i]);
     position.push_back(i);
   }
+  if (usable.size() < batch.size()) (*session)->CountFrameErrors(batch.size() - usable.size());
   const auto results = (*session)->ComputeRewards(usable);
   std::vector<const StatusOr<RewardValues>*> by_item(batch.size(), nullptr);
   for (size_t j = 0; j < results.size(); ++j) by_item[position[j]] = &results[j];
@@ -429,7 +435,12 @@ grpc::Status RewardServiceImpl::IngestLabels(grpc::ServerContext* context,
                         : outcome.kind == Kind::kDuplicate
                             ? v1::IngestLabelsResponse::Item::DUPLICATE
                             : v1::IngestLabelsResponse::Item::REJECTED);
-      item->set_reason(outcome.reason);
+      // Storage names the problem; the index names the item.
+      const std::string where = "labels[" + std::to_string(position[j]) + "]";
+      if (outcome.kind == Kind::kRejected) {
+        item->set_reason(outcome.reason.rfind("labels[", 0) == 0 ? outcome.reason
+                                                                 : where + ": " + outcome.reason);
+      }
       item->set_label_id(outcome.label_id);
     }
     if (labels_) {
@@ -449,7 +460,8 @@ grpc::Status RewardServiceImpl::FailQueries(grpc::ServerContext* context,
     if (static_cast<uint32_t>(request->failures_size()) > options_.max_labels) {
       return ResourceExhaustedError("failures: at most " + std::to_string(options_.max_labels));
     }
-    for (const auto& failure : request->failures()) {
+    for (int i = 0; i < request->failures_size(); ++i) {
+      const v1::QueryFailure& failure = request->failures(i);
       auto query =
           manager_->db()->queries().Fail(failure.query_id(), failure.reason(), SystemNowMs());
       v1::FailQueriesResponse::Item* item = response->add_items();
@@ -457,7 +469,8 @@ grpc::Status RewardServiceImpl::FailQueries(grpc::ServerContext* context,
         item->set_status(StatusToProto(query->status));
       } else {
         item->mutable_error()->set_code(static_cast<int32_t>(query.status().code()));
-        item->mutable_error()->set_message(query.status().message());
+        item->mutable_error()->set_message("failures[" + std::to_string(i) +
+                                           "]: " + query.status().message());
       }
     }
     return Status::Ok();
