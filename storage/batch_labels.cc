@@ -11,8 +11,8 @@ using internal::Statement;
 // In the order ReadRow expects.
 constexpr char kColumns[] =
     "job, item_key, ordinal, task, first_ref, second_ref, truth, status, label, error, "
-    "raw_answers, backend, model, prompt_style, latency_ms, input_tokens, output_tokens, "
-    "attempts, cached, created_unix_ms";
+    "raw_answers, backend, model, prompt_style, settings, latency_ms, input_tokens, "
+    "output_tokens, attempts, cached, created_unix_ms";
 
 StatusOr<BatchItemStatus> ParseStatus(const std::string& name) {
   if (name == "labelled") return BatchItemStatus::kLabelled;
@@ -51,7 +51,8 @@ Status ValidateRow(const BatchLabelRow& row, const StorageLimits& limits) {
   }
   for (const auto& [what, value] :
        {std::pair{"batch backend", &row.backend}, std::pair{"batch model", &row.model},
-        std::pair{"batch prompt style", &row.prompt_style}}) {
+        std::pair{"batch prompt style", &row.prompt_style},
+        std::pair{"batch settings", &row.settings}}) {
     AR3L_RETURN_IF_ERROR(internal::ValidateLength(what, *value, limits.max_id_bytes));
   }
   return Status::Ok();
@@ -84,12 +85,13 @@ StatusOr<BatchLabelRow> ReadRow(const Statement& stmt) {
   row.backend = stmt.ColumnText(11);
   row.model = stmt.ColumnText(12);
   row.prompt_style = stmt.ColumnText(13);
-  row.latency_ms = stmt.ColumnInt64(14);
-  row.input_tokens = stmt.ColumnInt64(15);
-  row.output_tokens = stmt.ColumnInt64(16);
-  row.attempts = stmt.ColumnInt64(17);
-  row.cached = stmt.ColumnInt64(18) != 0;
-  row.created_unix_ms = stmt.ColumnInt64(19);
+  row.settings = stmt.ColumnText(14);
+  row.latency_ms = stmt.ColumnInt64(15);
+  row.input_tokens = stmt.ColumnInt64(16);
+  row.output_tokens = stmt.ColumnInt64(17);
+  row.attempts = stmt.ColumnInt64(18);
+  row.cached = stmt.ColumnInt64(19) != 0;
+  row.created_unix_ms = stmt.ColumnInt64(20);
   return row;
 }
 
@@ -113,13 +115,14 @@ Status BatchLabelRepository::Put(const BatchLabelRow& row, int64_t now_ms) {
       Statement stmt,
       conn->Prepare(std::string("INSERT INTO batch_labels (") + kColumns +
                     ") VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, "
-                    "?16, ?17, ?18, ?19, ?20) ON CONFLICT (job, item_key) DO UPDATE SET "
+                    "?16, ?17, ?18, ?19, ?20, ?21) ON CONFLICT (job, item_key) DO UPDATE SET "
                     "ordinal = excluded.ordinal, task = excluded.task, "
                     "first_ref = excluded.first_ref, second_ref = excluded.second_ref, "
                     "truth = excluded.truth, status = excluded.status, label = excluded.label, "
                     "error = excluded.error, raw_answers = excluded.raw_answers, "
                     "backend = excluded.backend, model = excluded.model, "
-                    "prompt_style = excluded.prompt_style, latency_ms = excluded.latency_ms, "
+                    "prompt_style = excluded.prompt_style, settings = excluded.settings, "
+                    "latency_ms = excluded.latency_ms, "
                     "input_tokens = excluded.input_tokens, "
                     "output_tokens = excluded.output_tokens, attempts = excluded.attempts, "
                     "cached = excluded.cached, created_unix_ms = excluded.created_unix_ms"));
@@ -137,12 +140,13 @@ Status BatchLabelRepository::Put(const BatchLabelRow& row, int64_t now_ms) {
       .BindText(12, row.backend)
       .BindText(13, row.model)
       .BindText(14, row.prompt_style)
-      .BindInt64(15, row.latency_ms)
-      .BindInt64(16, row.input_tokens)
-      .BindInt64(17, row.output_tokens)
-      .BindInt64(18, row.attempts)
-      .BindInt64(19, row.cached ? 1 : 0)
-      .BindInt64(20, now_ms);
+      .BindText(15, row.settings)
+      .BindInt64(16, row.latency_ms)
+      .BindInt64(17, row.input_tokens)
+      .BindInt64(18, row.output_tokens)
+      .BindInt64(19, row.attempts)
+      .BindInt64(20, row.cached ? 1 : 0)
+      .BindInt64(21, now_ms);
   return stmt.Run();
 }
 
@@ -176,20 +180,23 @@ StatusOr<std::vector<BatchLabelRow>> BatchLabelRepository::List(const std::strin
   return rows;
 }
 
-StatusOr<std::unordered_map<std::string, BatchItemStatus>> BatchLabelRepository::Statuses(
+StatusOr<std::unordered_map<std::string, BatchItemState>> BatchLabelRepository::States(
     const std::string& job) {
   internal::LockedConnection conn = shared_.Lock();
   AR3L_STORAGE_ASSIGN_OR_RETURN(
-      Statement stmt, conn->Prepare("SELECT item_key, status FROM batch_labels WHERE job = ?1"));
+      Statement stmt,
+      conn->Prepare("SELECT item_key, status, settings FROM batch_labels WHERE job = ?1"));
   stmt.BindText(1, job);
-  std::unordered_map<std::string, BatchItemStatus> statuses;
+  std::unordered_map<std::string, BatchItemState> states;
   while (true) {
     AR3L_STORAGE_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
     if (!has_row) break;
-    AR3L_STORAGE_ASSIGN_OR_RETURN(BatchItemStatus status, ParseStatus(stmt.ColumnText(1)));
-    statuses.emplace(stmt.ColumnText(0), status);
+    BatchItemState state;
+    AR3L_STORAGE_ASSIGN_OR_RETURN(state.status, ParseStatus(stmt.ColumnText(1)));
+    state.settings = stmt.ColumnText(2);
+    states.emplace(stmt.ColumnText(0), std::move(state));
   }
-  return statuses;
+  return states;
 }
 
 StatusOr<BatchStatusCounts> BatchLabelRepository::Count(const std::string& job) {

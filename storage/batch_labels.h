@@ -42,6 +42,9 @@ struct BatchLabelRow {
   std::string backend;
   std::string model;
   std::string prompt_style;
+  // Opaque to storage: a fingerprint of the settings that produced the answer (the labeler
+  // asks again when they changed).
+  std::string settings;
   int64_t latency_ms = 0;
   int64_t input_tokens = 0;
   int64_t output_tokens = 0;
@@ -54,6 +57,12 @@ struct BatchLabelRow {
 struct BatchPush {
   std::string item_key;
   int64_t label_id = 0;
+};
+
+// What a rerun needs to know about a stored item.
+struct BatchItemState {
+  BatchItemStatus status = BatchItemStatus::kFailed;
+  std::string settings;
 };
 
 struct BatchStatusCounts {
@@ -77,8 +86,8 @@ class BatchLabelRepository {
   StatusOr<std::optional<BatchLabelRow>> Get(const std::string& job, const std::string& item_key);
   // Every row of the job, by ordinal, then key.
   StatusOr<std::vector<BatchLabelRow>> List(const std::string& job);
-  // item_key -> status for every row of the job (what a rerun skips or retries).
-  StatusOr<std::unordered_map<std::string, BatchItemStatus>> Statuses(const std::string& job);
+  // item_key -> state for every row of the job (what a rerun skips or retries).
+  StatusOr<std::unordered_map<std::string, BatchItemState>> States(const std::string& job);
   StatusOr<BatchStatusCounts> Count(const std::string& job);
 
   // Records that these items of the job were accepted by `destination` (e.g.

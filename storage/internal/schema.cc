@@ -124,6 +124,7 @@ CREATE TABLE batch_labels (
   backend TEXT NOT NULL,
   model TEXT NOT NULL,
   prompt_style TEXT NOT NULL,
+  settings TEXT NOT NULL,
   latency_ms INTEGER NOT NULL CHECK (latency_ms >= 0),
   input_tokens INTEGER NOT NULL CHECK (input_tokens >= 0),
   output_tokens INTEGER NOT NULL CHECK (output_tokens >= 0),

@@ -25,3 +25,16 @@ ar3l_add_test(labeler_serve_tests
   LIBS ar3l_client ar3l_server_process ar3l_fake_vlm ar3l_test_support)
 target_compile_definitions(labeler_serve_tests PRIVATE AR3L_LABELER_PATH="$<TARGET_FILE:ar3l-labeler>")
 add_dependencies(labeler_serve_tests ar3l-labeler)
+
+# batch / eval: the machinery in-process (pair folders, frame sampling, the job runner with the
+# scripted teacher, the report, exports).
+ar3l_add_test(labeler_batch_unit_tests
+  SOURCES batch_unit_test.cc
+  LIBS ar3l_labeler_commands ar3l_storage nlohmann_json::nlohmann_json)
+
+# batch / eval end to end: the binary against the fake VLM, a reward server for --push.
+ar3l_add_test(labeler_batch_tests
+  SOURCES batch_eval_test.cc command_runner.cc
+  LIBS ar3l_client ar3l_server_process ar3l_fake_vlm ar3l_storage nlohmann_json::nlohmann_json)
+target_compile_definitions(labeler_batch_tests PRIVATE AR3L_LABELER_PATH="$<TARGET_FILE:ar3l-labeler>")
+add_dependencies(labeler_batch_tests ar3l-labeler)

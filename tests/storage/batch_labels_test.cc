@@ -31,6 +31,7 @@ BatchLabelRow Row(const std::string& job, const std::string& key, BatchItemStatu
   row.backend = "gemini";
   row.model = "gemini-2.0-flash";
   row.prompt_style = "S1";
+  row.settings = "fp-1";
   row.latency_ms = 812;
   row.input_tokens = 540;
   row.output_tokens = 1;
@@ -62,6 +63,7 @@ TEST_F(StorageBatchLabelsTest, PutThenGetRoundTripsEveryField) {
   EXPECT_EQ(got->backend, "gemini");
   EXPECT_EQ(got->model, "gemini-2.0-flash");
   EXPECT_EQ(got->prompt_style, "S1");
+  EXPECT_EQ(got->settings, "fp-1");
   EXPECT_EQ(got->latency_ms, 812);
   EXPECT_EQ(got->input_tokens, 540);
   EXPECT_EQ(got->output_tokens, 1);
@@ -112,19 +114,24 @@ TEST_F(StorageBatchLabelsTest, ListIsPerJobInOrdinalOrder) {
   EXPECT_TRUE(rows.empty());
 }
 
-TEST_F(StorageBatchLabelsTest, StatusesAndCounts) {
+TEST_F(StorageBatchLabelsTest, StatesAndCounts) {
   AR3L_ASSERT_OK(db_->batch_labels().Put(Row("a", "1", BatchItemStatus::kLabelled), 1));
   AR3L_ASSERT_OK(db_->batch_labels().Put(Row("a", "2", BatchItemStatus::kLabelled), 1));
   AR3L_ASSERT_OK(db_->batch_labels().Put(Row("a", "3", BatchItemStatus::kInvalid), 1));
   AR3L_ASSERT_OK(db_->batch_labels().Put(Row("a", "4", BatchItemStatus::kFailed), 1));
   AR3L_ASSERT_OK(db_->batch_labels().Put(Row("b", "1", BatchItemStatus::kFailed), 1));
-  AR3L_ASSERT_OK_AND_ASSIGN(auto statuses, db_->batch_labels().Statuses("a"));
-  ASSERT_EQ(statuses.size(), 4u);
-  EXPECT_EQ(statuses.at("1"), BatchItemStatus::kLabelled);
-  EXPECT_EQ(statuses.at("3"), BatchItemStatus::kInvalid);
-  EXPECT_EQ(statuses.at("4"), BatchItemStatus::kFailed);
+  BatchLabelRow other_settings = Row("a", "5", BatchItemStatus::kLabelled);
+  other_settings.settings = "fp-2";
+  AR3L_ASSERT_OK(db_->batch_labels().Put(other_settings, 1));
+  AR3L_ASSERT_OK_AND_ASSIGN(auto states, db_->batch_labels().States("a"));
+  ASSERT_EQ(states.size(), 5u);
+  EXPECT_EQ(states.at("1").status, BatchItemStatus::kLabelled);
+  EXPECT_EQ(states.at("3").status, BatchItemStatus::kInvalid);
+  EXPECT_EQ(states.at("4").status, BatchItemStatus::kFailed);
+  EXPECT_EQ(states.at("1").settings, "fp-1");
+  EXPECT_EQ(states.at("5").settings, "fp-2");
   AR3L_ASSERT_OK_AND_ASSIGN(BatchStatusCounts counts, db_->batch_labels().Count("a"));
-  EXPECT_EQ(counts.labelled, 2);
+  EXPECT_EQ(counts.labelled, 3);
   EXPECT_EQ(counts.invalid, 1);
   EXPECT_EQ(counts.failed, 1);
   AR3L_ASSERT_OK_AND_ASSIGN(counts, db_->batch_labels().Count("none"));
