@@ -1,0 +1,8 @@
+# Everything of AR3L lives in one namespace; the DNS names in configmap.yaml and envoy.yaml
+# (ar3l-reward-N.ar3l-reward.ar3l.svc.cluster.local) assume it is called "ar3l".
+apiVersion: v1
+kind: Namespace
+metadata:
+  name: ar3l
+  labels:
+    app.kubernetes.io/part-of: ar3l
