@@ -30,6 +30,8 @@ int main(int argc, char** argv) {
   const std::string command = argv[1];
   const std::vector<std::string> args(argv + 2, argv + argc);
   if (command == "serve") return ar3l::labeler::RunServe(args);
+  if (command == "batch") return ar3l::labeler::RunBatch(args);
+  if (command == "eval") return ar3l::labeler::RunEval(args);
   std::fprintf(stderr, "ar3l-labeler: unknown command \"%s\"\n%s", command.c_str(), kUsage);
   return 2;
 }
