@@ -1,5 +1,10 @@
 #include "services/common/grpc_support.h"
 
+#include <grpcpp/impl/server_builder_option.h>
+#include <grpcpp/impl/server_builder_plugin.h>
+#include <grpcpp/support/server_interceptor.h>
+
+#include <algorithm>
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
@@ -15,7 +20,92 @@ bool SameToken(const std::string& a, const std::string& b) {
   return diff == 0;
 }
 
+// ServerReflectionResponse { error_response (7): ErrorResponse { error_code (1): 16,
+// error_message (2): ... } }, encoded by hand: the reflection protos are not installed.
+std::string ReflectionUnauthenticatedResponse() {
+  const std::string message = "missing or wrong bearer token in 'authorization' metadata";
+  std::string error;
+  error += '\x08';  // field 1, varint
+  error += '\x10';  // 16 = UNAUTHENTICATED
+  error += '\x12';  // field 2, length-delimited
+  error += static_cast<char>(message.size());
+  error += message;
+  std::string response;
+  response += '\x3a';  // field 7, length-delimited
+  response += static_cast<char>(error.size());
+  response += error;
+  return response;
+}
+
+class ReflectionGuardInterceptor final : public grpc::experimental::Interceptor {
+ public:
+  ReflectionGuardInterceptor(grpc::experimental::ServerRpcInfo* info, const std::string* token)
+      : info_(info), token_(token) {}
+
+  void Intercept(grpc::experimental::InterceptorBatchMethods* methods) override {
+    using Hook = grpc::experimental::InterceptionHookPoints;
+    if (methods->QueryInterceptionHookPoint(Hook::POST_RECV_INITIAL_METADATA)) {
+      denied_ = !CheckBearerToken(*info_->server_context(), *token_).ok();
+    }
+    if (denied_ && methods->QueryInterceptionHookPoint(Hook::PRE_SEND_MESSAGE)) {
+      if (grpc::ByteBuffer* buffer = methods->GetSerializedSendMessage()) {
+        const std::string bytes = ReflectionUnauthenticatedResponse();
+        grpc::Slice slice(bytes);
+        *buffer = grpc::ByteBuffer(&slice, 1);
+      }
+    }
+    if (denied_ && methods->QueryInterceptionHookPoint(Hook::PRE_SEND_STATUS)) {
+      methods->ModifySendStatus(grpc::Status(
+          grpc::StatusCode::UNAUTHENTICATED, "missing or wrong bearer token in 'authorization' metadata"));
+    }
+    methods->Proceed();
+  }
+
+ private:
+  grpc::experimental::ServerRpcInfo* info_;
+  const std::string* token_;
+  bool denied_ = false;
+};
+
+class ReflectionGuardFactory final : public grpc::experimental::ServerInterceptorFactoryInterface {
+ public:
+  ReflectionGuardFactory(std::string token, std::string prefix)
+      : token_(std::move(token)), prefix_(std::move(prefix)) {}
+  grpc::experimental::Interceptor* CreateServerInterceptor(
+      grpc::experimental::ServerRpcInfo* info) override {
+    if (token_.empty() || std::string(info->method()).rfind(prefix_, 0) != 0) return nullptr;
+    return new ReflectionGuardInterceptor(info, &token_);  // owned by gRPC
+  }
+
+ private:
+  const std::string token_;
+  const std::string prefix_;
+};
+
 }  // namespace
+
+std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface> ReflectionTokenGuard(
+    std::string token, std::string method_prefix) {
+  return std::make_unique<ReflectionGuardFactory>(std::move(token), std::move(method_prefix));
+}
+
+namespace {
+class WithoutReflectionOption final : public grpc::ServerBuilderOption {
+ public:
+  void UpdateArguments(grpc::ChannelArguments*) override {}
+  void UpdatePlugins(std::vector<std::unique_ptr<grpc::ServerBuilderPlugin>>* plugins) override {
+    plugins->erase(std::remove_if(plugins->begin(), plugins->end(),
+                                  [](const auto& plugin) {
+                                    return plugin->name() == "proto_server_reflection";
+                                  }),
+                   plugins->end());
+  }
+};
+}  // namespace
+
+std::unique_ptr<grpc::ServerBuilderOption> WithoutServerReflection() {
+  return std::make_unique<WithoutReflectionOption>();
+}
 
 StatusOr<std::string> ReadFileToString(const std::string& path) {
   std::ifstream in(path, std::ios::binary);
@@ -61,7 +151,7 @@ StatusOr<std::shared_ptr<grpc::ServerCredentials>> ServerCredentialsFromFiles(
   return grpc::SslServerCredentials(ssl);
 }
 
-grpc::Status CheckBearerToken(const grpc::ServerContext& context, const std::string& token) {
+grpc::Status CheckBearerToken(const grpc::ServerContextBase& context, const std::string& token) {
   if (token.empty()) return grpc::Status::OK;
   const auto& metadata = context.client_metadata();
   auto it = metadata.find("authorization");

@@ -4,6 +4,8 @@
 #pragma once
 
 #include <grpcpp/grpcpp.h>
+#include <grpcpp/impl/server_builder_option.h>
+#include <grpcpp/support/server_interceptor.h>
 
 #include <cstdint>
 #include <memory>
@@ -27,7 +29,20 @@ StatusOr<std::shared_ptr<grpc::ServerCredentials>> ServerCredentialsFromFiles(
 
 // UNAUTHENTICATED unless the call carries `authorization: Bearer <token>` (compared in
 // constant time). OK when `token` is empty (no authentication configured).
-grpc::Status CheckBearerToken(const grpc::ServerContext& context, const std::string& token);
+grpc::Status CheckBearerToken(const grpc::ServerContextBase& context, const std::string& token);
+
+// Puts services we do not implement (gRPC's server reflection) behind the bearer token: a call
+// to a method starting with `method_prefix` without the token has every response message
+// replaced by a reflection ErrorResponse (UNAUTHENTICATED) and ends with UNAUTHENTICATED, so
+// the service describes nothing to an anonymous caller. (gRPC 1.51's server interceptors
+// cannot refuse a call before its handler runs.) Register with
+// builder.experimental().SetInterceptorCreators(...).
+std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface> ReflectionTokenGuard(
+    std::string token, std::string method_prefix = "/grpc.reflection.");
+
+// A ServerBuilder option that removes gRPC's reflection plugin (registered for every server
+// as soon as grpc++_reflection is linked).
+std::unique_ptr<grpc::ServerBuilderOption> WithoutServerReflection();
 
 // Our Status codes are gRPC's.
 grpc::Status ToGrpcStatus(const Status& status);

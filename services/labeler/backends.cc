@@ -51,7 +51,7 @@ class VlmBackend final : public Backend {
     request.image_detail = config_.image_detail;
     for (const std::string& user_turn : UserTurns(task.prompt_style, task.goal)) {
       request.turns.push_back({false, user_turn});
-      StatusOr<ChatReply> reply = CallWithRetries(request, task.cancel, answer);
+      StatusOr<ChatReply> reply = CallWithRetries(request, task.cancel, task.budget, answer);
       if (!reply.ok()) return reply.status();
       if (reply->blocked) {
         answer.raw_answers.push_back(reply->text);
@@ -76,7 +76,7 @@ class VlmBackend final : public Backend {
 
   // One turn: rate limit, POST, classify; retryable failures are retried per the policy.
   StatusOr<ChatReply> CallWithRetries(const ChatRequest& request, const std::atomic<bool>* cancel,
-                                      PairAnswer& answer) {
+                                      Budget* budget, PairAnswer& answer) {
     const HttpPost post = format_->BuildRequest(request, base_url_, config_.api_key);
     const uint32_t estimate = EstimateTokens(request);
     Status last_error = UnavailableError("no attempt made");
@@ -100,6 +100,7 @@ class VlmBackend final : public Backend {
         answer.output_tokens += reply.output_tokens;
         counters_.input_tokens.fetch_add(reply.input_tokens);
         counters_.output_tokens.fetch_add(reply.output_tokens);
+        if (budget != nullptr) budget->AddTokens(tokens);
         if (reply.rate_limited) counters_.rate_limited.fetch_add(1);
         const std::string reason = wire::RedactSecrets(reply.failure_reason, config_.api_key);
         switch (reply.failure) {

@@ -49,6 +49,7 @@ struct PairTask {
   std::optional<double> ground_truth_first;
   std::optional<double> ground_truth_second;
   const std::atomic<bool>* cancel = nullptr;
+  Budget* budget = nullptr;  // charged with every reply's tokens, failed conversations too
 };
 
 struct PairAnswer {

@@ -111,6 +111,7 @@ std::string Labeler::CacheKey(const BackendConfig& backend, PromptStyle style,
   const json key = {{"v", 1},
                     {"backend", backend.kind},
                     {"model", backend.model},
+                    {"base_url", backend.base_url},
                     {"prompt_style", PromptStyleName(style)},
                     {"goal", goal},
                     {"parameters", parameters},
@@ -132,9 +133,9 @@ StatusOr<VlmImage> Labeler::PrepareImage(const ImageView& image, const char* whi
         uint64_t(size->width) * size->height <= options_.decode_limits.max_pixels &&
         (options_.max_image_side == 0 || longer <= options_.max_image_side)) {
       // Already an encoding every API accepts, and small enough: send it as it is (so the
-      // cache key is the file's own hash and nothing is recompressed).
-      StatusOr<cv::Mat> check = DecodeRgb(image, options_.decode_limits);
-      if (!check.ok()) return named(check.status());
+      // cache key is the file's own hash and nothing is recompressed). The header probe has
+      // checked signature and size; a body damaged past the header is the API's to refuse
+      // (a failed query, never a label), which saves a full decode per image.
       return VlmImage{MimeOf(image.encoding),
                       std::string(reinterpret_cast<const char*>(image.data), image.size)};
     }
@@ -145,6 +146,50 @@ StatusOr<VlmImage> Labeler::PrepareImage(const ImageView& image, const char* whi
       EncodeRgb(*rgb, options_.reencode_as, options_.jpeg_quality, options_.max_image_side);
   if (!encoded.ok()) return named(encoded.status());
   return VlmImage{MimeOf(options_.reencode_as), std::move(*encoded)};
+}
+
+bool Labeler::FromCache(const std::string& key, PromptStyle style, PairResult& result) {
+  StatusOr<std::optional<storage::VlmCacheEntry>> hit = cache_->vlm_cache().Get(key);
+  // A cache read error is not the caller's problem: the backend is asked instead.
+  if (!hit.ok() || !hit->has_value()) return false;
+  PairAnswer cached;
+  if (!DecodeCachedAnswer((*hit)->answer, cached)) return false;
+  result.raw_answers = cached.raw_answers;
+  if (cached.invalid_reason.rfind("safety block", 0) == 0) {
+    result.invalid_reason = cached.invalid_reason;
+  } else {
+    const ParsedAnswer parsed = ParseAnswer(result.raw_answers.back(), style);
+    result.label = parsed.label;
+    result.invalid_reason = parsed.invalid_reason;
+  }
+  result.input_tokens = static_cast<uint32_t>((*hit)->input_tokens);
+  result.output_tokens = static_cast<uint32_t>((*hit)->output_tokens);
+  result.cached = true;
+  return true;
+}
+
+Labeler::InFlightTicket Labeler::TakeTicket(const std::string& key,
+                                           const std::atomic<bool>* cancel) {
+  std::unique_lock<std::mutex> lock(in_flight_mutex_);
+  auto it = in_flight_keys_.find(key);
+  if (it == in_flight_keys_.end()) {
+    in_flight_keys_.insert(key);
+    return InFlightTicket(this, key, /*owner=*/true);
+  }
+  // Someone else asks this pair right now: wait until they are done (or we are cancelled).
+  while (in_flight_keys_.count(key) > 0 && !(cancel != nullptr && cancel->load())) {
+    in_flight_done_.wait_for(lock, std::chrono::milliseconds(100));
+  }
+  return InFlightTicket(nullptr, key, /*owner=*/false);
+}
+
+Labeler::InFlightTicket::~InFlightTicket() {
+  if (labeler_ == nullptr) return;
+  {
+    std::lock_guard<std::mutex> lock(labeler_->in_flight_mutex_);
+    labeler_->in_flight_keys_.erase(key);
+  }
+  labeler_->in_flight_done_.notify_all();
 }
 
 void Labeler::CountLabel(const PairResult& result) {
@@ -196,28 +241,23 @@ StatusOr<PairResult> Labeler::LabelPair(const PairRequest& request) {
   const bool use_cache = is_vlm && cache_ != nullptr;
   const std::string key =
       use_cache ? CacheKey(config, style, request.goal, *first, *second) : std::string();
+  std::optional<InFlightTicket> ticket;
   if (use_cache && !request.bypass_cache) {
-    StatusOr<std::optional<storage::VlmCacheEntry>> hit = cache_->vlm_cache().Get(key);
-    if (hit.ok() && hit->has_value()) {
-      PairAnswer cached;
-      if (DecodeCachedAnswer((*hit)->answer, cached)) {
+    // The same pair asked twice at once is asked of the VLM once: later callers wait for the
+    // first one's answer and take it from the cache.
+    while (true) {
+      if (FromCache(key, style, result)) {
         counters_.cache_hits.fetch_add(1);
-        result.raw_answers = cached.raw_answers;
-        if (cached.invalid_reason.rfind("safety block", 0) == 0) {
-          result.invalid_reason = cached.invalid_reason;
-        } else {
-          const ParsedAnswer parsed = ParseAnswer(result.raw_answers.back(), style);
-          result.label = parsed.label;
-          result.invalid_reason = parsed.invalid_reason;
-        }
-        result.input_tokens = static_cast<uint32_t>((*hit)->input_tokens);
-        result.output_tokens = static_cast<uint32_t>((*hit)->output_tokens);
-        result.cached = true;
         CountLabel(result);
         return result;
       }
+      ticket.reset();
+      ticket.emplace(TakeTicket(key, request.cancel));
+      if (ticket->owner) break;
+      if (request.cancel != nullptr && request.cancel->load()) {
+        return CancelledError("cancelled while an identical pair was being labelled");
+      }
     }
-    // A cache read error is not the caller's problem: ask the backend instead.
   }
   if (use_cache) counters_.cache_misses.fetch_add(1);
   if (is_vlm && !budget_.TryStartQuery()) {
@@ -232,6 +272,7 @@ StatusOr<PairResult> Labeler::LabelPair(const PairRequest& request) {
   task.ground_truth_first = request.ground_truth_first;
   task.ground_truth_second = request.ground_truth_second;
   task.cancel = request.cancel;
+  task.budget = &budget_;
   const auto started = std::chrono::steady_clock::now();
   StatusOr<PairAnswer> answer = backend->Ask(task);
   result.latency_ms = static_cast<uint32_t>(std::chrono::duration_cast<std::chrono::milliseconds>(
@@ -241,7 +282,6 @@ StatusOr<PairResult> Labeler::LabelPair(const PairRequest& request) {
     backend->counters().failures.fetch_add(1);
     return answer.status();
   }
-  budget_.AddTokens(uint64_t(answer->input_tokens) + answer->output_tokens);
   result.label = answer->label;
   result.invalid_reason = answer->invalid_reason;
   result.raw_answers = answer->raw_answers;

@@ -4,6 +4,10 @@
 #pragma once
 
 #include <atomic>
+#include <condition_variable>
+#include <mutex>
+#include <set>
+#include <utility>
 #include <cstdint>
 #include <map>
 #include <memory>
@@ -110,6 +114,24 @@ class Labeler {
   Labeler(LabelerOptions options, std::vector<std::unique_ptr<Backend>> backends,
           storage::Database* cache);
 
+  // One caller at a time asks the VLM about a given cache key; the ticket's owner releases the
+  // key (and wakes the waiters) when it goes out of scope, after the answer is cached.
+  struct InFlightTicket {
+    InFlightTicket(Labeler* labeler, std::string key, bool owner)
+        : labeler_(labeler), key(std::move(key)), owner(owner) {}
+    InFlightTicket(InFlightTicket&& other) noexcept
+        : labeler_(std::exchange(other.labeler_, nullptr)), key(std::move(other.key)),
+          owner(other.owner) {}
+    InFlightTicket& operator=(InFlightTicket&&) = delete;
+    ~InFlightTicket();
+    Labeler* labeler_;
+    std::string key;
+    bool owner;
+  };
+  InFlightTicket TakeTicket(const std::string& key, const std::atomic<bool>* cancel);
+  // Fills `result` from the cache; false on a miss.
+  bool FromCache(const std::string& key, PromptStyle style, PairResult& result);
+
   // The image as the API will get it. INVALID_ARGUMENT naming `which`.
   StatusOr<VlmImage> PrepareImage(const ImageView& image, const char* which) const;
   void CountLabel(const PairResult& result);
@@ -120,6 +142,9 @@ class Labeler {
   Budget budget_;
   LabelerCounters counters_;
   const int64_t start_unix_ms_;
+  std::mutex in_flight_mutex_;  // guards in_flight_keys_
+  std::condition_variable in_flight_done_;
+  std::set<std::string> in_flight_keys_;  // cache keys being asked of a VLM right now
 };
 
 }  // namespace ar3l::labeler

@@ -5,6 +5,7 @@
 #include <grpcpp/health_check_service_interface.h>
 #include <signal.h>
 
+#include <atomic>
 #include <cstdio>
 #include <thread>
 
@@ -165,6 +166,7 @@ int Serve(ServeOptions options) {
     server->GetHealthCheckService()->SetServingStatus(true);
     server->GetHealthCheckService()->SetServingStatus("ar3l.v1.LabelerService", true);
   }
+  std::atomic<bool> serving{true};
   std::unique_ptr<HttpServer> http;
   if (options.metrics_listen != "off") {
     auto host_port = SplitHostPort(options.metrics_listen, "--metrics-listen");
@@ -176,7 +178,9 @@ int Serve(ServeOptions options) {
     http_options.address = host_port->first;
     http_options.port = host_port->second;
     http = std::make_unique<HttpServer>(http_options);
-    Status mounted = MountMetricsAndHealth(http.get(), &metrics);
+    // /healthz turns 503 once shutdown starts, so a load balancer stops sending traffic.
+    Status mounted =
+        MountMetricsAndHealth(http.get(), &metrics, [&serving] { return serving.load(); });
     if (mounted.ok()) mounted = http->Start();
     if (!mounted.ok()) {
       Log("error", "metrics_listen", "\"error\":" + JsonQuoted(mounted.ToString()));
@@ -214,6 +218,7 @@ int Serve(ServeOptions options) {
 
   int signal_number = 0;
   sigwait(&signals, &signal_number);
+  serving.store(false);
   Log("info", "shutdown", "\"signal\":" + std::to_string(signal_number));
   if (server) server->GetHealthCheckService()->SetServingStatus(false);
   if (pull) pull->Stop();  // gives the in-flight queries back

@@ -366,6 +366,37 @@ TEST_F(LabelerHttpTest, ManyPairsInFlightAtOnce) {
   EXPECT_LT(std::chrono::steady_clock::now() - start, std::chrono::seconds(3));
 }
 
+TEST_F(LabelerHttpTest, IdenticalPairsInFlightAtOnceAreAskedOnce) {
+  fake_.Configure({{"latency_ms", 300}});
+  auto labeler = Make({Backend("openai")});
+  std::vector<std::thread> threads;
+  std::atomic<int> labelled{0}, cached{0};
+  for (int i = 0; i < 8; ++i) {
+    threads.emplace_back([&] {
+      auto result = labeler->LabelPair(Pair("S1"));
+      if (result.ok() && result->label) labelled.fetch_add(1);
+      if (result.ok() && result->cached) cached.fetch_add(1);
+    });
+  }
+  for (auto& thread : threads) thread.join();
+  EXPECT_EQ(labelled.load(), 8);
+  EXPECT_EQ(cached.load(), 7);
+  EXPECT_EQ(fake_.total_requests(), 1);
+}
+
+TEST_F(LabelerHttpTest, TokensOfAFailedConversationCountAgainstTheBudget) {
+  LabelerOptions options;
+  options.max_tokens = 100000;
+  auto config = Backend("gemini");
+  config.retry.max_attempts = 1;
+  auto labeler = Make({config}, options, /*cache=*/false);
+  // S2's first turn is answered (and billed), its second fails for good.
+  fake_.Configure({{"fail_every", 2}, {"fail_status", 400}});
+  auto result = labeler->LabelPair(Pair("S2"));
+  ASSERT_FALSE(result.ok());
+  EXPECT_GT(labeler->budget().tokens(), 500u) << "the first turn's tokens were paid for";
+}
+
 TEST_F(LabelerHttpTest, BadRequestsAreInvalidArguments) {
   auto labeler = Make({Backend("gemini")}, {}, /*cache=*/false);
   PairRequest empty_goal = Pair();

@@ -721,3 +721,28 @@ def test_client_option_errors(tmp_path: Path) -> None:
     with ar3l.RewardClient("127.0.0.1:1", timeout=2) as unreachable:
         expect_error(grpc.StatusCode.UNAVAILABLE, unreachable.list_sessions)
         expect_error(grpc.StatusCode.UNAVAILABLE, unreachable.wait_ready, 0.2)
+
+
+def _list_services_via_reflection(address: str, token: str = "") -> bytes:
+    """A whole ServerReflectionInfo call asking once for the service list (raw protobuf
+    bytes: field 7 `list_services` = ""); the answers joined."""
+    metadata = (("authorization", "Bearer " + token),) if token else ()
+    with grpc.insecure_channel(address) as channel:
+        call = channel.stream_stream(
+            "/grpc.reflection.v1alpha.ServerReflection/ServerReflectionInfo",
+            request_serializer=lambda raw: raw,
+            response_deserializer=lambda raw: raw,
+        )
+        return b"".join(call(iter([b"\x3a\x00"]), timeout=10, metadata=metadata))
+
+
+def test_reflection_is_behind_the_token(server: ServerProcess, auth_server: ServerProcess) -> None:
+    # No token configured: reflection describes the API (the answer names our service).
+    assert b"ar3l.v1.RewardService" in _list_services_via_reflection(server.address)
+    # A token configured: an anonymous caller learns nothing and gets UNAUTHENTICATED.
+    with pytest.raises(grpc.RpcError) as error:
+        _list_services_via_reflection(auth_server.address)
+    assert error.value.code() == grpc.StatusCode.UNAUTHENTICATED
+    assert b"ar3l.v1.RewardService" in _list_services_via_reflection(
+        auth_server.address, token=AUTH_TOKEN
+    )

@@ -59,8 +59,9 @@ Status SessionSettings::Validate() const {
   if (!(replay_keep_fraction > 0.0 && replay_keep_fraction <= 1.0)) {
     return InvalidArgumentError("config.replay_keep_fraction: must be in (0, 1]");
   }
-  if (query_image_max_side != 0 && query_image_max_side < 16) {
-    return InvalidArgumentError("config.query_image_max_side: 0 or >= 16");
+  if (query_image_max_side != 0 && (query_image_max_side < 16 || query_image_max_side > 16384)) {
+    return InvalidArgumentError("config.query_image_max_side: " +
+                                std::to_string(query_image_max_side) + " is not 0 or 16..16384");
   }
   if (query_image_jpeg_quality < 1 || query_image_jpeg_quality > 100) {
     return InvalidArgumentError("config.query_image_jpeg_quality: must be in 1..100");

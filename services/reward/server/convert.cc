@@ -1,5 +1,7 @@
 #include "services/reward/server/convert.h"
 
+#include <random>
+
 #include "services/common/grpc_support.h"
 #include "services/common/proto_image.h"
 #include "services/reward/engine/stored_frames.h"
@@ -32,7 +34,8 @@ StatusOr<SessionSettings> SettingsFromProto(const v1::SessionConfig& c) {
   if (c.batch_size() != 0)
     s.model.batch_size = static_cast<int>(std::min(c.batch_size(), 1u << 20));
   if (c.learning_rate() != 0) s.model.learning_rate = c.learning_rate();
-  if (c.has_seed()) s.model.seed = c.seed();
+  // Unset: a random seed (reported back in the session's config), as the proto promises.
+  s.model.seed = c.has_seed() ? c.seed() : std::random_device{}();
   if (c.has_pairs_per_1000_steps()) s.pairs_per_1000_steps = c.pairs_per_1000_steps();
   if (c.has_updates_per_1000_steps()) s.updates_per_1000_steps = c.updates_per_1000_steps();
   if (c.replay_episodes() != 0) s.replay_episodes = c.replay_episodes();

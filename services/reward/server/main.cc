@@ -8,6 +8,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <atomic>
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
@@ -76,6 +77,7 @@ int Run(const ServerOptions& options) {
   RewardServiceImpl service(manager->get(), &metrics, service_options);
 
   grpc::EnableDefaultHealthCheckService(true);
+  const bool reflection = options.reflection == "on";
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   grpc::ServerBuilder builder;
   int port = 0;
@@ -83,6 +85,11 @@ int Run(const ServerOptions& options) {
   builder.SetMaxReceiveMessageSize(static_cast<int>(options.max_message_bytes));
   builder.SetMaxSendMessageSize(static_cast<int>(options.max_message_bytes));
   builder.RegisterService(&service);
+  // Linking grpc++_reflection registers its plugin for every server; "off" takes it out again.
+  if (!reflection) builder.SetOption(WithoutServerReflection());
+  std::vector<std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface>> guards;
+  guards.push_back(ReflectionTokenGuard(*token));
+  builder.experimental().SetInterceptorCreators(std::move(guards));
   std::unique_ptr<grpc::Server> server = builder.BuildAndStart();
   if (!server || port == 0) {
     Log("error", "listen", "\"address\":" + Quoted(options.listen));
@@ -91,6 +98,7 @@ int Run(const ServerOptions& options) {
   server->GetHealthCheckService()->SetServingStatus(true);
   server->GetHealthCheckService()->SetServingStatus("ar3l.v1.RewardService", true);
 
+  std::atomic<bool> serving{true};
   std::unique_ptr<HttpServer> http;
   if (options.metrics_listen != "off") {
     auto host_port = SplitHostPort(options.metrics_listen, "--metrics-listen");
@@ -102,7 +110,9 @@ int Run(const ServerOptions& options) {
     http_options.address = host_port->first;
     http_options.port = host_port->second;
     http = std::make_unique<HttpServer>(http_options);
-    Status mounted = MountMetricsAndHealth(http.get(), &metrics);
+    // /healthz turns 503 once shutdown starts, so a load balancer stops sending traffic.
+    Status mounted =
+        MountMetricsAndHealth(http.get(), &metrics, [&serving] { return serving.load(); });
     if (mounted.ok()) mounted = http->Start();
     if (!mounted.ok()) {
       Log("error", "metrics_listen", "\"error\":" + Quoted(mounted.ToString()));
@@ -120,10 +130,12 @@ int Run(const ServerOptions& options) {
       "\"grpc_port\":" + std::to_string(port) +
           ",\"metrics_port\":" + std::to_string(http ? http->port() : 0) +
           ",\"tls\":" + (options.tls_cert.empty() ? "false" : "true") +
-          ",\"auth\":" + (token->empty() ? "false" : "true"));
+          ",\"auth\":" + (token->empty() ? "false" : "true") +
+          ",\"reflection\":" + (reflection ? "true" : "false"));
 
   int signal_number = 0;
   sigwait(&signals, &signal_number);
+  serving.store(false);
   Log("info", "shutdown", "\"signal\":" + std::to_string(signal_number));
   server->GetHealthCheckService()->SetServingStatus(false);  // every service, for probes
   server->Shutdown(std::chrono::system_clock::now() +

@@ -48,6 +48,7 @@ const std::map<std::string, Setter>& Setters() {
       {"auth-token-file", Text(&ServerOptions::auth_token_file)},
       {"auth-token-env", Text(&ServerOptions::auth_token_env)},
       {"shutdown-grace-seconds", Number(&ServerOptions::shutdown_grace_seconds)},
+      {"reflection", Text(&ServerOptions::reflection)},
   };
   return setters;
 }
@@ -119,6 +120,9 @@ StatusOr<ServerOptions> ServerOptions::Parse(const std::vector<std::string>& arg
   if (options.max_message_bytes < (1 << 16) || options.max_message_bytes > (1ll << 31) - 1) {
     return InvalidArgumentError("--max-message-bytes: must be in 65536..2147483647");
   }
+  if (options.reflection != "on" && options.reflection != "off") {
+    return InvalidArgumentError("--reflection: expected on or off");
+  }
   return options;
 }
 
@@ -139,6 +143,8 @@ std::string ServerOptions::Usage() {
   --auth-token-file PATH        require "authorization: Bearer <token>" on every RPC but health
   --auth-token-env NAME         or take the token from this variable (default AR3L_AUTH_TOKEN)
   --shutdown-grace-seconds N    on SIGTERM/SIGINT, in-flight RPCs get this long (default 10)
+  --reflection on|off           gRPC server reflection (default on; behind the bearer token
+                                when one is set)
 )";
 }
 

@@ -24,6 +24,8 @@ struct ServerOptions {
   std::string auth_token_file;              // bearer token file (first line)
   std::string auth_token_env = "AR3L_AUTH_TOKEN";  // or this environment variable
   int shutdown_grace_seconds = 10;                 // in-flight RPCs get this long on SIGTERM
+  // Server reflection "on" | "off"; behind the bearer token when one is set.
+  std::string reflection = "on";
 
   // argv minus argv[0]; --config FILE is read first wherever it appears.
   static StatusOr<ServerOptions> Parse(const std::vector<std::string>& args);
