@@ -27,11 +27,10 @@ test: build
 test-cpp:
 	ctest --test-dir $(BUILD) --output-on-failure -j 2
 
-# Python tests arrive with the Python client; run them once there are any.
+# The Python client and wrappers against real servers of this build, and the fake VLM's own
+# self-test.
 test-python:
-	@if ls tests/python/test_*.py >/dev/null 2>&1; then \
-	  $(PYTHON) -m pytest -q tests/python; \
-	else echo "test-python: no Python tests yet"; fi
+	AR3L_BUILD_DIR=$(abspath $(BUILD)) $(PYTHON) -m pytest -q tests/python tests/fake_vlm
 
 bench: build
 	scripts/run-benchmarks $(BUILD)
