@@ -162,7 +162,14 @@ class Fake:
         assert st == 200
 
     def stats(self):
-        return self.request("GET", "/_control/stats")[2]
+        # An answer reaches the client just before its log entry is written; in_flight drops
+        # only after it is, so wait for that (bounded) before reading.
+        deadline = time.monotonic() + 5
+        while True:
+            stats = self.request("GET", "/_control/stats")[2]
+            if stats.get("in_flight", 0) == 0 or time.monotonic() > deadline:
+                return stats
+            time.sleep(0.01)
 
     def stop(self):
         self.proc.send_signal(signal.SIGTERM)
