@@ -205,7 +205,8 @@ StatusOr<int64_t> QueryRepository::ReclaimExpiredLeases(int64_t now_ms) {
   return expired;
 }
 
-StatusOr<Query> QueryRepository::Fail(int64_t query_id, const std::string& reason, int64_t now_ms) {
+StatusOr<Query> QueryRepository::Fail(int64_t query_id, const std::string& reason, int64_t now_ms,
+                                      bool count_attempt) {
   AR3L_RETURN_IF_ERROR(
       internal::ValidateLength("failure reason", reason, shared_.options().limits.max_text_bytes));
   internal::LockedConnection conn = shared_.Lock();
@@ -218,11 +219,12 @@ StatusOr<Query> QueryRepository::Fail(int64_t query_id, const std::string& reaso
   }
   AR3L_STORAGE_ASSIGN_OR_RETURN(
       Statement stmt,
-      conn->Prepare("UPDATE queries SET attempts = attempts + 1, "
-                    "status = CASE WHEN attempts + 1 >= ?2 THEN 'failed' ELSE 'pending' END, "
+      conn->Prepare("UPDATE queries SET attempts = attempts + ?5, "
+                    "status = CASE WHEN attempts + ?5 >= ?2 THEN 'failed' ELSE 'pending' END, "
                     "lease_deadline_unix_ms = NULL, last_error = ?3, updated_unix_ms = ?4 "
                     "WHERE id = ?1"));
   stmt.BindInt64(1, query_id)
+      .BindInt64(5, count_attempt ? 1 : 0)
       .BindInt64(2, shared_.options().max_query_attempts)
       .BindText(3, reason)
       .BindInt64(4, now_ms);

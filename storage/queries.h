@@ -42,7 +42,9 @@ class QueryRepository {
   // A labeler gave up on a query: attempts + 1, back to pending, or failed at the cap.
   // Returns the query as updated. NOT_FOUND for an unknown id, FAILED_PRECONDITION when the
   // query is already labelled or failed.
-  StatusOr<Query> Fail(int64_t query_id, const std::string& reason, int64_t now_ms);
+  // `count_attempt` false: back to pending as if never leased (a labeler that did not try it).
+  StatusOr<Query> Fail(int64_t query_id, const std::string& reason, int64_t now_ms,
+                       bool count_attempt = true);
 
   // NOT_FOUND for an unknown id.
   StatusOr<Query> Get(int64_t query_id);

@@ -299,9 +299,11 @@ Result<std::vector<LabelOutcome>> RewardClient::IngestLabels(
 }
 
 Result<std::vector<FailOutcome>> RewardClient::FailQueries(
-    const std::vector<QueryFailure>& failures, const std::string& labeler_id) const {
+    const std::vector<QueryFailure>& failures, const std::string& labeler_id,
+    bool release) const {
   v1::FailQueriesRequest request;
   request.set_labeler_id(labeler_id);
+  request.set_release(release);
   for (const QueryFailure& failure : failures) {
     v1::QueryFailure* out = request.add_failures();
     out->set_query_id(failure.query_id);

@@ -111,8 +111,10 @@ class RewardClient {
   Result<std::vector<LabelOutcome>> IngestLabels(const std::vector<PairLabel>& labels) const;
   Result<std::vector<LabelOutcome>> IngestLabels(const v1::IngestLabelsRequest& request) const;
   // Gives leased queries back unlabelled; one outcome per query, in order.
+  // `release`: given back untried (e.g. shutting down): no attempt is counted.
   Result<std::vector<FailOutcome>> FailQueries(const std::vector<QueryFailure>& failures,
-                                               const std::string& labeler_id = "") const;
+                                               const std::string& labeler_id = "",
+                                               bool release = false) const;
 
   // ---- models and statistics -----------------------------------------------------------------
   Result<v1::ModelInfo> GetModelInfo(const std::string& session_id) const;

@@ -61,7 +61,9 @@ void PullLoop::Stop() {
     std::lock_guard<std::mutex> lock(mutex_);
     left.swap(queue_);
   }
-  for (Work& work : left) GiveBack(work.server, {{work.query.id, "labeler shutting down"}});
+  for (Work& work : left) {
+    GiveBack(work.server, {{work.query.id, "labeler shutting down"}}, /*release=*/true);
+  }
 }
 
 std::string PullLoop::stop_reason() const {
@@ -171,8 +173,9 @@ void PullLoop::Handle(Work& work) {
   StatusOr<PairResult> result = labeler_->LabelPair(request);
   if (!result.ok()) {
     const bool shutting_down = result.status().code() == StatusCode::kCancelled;
-    GiveBack(work.server, {{query.id, shutting_down ? "labeler shutting down"
-                                                    : result.status().ToString()}});
+    GiveBack(work.server,
+             {{query.id, shutting_down ? "labeler shutting down" : result.status().ToString()}},
+             /*release=*/shutting_down);
     if (!shutting_down) {
       Log("warning", "label_failed",
           "\"query_id\":" + std::to_string(query.id) +
@@ -227,8 +230,9 @@ void PullLoop::Handle(Work& work) {
   // Undelivered: the lease will expire and the query be asked again (from the cache).
 }
 
-void PullLoop::GiveBack(Server* server, const std::vector<client::QueryFailure>& failures) {
-  auto outcomes = server->client->FailQueries(failures, options_.labeler_id);
+void PullLoop::GiveBack(Server* server, const std::vector<client::QueryFailure>& failures,
+                        bool release) {
+  auto outcomes = server->client->FailQueries(failures, options_.labeler_id, release);
   if (!outcomes.ok()) {
     Log("warning", "fail_queries_failed",
         "\"server\":" + JsonQuoted(server->address) +

@@ -58,7 +58,9 @@ class PullLoop {
   void LeaseLoop(Server* server);
   void WorkerLoop();
   void Handle(Work& work);
-  void GiveBack(Server* server, const std::vector<client::QueryFailure>& failures);
+  // `release`: untried (shutting down): the server counts no attempt.
+  void GiveBack(Server* server, const std::vector<client::QueryFailure>& failures,
+                bool release = false);
   // A budget or paused-backend condition ends leasing for good.
   bool CheckStopCondition();
 

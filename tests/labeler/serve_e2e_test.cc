@@ -234,7 +234,7 @@ TEST_F(ServeTest, SigtermGivesInFlightQueriesBack) {
   FakeVlm fake({"--api-key", kKey});
   ASSERT_TRUE(fake.Start());
   CreateSession("handback");
-  Run("handback", 4, 200, 5);  // 40 queries
+  Run("handback", 4, 200, 5);  // ~40 queries
   fake.Configure({{"latency_ms", 30000}});
   ServerProcess labeler(LabelerOptions({"--reward-server", reward_.address(), "--backend",
                                         "openai", "--model", "m", "--base-url", fake.base_url(),
@@ -244,9 +244,15 @@ TEST_F(ServeTest, SigtermGivesInFlightQueriesBack) {
   const auto start = std::chrono::steady_clock::now();
   EXPECT_EQ(labeler.Stop(), 0) << labeler.ReadLog();
   EXPECT_LT(std::chrono::steady_clock::now() - start, std::chrono::seconds(10));
-  // Given back at once (not after the 5-minute lease): pending again, one attempt counted.
-  EXPECT_EQ(Counters("handback").queries_leased(), 0u);
-  EXPECT_EQ(Counters("handback").queries_pending(), 40u);
+  // Given back at once (not after the 5-minute lease), as untried: pending again, and no
+  // attempt counted against the server's cap.
+  const v1::Counters counters = Counters("handback");
+  EXPECT_EQ(counters.queries_leased(), 0u);
+  EXPECT_EQ(counters.queries_pending(), counters.queries_sampled());
+  auto leased = client_->LeaseQueries("handback", 1000, 60000, "check");
+  ASSERT_TRUE(leased.ok());
+  ASSERT_EQ(leased->size(), counters.queries_sampled());
+  for (const auto& query : *leased) EXPECT_EQ(query.attempts, 0u) << "query " << query.id;
 }
 
 }  // namespace

@@ -746,3 +746,15 @@ def test_reflection_is_behind_the_token(server: ServerProcess, auth_server: Serv
     assert b"ar3l.v1.RewardService" in _list_services_via_reflection(
         auth_server.address, token=AUTH_TOKEN
     )
+
+
+def test_release_gives_queries_back_without_an_attempt(make_session: Any) -> None:
+    session = make_session(pairs_per_1000_steps=1000, replay_keep_fraction=1.0)
+    session.compute_rewards(random_frames(8, seed=21), steps=range(8), env_ids="r")
+    first, second = lease(session, 2)[:2]
+    outcomes = session.fail_queries([(first.id, "stopping")], release=True)
+    assert outcomes[0].status == "PENDING"
+    session.fail_queries([(second.id, "unparseable answer")])
+    attempts = {q.id: q.attempts for q in session.lease_queries(100, lease_ms=60000)}
+    assert attempts[first.id] == 0  # released: not an attempt
+    assert attempts[second.id] == 1  # failed: one attempt

@@ -532,13 +532,17 @@ class RewardClient:
         failures: Union[Iterable[FailureLike], Mapping[int, str]],
         *,
         labeler_id: str = "",
+        release: bool = False,
     ) -> List[FailOutcome]:
-        """Gives leased queries back unlabelled; each counts as a failed attempt.
+        """Gives leased queries back unlabelled; each counts as a failed attempt unless
+        ``release`` is true.
 
         Args:
             failures: :class:`~ar3l.QueryFailure` values, ``(query_id, reason)`` pairs, or a
                 ``{query_id: reason}`` mapping (0..1000).
             labeler_id: Who gives them back.
+            release: The queries were not tried (e.g. the labeler is stopping): back to
+                pending without counting an attempt.
 
         Returns:
             One :class:`~ar3l.FailOutcome` per query, in order: status "PENDING" or "FAILED",
@@ -559,6 +563,7 @@ class RewardClient:
         request = pb.FailQueriesRequest(
             failures=[pb.QueryFailure(query_id=f.query_id, reason=f.reason) for f in items],
             labeler_id=labeler_id,
+            release=release,
         )
         response = self._call(self._stub.FailQueries, request)
         outcomes = []
@@ -757,9 +762,10 @@ class Session:
         failures: Union[Iterable[FailureLike], Mapping[int, str]],
         *,
         labeler_id: str = "",
+        release: bool = False,
     ) -> List[FailOutcome]:
         """Gives leased queries back; see :meth:`RewardClient.fail_queries`."""
-        return self._client.fail_queries(failures, labeler_id=labeler_id)
+        return self._client.fail_queries(failures, labeler_id=labeler_id, release=release)
 
     def model_info(self) -> "reward_service_pb2.ModelInfo":
         """The current model snapshot's info; see :meth:`RewardClient.model_info`."""

@@ -463,7 +463,8 @@ grpc::Status RewardServiceImpl::FailQueries(grpc::ServerContext* context,
     for (int i = 0; i < request->failures_size(); ++i) {
       const v1::QueryFailure& failure = request->failures(i);
       auto query =
-          manager_->db()->queries().Fail(failure.query_id(), failure.reason(), SystemNowMs());
+          manager_->db()->queries().Fail(failure.query_id(), failure.reason(), SystemNowMs(),
+                                         /*count_attempt=*/!request->release());
       v1::FailQueriesResponse::Item* item = response->add_items();
       if (query.ok()) {
         item->set_status(StatusToProto(query->status));
