@@ -51,3 +51,11 @@ format:
 
 clean:
 	rm -rf $(BUILD)
+
+# The container images (docker/Dockerfile) built with podman, the compose stack
+# (docker/compose.yaml) started, an end-to-end job run against it from the host, and the
+# database checked across `down`/`up`; everything torn down after. Installs podman & co. when
+# missing. See docker/README.md.
+.PHONY: container-test
+container-test: deps
+	scripts/container-test
