@@ -35,11 +35,16 @@ test-python:
 bench: build
 	scripts/run-benchmarks $(BUILD)
 
-# The main job. Until the reward service and the Python client exist (later issues), it shows
-# the paper's central claim at model level: RingWorld's cyclic order is learned by the
-# relative model and not by the absolute one.
+# The main job: RL on RingWorld with rewards from the AR3L service (the paper's Figure 2). A
+# reward server and a labeler run on free loopback ports with a temporary database (scripted
+# teacher; a real VLM with VLM=gemini|openai|anthropic, key in GEMINI_API_KEY / OPENAI_API_KEY /
+# ANTHROPIC_API_KEY, optional VLM_MODEL=...), Q-learning agents learn from the service's
+# absolute, relative and dual rewards (3 seeds each), and the results go to demo-results/
+# (ringworld.json, ringworld.png). DEMO_ARGS=... passes more flags (run_demo.py --help).
+# See examples/ringworld/README.md.
 demo: build
-	$(BUILD)/examples/ringworld_models
+	PYTHONPATH=$(BUILD)/python:clients/python $(PYTHON) examples/ringworld/run_demo.py \
+	  --build $(BUILD) $(if $(VLM),--vlm $(VLM)) $(if $(VLM_MODEL),--model $(VLM_MODEL)) $(DEMO_ARGS)
 
 # AddressSanitizer + UBSan build and test run in its own build folder.
 sanitize:

@@ -1,0 +1,109 @@
+"""`make demo` at small scale: RingWorld RL against real ``ar3l-reward-server`` and
+``ar3l-labeler`` processes (scripted teacher), one seed, absolute-only and relative-only.
+
+The relative-only agent must learn to move clockwise and the absolute-only one must not (the
+paper's Figure 2). The env's own reward is made to reward *counter-clockwise* moves here, so
+an agent that learned from it instead of the service's reward would go the wrong way; the
+agent's reward must also equal the service's reward on every step.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+BUILD = Path(os.environ.get("AR3L_BUILD_DIR", str(REPO / "build"))).resolve()
+sys.path.insert(0, str(REPO / "examples" / "ringworld"))
+
+import run_demo  # noqa: E402
+from ringworld_env import (  # noqa: E402
+    POSITIONS,
+    RingWorldEnv,
+    VecRingWorld,
+    frame_of,
+    move_of,
+)
+
+#: Env steps per run: the relative model orders the ring after ~250-450 updates (5-9k steps
+#: at 50 per 1000; seed 2 in the demo: 5-6k), and the agent needs a few hundred steps more.
+STEPS = 10_000
+SEED = 2
+
+
+class AntiRewardRingWorld(RingWorldEnv):
+    """RingWorld whose own reward pays counter-clockwise moves (the demo only logs it)."""
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        return obs, -reward, terminated, truncated, info
+
+
+def test_ringworld_env_follows_the_spec() -> None:
+    env = RingWorldEnv()
+    obs, info = env.reset(seed=3, options={"start": 11})
+    assert obs.tolist() == [11] and info["position"] == 11
+    assert [move_of(a) for a in (1.0, 0.34, 0.33, 0.0, -0.33, -0.34, -1.0)] == [1, 1, 0, 0, 0, -1, -1]
+    obs, reward, terminated, truncated, info = env.step([1.0])
+    assert (obs.tolist(), reward, terminated, truncated, info["position"]) == ([0], 1.0, False, False, 0)
+    obs, reward, *_ = env.step([-0.9])
+    assert (obs.tolist(), reward) == ([11], -1.0)
+    frame = env.render()
+    assert frame.shape == (256, 256, 3) and frame.dtype.name == "uint8"
+    frames = {bytes(frame_of(p)) for p in range(POSITIONS)}
+    assert len(frames) == POSITIONS  # 12 distinct renders
+    for t in range(3, 201):
+        *_, terminated, truncated, _ = env.step([0.0])
+        assert not terminated and truncated == (t == 200)
+    venv = VecRingWorld([lambda: RingWorldEnv() for _ in range(2)], seed=5)
+    venv.reset()
+    for _ in range(199):
+        venv.step([[1.0], [0.0]])
+    _, rewards, dones, infos = venv.step([[1.0], [0.0]])
+    assert dones.tolist() == [True, True] and "terminal_observation" in infos[0]
+    assert rewards.tolist() == [1.0, 0.0]
+
+
+def test_relative_learns_clockwise_and_absolute_does_not(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(run_demo, "RingWorldEnv", AntiRewardRingWorld)
+    config = run_demo.DemoConfig(
+        seeds=[SEED], variants=["absolute", "relative"], env_steps=STEPS, eval_every=1_500
+    )
+    lines = []
+
+    def log(line: str) -> None:  # shown by pytest when the test fails
+        print(line, flush=True)
+        lines.append(line)
+
+    results = run_demo.run_experiment(
+        config, BUILD, out_dir=tmp_path, progress_every_s=10.0, log=log
+    )
+    relative = results["relative"]["clockwise_progress_per_step"]
+    absolute = results["absolute"]["clockwise_progress_per_step"]
+    report = "\n".join(lines) + "\n" + run_demo.table(results, config)
+    assert relative > 0.8, report
+    assert absolute < 0.3, report
+    assert relative - absolute > 0.6, report
+
+    for variant in ("absolute", "relative"):
+        r = results[variant]
+        assert r["per_seed"] == [r["clockwise_progress_per_step"]]
+        assert r["labels_used"] > 100 and r["vlm_queries"] >= r["labels_used"], r
+        assert min(r["train_updates_per_seed"]) >= 0.05 * STEPS - 100, r  # schedule kept
+        for check in r["agent_reward_check"]:
+            # Every reward the agent learned from was the service's reward of that step.
+            assert check["mismatches"] == 0, check
+            assert check["rewards"] == STEPS, check
+    # The env paid counter-clockwise moves: the clockwise agent's logged return is negative.
+    assert results["relative"]["train_ground_truth_return_last_10_episodes"][0] < 0
+
+    saved = json.loads((tmp_path / "ringworld.json").read_text())
+    assert set(saved) >= {"absolute", "relative", "config"}
+    assert saved["relative"]["per_seed"] == results["relative"]["per_seed"]
+    assert (tmp_path / "ringworld.png").stat().st_size > 10_000
