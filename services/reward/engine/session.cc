@@ -476,6 +476,12 @@ StatusOr<uint64_t> Session::ImportCheckpoint(const std::string& bytes) {
   return version;
 }
 
+void Session::RequestStop() {
+  std::lock_guard<std::mutex> lock(wake_mutex_);
+  stop_ = true;
+  wake_.notify_all();
+}
+
 Status Session::Shutdown() {
   std::call_once(shutdown_once_, [this] {
     {

@@ -107,6 +107,9 @@ class Session {
 
   // New labels exist in storage: the worker loads them on its next round.
   void NotifyLabels();
+  // Tells the worker to stop after its current round without waiting for it (Shutdown waits),
+  // so that a server with many sessions stops them all at once, not one after another.
+  void RequestStop();
   // Counts an IngestLabels outcome that added nothing (kDuplicate or kRejected).
   void CountUnusedLabel(bool duplicate);
   // Counts observations a front end rejected before they reached ComputeRewards.

@@ -195,7 +195,9 @@ Status SessionManager::Shutdown() {
   }
   if (sweeper_.joinable() && sweeper_.get_id() != std::this_thread::get_id()) sweeper_.join();
   Status first_error;
-  for (const auto& session : List()) {
+  const auto sessions = List();
+  for (const auto& session : sessions) session->RequestStop();
+  for (const auto& session : sessions) {
     Status s = session->Shutdown();
     if (!s.ok() && first_error.ok()) first_error = s;
   }
