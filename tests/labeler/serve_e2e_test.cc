@@ -208,8 +208,10 @@ TEST_F(ServeTest, AKilledLabelerLosesNothing) {
                                       "--api-key-env", "AR3L_TEST_VLM_KEY", "--in-flight", "8",
                                       "--lease-ms", "2000"}));
   ASSERT_TRUE(stuck.Start());
-  ASSERT_TRUE(WaitFor([&] { return fake.Stats(0)["in_flight"].get<int>() == 8; }));
-  EXPECT_EQ(Counters("durable").queries_leased(), 8u);
+  // 8 leased; at the VLM 8 or fewer (identical RingWorld pairs wait for one answer).
+  ASSERT_TRUE(WaitFor([&] {
+    return Counters("durable").queries_leased() == 8 && fake.Stats(0)["in_flight"].get<int>() >= 1;
+  })) << Counters("durable").DebugString();
   stuck.Kill();
   // A second labeler takes over; the dead one's leases expire and come back to pending.
   fake.Configure({{"latency_ms", 0}});
