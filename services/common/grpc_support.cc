@@ -55,8 +55,9 @@ class ReflectionGuardInterceptor final : public grpc::experimental::Interceptor 
       }
     }
     if (denied_ && methods->QueryInterceptionHookPoint(Hook::PRE_SEND_STATUS)) {
-      methods->ModifySendStatus(grpc::Status(
-          grpc::StatusCode::UNAUTHENTICATED, "missing or wrong bearer token in 'authorization' metadata"));
+      methods->ModifySendStatus(
+          grpc::Status(grpc::StatusCode::UNAUTHENTICATED,
+                       "missing or wrong bearer token in 'authorization' metadata"));
     }
     methods->Proceed();
   }
@@ -180,6 +181,20 @@ StatusOr<std::pair<std::string, uint16_t>> SplitHostPort(const std::string& addr
   std::string host = address.substr(0, colon);
   if (host.size() > 2 && host.front() == '[') host = host.substr(1, host.size() - 2);
   return std::make_pair(host, static_cast<uint16_t>(port));
+}
+
+StatusOr<std::unique_ptr<HttpServer>> StartMetricsServer(const std::string& address,
+                                                         const MetricsRegistry* registry,
+                                                         std::function<bool()> healthy) {
+  StatusOr<std::pair<std::string, uint16_t>> host_port = SplitHostPort(address, "--metrics-listen");
+  if (!host_port.ok()) return host_port.status();
+  HttpServerOptions options;
+  options.address = host_port->first;
+  options.port = host_port->second;
+  auto server = std::make_unique<HttpServer>(options);
+  AR3L_RETURN_IF_ERROR(MountMetricsAndHealth(server.get(), registry, std::move(healthy)));
+  AR3L_RETURN_IF_ERROR(server->Start());
+  return server;
 }
 
 Status WritePortFile(const std::string& path, int port) {

@@ -8,10 +8,12 @@
 #include <grpcpp/support/server_interceptor.h>
 
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <string>
 #include <utility>
 
+#include "services/common/http_server.h"
 #include "services/common/status.h"
 
 namespace ar3l {
@@ -50,6 +52,13 @@ grpc::Status ToGrpcStatus(const Status& status);
 // "host:port" / "[v6]:port" -> host, port. INVALID_ARGUMENT naming `flag`.
 StatusOr<std::pair<std::string, uint16_t>> SplitHostPort(const std::string& address,
                                                          const std::string& flag);
+
+// The Prometheus /metrics and /healthz HTTP server on `address` ("HOST:PORT"), started.
+// `healthy` false turns /healthz into 503 (e.g. once shutdown begins). INVALID_ARGUMENT (naming
+// --metrics-listen) for a bad address; UNAVAILABLE when it cannot be bound.
+StatusOr<std::unique_ptr<HttpServer>> StartMetricsServer(const std::string& address,
+                                                         const MetricsRegistry* registry,
+                                                         std::function<bool()> healthy);
 
 // Writes "port\n" to `path` atomically (a temporary file renamed over it), for test harnesses
 // and scripts waiting for a server started on port 0.

@@ -171,26 +171,16 @@ int Push(const BatchFlags& batch, const std::string& job, storage::Database& db,
 }  // namespace
 
 int RunBatch(const std::vector<std::string>& args) {
-  StatusOr<std::vector<Flag>> flags = ParseFlags(args, {"help"});
-  if (!flags.ok()) return UsageError(kCommand, flags.status().message());
-  for (const Flag& flag : *flags) {
-    if (flag.name == "help") {
-      std::fputs(Help().c_str(), stdout);
-      return 0;
-    }
-  }
+  CommonOptions common;
   std::vector<Flag> rest;
-  StatusOr<CommonOptions> common = ParseCommonOptions(*flags, &rest);
-  if (!common.ok()) return UsageError(kCommand, common.status().message());
+  if (std::optional<int> done = ParseCommandStart(kCommand, args, Help(), &common, &rest)) {
+    return *done;
+  }
   StatusOr<BatchFlags> batch = ParseBatchFlags(rest);
   if (!batch.ok()) return UsageError(kCommand, batch.status().message());
   if (Status valid = Validate(*batch); !valid.ok()) return UsageError(kCommand, valid.message());
-  if (common->db == "off") {
-    return UsageError(kCommand,
-                      "batch keeps its results in the labeler database: --db is required");
-  }
 
-  StatusOr<std::unique_ptr<storage::Database>> db = OpenLabelerDatabase(common->db);
+  StatusOr<std::unique_ptr<storage::Database>> db = OpenLabelerDatabase(common.db);
   if (!db.ok()) return RuntimeError(kCommand, db.status().ToString());
   std::unique_ptr<storage::Database> reward_db;
   if (!batch->source.from_db.empty()) {
@@ -200,13 +190,13 @@ int RunBatch(const std::vector<std::string>& args) {
     reward_db = std::move(*opened);
   }
   const std::string job = batch->run.job.empty()
-                              ? DefaultJobName(kCommand, batch->source, common->backends.front())
+                              ? DefaultJobName(kCommand, batch->source, common.backends.front())
                               : batch->run.job;
 
   int code = 0;
   if (!batch->source.dataset.empty() || reward_db != nullptr) {
     bool interrupted = false;
-    StatusOr<int> labelled = Label(*batch, *common, job, **db, reward_db.get(), &interrupted);
+    StatusOr<int> labelled = Label(*batch, common, job, **db, reward_db.get(), &interrupted);
     if (!labelled.ok()) {
       const Status& status = labelled.status();
       return status.code() == StatusCode::kInvalidArgument

@@ -167,6 +167,27 @@ std::string DefaultJobName(const std::string& prefix, const SourceFlags& source,
          PromptStyleName(backend.prompt_style);
 }
 
+std::optional<int> ParseCommandStart(const std::string& command,
+                                     const std::vector<std::string>& args, const std::string& help,
+                                     CommonOptions* common, std::vector<Flag>* rest) {
+  StatusOr<std::vector<Flag>> flags = ParseFlags(args, {"help"});
+  if (!flags.ok()) return UsageError(command, flags.status().message());
+  for (const Flag& flag : *flags) {
+    if (flag.name == "help") {
+      std::fputs(help.c_str(), stdout);
+      return 0;
+    }
+  }
+  StatusOr<CommonOptions> parsed = ParseCommonOptions(*flags, rest);
+  if (!parsed.ok()) return UsageError(command, parsed.status().message());
+  if (parsed->db == "off") {
+    return UsageError(command,
+                      command + " keeps its results in the labeler database: --db is required");
+  }
+  *common = std::move(*parsed);
+  return std::nullopt;
+}
+
 int UsageError(const std::string& command, const std::string& message) {
   std::fprintf(stderr, "ar3l-labeler %s: %s\n(see 'ar3l-labeler %s --help')\n", command.c_str(),
                message.c_str(), command.c_str());

@@ -61,6 +61,13 @@ StatusOr<std::vector<BatchItem>> LoadItems(const SourceFlags& source, storage::D
 std::string DefaultJobName(const std::string& prefix, const SourceFlags& source,
                            const BackendConfig& backend);
 
+// The start both commands share: splits `args` into flags, answers --help (prints `help`),
+// parses the backend/labeler options into `common` (the rest go to `rest`) and insists on a
+// database (results live there). Returns the exit code when the command ends here.
+std::optional<int> ParseCommandStart(const std::string& command,
+                                     const std::vector<std::string>& args, const std::string& help,
+                                     CommonOptions* common, std::vector<Flag>* rest);
+
 // Prints "ar3l-labeler <command>: <message>" and the --help hint; returns 2.
 int UsageError(const std::string& command, const std::string& message);
 // Prints "ar3l-labeler <command>: <message>"; returns 1.

@@ -132,22 +132,13 @@ Status Report(const EvalFlags& eval, const CommonOptions& common, const std::str
 }  // namespace
 
 int RunEval(const std::vector<std::string>& args) {
-  StatusOr<std::vector<Flag>> flags = ParseFlags(args, {"help"});
-  if (!flags.ok()) return UsageError(kCommand, flags.status().message());
-  for (const Flag& flag : *flags) {
-    if (flag.name == "help") {
-      std::fputs(Help().c_str(), stdout);
-      return 0;
-    }
-  }
+  CommonOptions common;
   std::vector<Flag> rest;
-  StatusOr<CommonOptions> common = ParseCommonOptions(*flags, &rest);
-  if (!common.ok()) return UsageError(kCommand, common.status().message());
+  if (std::optional<int> done = ParseCommandStart(kCommand, args, Help(), &common, &rest)) {
+    return *done;
+  }
   StatusOr<EvalFlags> eval = ParseEvalFlags(rest);
   if (!eval.ok()) return UsageError(kCommand, eval.status().message());
-  if (common->db == "off") {
-    return UsageError(kCommand, "eval keeps its results in the labeler database: --db is required");
-  }
 
   StatusOr<std::vector<BatchItem>> items = LoadItems(eval->source, nullptr);
   if (!items.ok()) {
@@ -155,13 +146,13 @@ int RunEval(const std::vector<std::string>& args) {
                ? UsageError(kCommand, items.status().message())
                : RuntimeError(kCommand, items.status().ToString());
   }
-  StatusOr<std::unique_ptr<storage::Database>> db = OpenLabelerDatabase(common->db);
+  StatusOr<std::unique_ptr<storage::Database>> db = OpenLabelerDatabase(common.db);
   if (!db.ok()) return RuntimeError(kCommand, db.status().ToString());
   const std::string job = eval->run.job.empty()
-                              ? DefaultJobName(kCommand, eval->source, common->backends.front())
+                              ? DefaultJobName(kCommand, eval->source, common.backends.front())
                               : eval->run.job;
 
-  StatusOr<JobSummary> summary = Label(*eval, *common, job, *items, **db);
+  StatusOr<JobSummary> summary = Label(*eval, common, job, *items, **db);
   if (!summary.ok()) {
     return summary.status().code() == StatusCode::kInvalidArgument
                ? UsageError(kCommand, summary.status().message())
@@ -174,7 +165,7 @@ int RunEval(const std::vector<std::string>& args) {
   }
   if (summary->interrupted) return 1;
   int code = summary->stop_reason.empty() && summary->failed == 0 && summary->not_run == 0 ? 0 : 1;
-  if (Status reported = Report(*eval, *common, job, *items, *summary, **db); !reported.ok()) {
+  if (Status reported = Report(*eval, common, job, *items, *summary, **db); !reported.ok()) {
     code = RuntimeError(kCommand, "report: " + reported.ToString());
   }
   if (Status exported = ExportJob(**db, job, eval->run); !exported.ok()) {

@@ -72,8 +72,10 @@ StatusOr<ServeOptions> ParseServeOptions(const std::vector<std::string>& args) {
   for (const Flag& flag : rest) {
     const std::string& n = flag.name;
     auto as_int = [&](int64_t min, int64_t max) { return FlagInt(flag, min, max); };
-    if (n == "reward-server") options.pull.reward_servers.push_back(flag.value);
-    else if (n == "session") options.pull.session_id = flag.value;
+    if (n == "reward-server")
+      options.pull.reward_servers.push_back(flag.value);
+    else if (n == "session")
+      options.pull.session_id = flag.value;
     else if (n == "in-flight") {
       auto v = as_int(1, 1024);
       if (!v.ok()) return v.status();
@@ -86,25 +88,38 @@ StatusOr<ServeOptions> ParseServeOptions(const std::vector<std::string>& args) {
       auto v = as_int(0, 30'000);
       if (!v.ok()) return v.status();
       options.pull.max_wait_ms = static_cast<uint32_t>(*v);
-    } else if (n == "labeler-id") options.pull.labeler_id = flag.value;
-    else if (n == "label-backend") options.pull.backend = flag.value;
-    else if (n == "reward-auth-token-file") options.reward_auth_token_file = flag.value;
-    else if (n == "reward-ca-file") options.reward_ca_file = flag.value;
-    else if (n == "listen") options.listen = flag.value;
-    else if (n == "port-file") options.port_file = flag.value;
-    else if (n == "metrics-listen") options.metrics_listen = flag.value;
-    else if (n == "auth-token-file") options.auth_token_file = flag.value;
-    else if (n == "tls-cert") options.tls_cert = flag.value;
-    else if (n == "tls-key") options.tls_key = flag.value;
-    else if (n == "tls-client-ca") options.tls_client_ca = flag.value;
-    else return InvalidArgumentError("unknown flag --" + n + " (see ar3l-labeler serve --help)");
+    } else if (n == "labeler-id")
+      options.pull.labeler_id = flag.value;
+    else if (n == "label-backend")
+      options.pull.backend = flag.value;
+    else if (n == "reward-auth-token-file")
+      options.reward_auth_token_file = flag.value;
+    else if (n == "reward-ca-file")
+      options.reward_ca_file = flag.value;
+    else if (n == "listen")
+      options.listen = flag.value;
+    else if (n == "port-file")
+      options.port_file = flag.value;
+    else if (n == "metrics-listen")
+      options.metrics_listen = flag.value;
+    else if (n == "auth-token-file")
+      options.auth_token_file = flag.value;
+    else if (n == "tls-cert")
+      options.tls_cert = flag.value;
+    else if (n == "tls-key")
+      options.tls_key = flag.value;
+    else if (n == "tls-client-ca")
+      options.tls_client_ca = flag.value;
+    else
+      return InvalidArgumentError("unknown flag --" + n + " (see ar3l-labeler serve --help)");
   }
   if (options.listen == "off" && options.pull.reward_servers.empty()) {
     return InvalidArgumentError("nothing to do: no --reward-server and --listen off");
   }
   StatusOr<std::string> token =
       ReadBearerToken(options.reward_auth_token_file, options.reward_auth_token_env);
-  if (!token.ok()) return InvalidArgumentError("--reward-auth-token-file: " + token.status().message());
+  if (!token.ok())
+    return InvalidArgumentError("--reward-auth-token-file: " + token.status().message());
   options.pull.client.bearer_token = *token;
   if (!options.reward_ca_file.empty()) {
     StatusOr<std::string> ca = ReadFileToString(options.reward_ca_file);
@@ -143,10 +158,12 @@ int Serve(ServeOptions options) {
   RegisterLabelerMetrics(labeler->get(), &metrics);
 
   auto token = ReadBearerToken(options.auth_token_file, options.auth_token_env);
-  auto credentials = ServerCredentialsFromFiles(options.tls_cert, options.tls_key, options.tls_client_ca);
+  auto credentials =
+      ServerCredentialsFromFiles(options.tls_cert, options.tls_key, options.tls_client_ca);
   if (!token.ok() || !credentials.ok()) {
     Log("error", "bad_options",
-        "\"error\":" + JsonQuoted((!token.ok() ? token.status() : credentials.status()).ToString()));
+        "\"error\":" +
+            JsonQuoted((!token.ok() ? token.status() : credentials.status()).ToString()));
     return 2;
   }
   LabelerServiceImpl service(labeler->get(), &metrics, *token);
@@ -169,23 +186,14 @@ int Serve(ServeOptions options) {
   std::atomic<bool> serving{true};
   std::unique_ptr<HttpServer> http;
   if (options.metrics_listen != "off") {
-    auto host_port = SplitHostPort(options.metrics_listen, "--metrics-listen");
-    if (!host_port.ok()) {
-      Log("error", "bad_options", "\"error\":" + JsonQuoted(host_port.status().ToString()));
-      return 2;
-    }
-    HttpServerOptions http_options;
-    http_options.address = host_port->first;
-    http_options.port = host_port->second;
-    http = std::make_unique<HttpServer>(http_options);
     // /healthz turns 503 once shutdown starts, so a load balancer stops sending traffic.
-    Status mounted =
-        MountMetricsAndHealth(http.get(), &metrics, [&serving] { return serving.load(); });
-    if (mounted.ok()) mounted = http->Start();
-    if (!mounted.ok()) {
-      Log("error", "metrics_listen", "\"error\":" + JsonQuoted(mounted.ToString()));
-      return 1;
+    auto started =
+        StartMetricsServer(options.metrics_listen, &metrics, [&serving] { return serving.load(); });
+    if (!started.ok()) {
+      Log("error", "metrics_listen", "\"error\":" + JsonQuoted(started.status().ToString()));
+      return started.status().code() == StatusCode::kInvalidArgument ? 2 : 1;
     }
+    http = std::move(*started);
   }
   std::unique_ptr<PullLoop> pull;
   if (!options.pull.reward_servers.empty()) {
@@ -211,9 +219,9 @@ int Serve(ServeOptions options) {
                            PromptStyleName(b.prompt_style));
   }
   Log("info", "serving",
-      "\"grpc_port\":" + std::to_string(port) + ",\"metrics_port\":" +
-          std::to_string(http ? http->port() : 0) + ",\"backends\":[" + backends +
-          "],\"reward_servers\":" + std::to_string(options.pull.reward_servers.size()) +
+      "\"grpc_port\":" + std::to_string(port) +
+          ",\"metrics_port\":" + std::to_string(http ? http->port() : 0) + ",\"backends\":[" +
+          backends + "],\"reward_servers\":" + std::to_string(options.pull.reward_servers.size()) +
           ",\"in_flight\":" + std::to_string(options.pull.in_flight));
 
   int signal_number = 0;

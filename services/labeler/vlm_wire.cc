@@ -51,6 +51,29 @@ void FinishErrorReply(ChatReply& reply, const std::string& provider_message) {
   reply.failure_reason = reason;
 }
 
+// The conversation as OpenAI and Anthropic both spell it: user turns are content arrays whose
+// first one carries "This is Image 1:", image, "This is Image 2:", image, then the question;
+// the model's answers are assistant turns with plain text.
+template <typename ImagePart>
+void AppendTurns(const ChatRequest& request, ImagePart image_part, json& messages) {
+  for (size_t i = 0; i < request.turns.size(); ++i) {
+    const ChatTurn& turn = request.turns[i];
+    if (turn.from_model) {
+      messages.push_back({{"role", "assistant"}, {"content", turn.text}});
+      continue;
+    }
+    json content = json::array();
+    if (i == 0) {
+      content.push_back({{"type", "text"}, {"text", kImage1Intro}});
+      content.push_back(image_part(*request.first));
+      content.push_back({{"type", "text"}, {"text", kImage2Intro}});
+      content.push_back(image_part(*request.second));
+    }
+    content.push_back({{"type", "text"}, {"text", turn.text}});
+    messages.push_back({{"role", "user"}, {"content", content}});
+  }
+}
+
 // ---- Gemini generateContent -----------------------------------------------------------------
 
 class GeminiFormat final : public WireFormat {
@@ -75,10 +98,10 @@ class GeminiFormat final : public WireFormat {
       parts.push_back({{"text", turn.text}});
       contents.push_back({{"role", turn.from_model ? "model" : "user"}, {"parts", parts}});
     }
-    json body = {{"contents", contents},
-                 {"generationConfig",
-                  {{"temperature", request.temperature},
-                   {"maxOutputTokens", request.max_output_tokens}}}};
+    json body = {
+        {"contents", contents},
+        {"generationConfig",
+         {{"temperature", request.temperature}, {"maxOutputTokens", request.max_output_tokens}}}};
     if (!request.system_prompt.empty()) {
       body["systemInstruction"] = {{"parts", json::array({{{"text", request.system_prompt}}})}};
     }
@@ -105,7 +128,8 @@ class GeminiFormat final : public WireFormat {
     if (auto usage = body.find("usageMetadata"); usage != body.end()) {
       reply.input_tokens = UintAt(*usage, "promptTokenCount");
       // Thinking tokens are billed as output.
-      reply.output_tokens = UintAt(*usage, "candidatesTokenCount") + UintAt(*usage, "thoughtsTokenCount");
+      reply.output_tokens =
+          UintAt(*usage, "candidatesTokenCount") + UintAt(*usage, "thoughtsTokenCount");
     }
     if (auto feedback = body.find("promptFeedback"); feedback != body.end()) {
       const std::string block = StringAt(*feedback, "blockReason");
@@ -122,7 +146,8 @@ class GeminiFormat final : public WireFormat {
     }
     const json& candidate = (*candidates)[0];
     reply.finish_reason = StringAt(candidate, "finishReason");
-    if (auto content = candidate.find("content"); content != candidate.end() && content->is_object()) {
+    if (auto content = candidate.find("content");
+        content != candidate.end() && content->is_object()) {
       if (auto parts = content->find("parts"); parts != content->end() && parts->is_array()) {
         for (const json& part : *parts) {
           // Thought summaries are not the answer.
@@ -131,9 +156,9 @@ class GeminiFormat final : public WireFormat {
         }
       }
     }
-    if (reply.text.empty() && (reply.finish_reason == "SAFETY" || reply.finish_reason == "RECITATION" ||
-                               reply.finish_reason == "BLOCKLIST" ||
-                               reply.finish_reason == "PROHIBITED_CONTENT")) {
+    if (reply.text.empty() &&
+        (reply.finish_reason == "SAFETY" || reply.finish_reason == "RECITATION" ||
+         reply.finish_reason == "BLOCKLIST" || reply.finish_reason == "PROHIBITED_CONTENT")) {
       reply.blocked = true;
       reply.block_reason = reply.finish_reason;
     }
@@ -186,22 +211,9 @@ class OpenAiFormat final : public WireFormat {
     if (!request.system_prompt.empty()) {
       messages.push_back({{"role", "system"}, {"content", request.system_prompt}});
     }
-    for (size_t i = 0; i < request.turns.size(); ++i) {
-      const ChatTurn& turn = request.turns[i];
-      if (turn.from_model) {
-        messages.push_back({{"role", "assistant"}, {"content", turn.text}});
-        continue;
-      }
-      json content = json::array();
-      if (i == 0) {
-        content.push_back({{"type", "text"}, {"text", kImage1Intro}});
-        content.push_back(ImageUrl(*request.first, request.image_detail));
-        content.push_back({{"type", "text"}, {"text", kImage2Intro}});
-        content.push_back(ImageUrl(*request.second, request.image_detail));
-      }
-      content.push_back({{"type", "text"}, {"text", turn.text}});
-      messages.push_back({{"role", "user"}, {"content", content}});
-    }
+    AppendTurns(
+        request, [&](const VlmImage& image) { return ImageUrl(image, request.image_detail); },
+        messages);
     // OpenAI wants max_completion_tokens; vLLM, Ollama, llama.cpp and older servers read
     // max_tokens: send both (OpenAI accepts both for non-reasoning models).
     json body = {{"model", request.model},
@@ -224,7 +236,8 @@ class OpenAiFormat final : public WireFormat {
     if (http.status / 100 != 2) {
       const json error = body.is_object() && body.contains("error") ? body["error"] : json();
       // Some compatible servers send {"error": "text"}.
-      FinishErrorReply(reply, error.is_string() ? error.get<std::string>() : StringAt(error, "message"));
+      FinishErrorReply(reply,
+                       error.is_string() ? error.get<std::string>() : StringAt(error, "message"));
       const std::string code = StringAt(error, "code");
       const std::string type = StringAt(error, "type");
       if (code == "insufficient_quota" || type == "insufficient_quota") {
@@ -293,22 +306,7 @@ class AnthropicFormat final : public WireFormat {
   HttpPost BuildRequest(const ChatRequest& request, const std::string& base_url,
                         const std::string& api_key) const override {
     json messages = json::array();
-    for (size_t i = 0; i < request.turns.size(); ++i) {
-      const ChatTurn& turn = request.turns[i];
-      if (turn.from_model) {
-        messages.push_back({{"role", "assistant"}, {"content", turn.text}});
-        continue;
-      }
-      json content = json::array();
-      if (i == 0) {  // images before the question, each introduced by its own text
-        content.push_back({{"type", "text"}, {"text", kImage1Intro}});
-        content.push_back(ImageBlock(*request.first));
-        content.push_back({{"type", "text"}, {"text", kImage2Intro}});
-        content.push_back(ImageBlock(*request.second));
-      }
-      content.push_back({{"type", "text"}, {"text", turn.text}});
-      messages.push_back({{"role", "user"}, {"content", content}});
-    }
+    AppendTurns(request, ImageBlock, messages);  // images before the question text
     json body = {{"model", request.model},
                  {"max_tokens", request.max_output_tokens},
                  {"temperature", request.temperature},
@@ -369,7 +367,9 @@ class AnthropicFormat final : public WireFormat {
   static json ImageBlock(const VlmImage& image) {
     return {{"type", "image"},
             {"source",
-             {{"type", "base64"}, {"media_type", image.mime_type}, {"data", Base64Encode(image.bytes)}}}};
+             {{"type", "base64"},
+              {"media_type", image.mime_type},
+              {"data", Base64Encode(image.bytes)}}}};
   }
 };
 
@@ -390,9 +390,17 @@ namespace wire {
 void ClassifyHttpStatus(long status, ChatReply& reply) {
   reply.rate_limited = status == 429;
   switch (status) {
-    case 408: case 409: case 429: case 500: case 502: case 503: case 504: case 529:
+    case 408:
+    case 409:
+    case 429:
+    case 500:
+    case 502:
+    case 503:
+    case 504:
+    case 529:
       reply.failure = Failure::kRetryable;
-      reply.failure_code = status == 429 ? StatusCode::kResourceExhausted : StatusCode::kUnavailable;
+      reply.failure_code =
+          status == 429 ? StatusCode::kResourceExhausted : StatusCode::kUnavailable;
       return;
     case 401:
     case 403:
@@ -415,7 +423,8 @@ void ClassifyHttpStatus(long status, ChatReply& reply) {
 }
 
 std::optional<milliseconds> ParseDurationString(std::string_view text) {
-  while (!text.empty() && std::isspace(static_cast<unsigned char>(text.back()))) text.remove_suffix(1);
+  while (!text.empty() && std::isspace(static_cast<unsigned char>(text.back())))
+    text.remove_suffix(1);
   if (text.empty() || text.back() != 's') return std::nullopt;
   text.remove_suffix(1);
   const std::string number(text);

@@ -8,8 +8,6 @@
 
 namespace ar3l::reward::server {
 
-grpc::Status ToGrpc(const Status& status) { return ToGrpcStatus(status); }
-
 StatusOr<SessionSettings> SettingsFromProto(const v1::SessionConfig& c) {
   SessionSettings s;
   s.goal = c.goal();
@@ -86,12 +84,8 @@ v1::SessionConfig SettingsToProto(const SessionSettings& s) {
   return c;
 }
 
-StatusOr<ImageView> ViewOf(const v1::Image& image, const std::string& where) {
-  return ViewOfProtoImage(image, where);
-}
-
 StatusOr<storage::Frame> FrameFromProto(const v1::Image& image, const std::string& where) {
-  auto view = ViewOf(image, where);
+  auto view = ViewOfProtoImage(image, where);
   if (!view.ok()) return view.status();
   storage::Frame frame;
   frame.encoding = ToStorage(view->encoding);

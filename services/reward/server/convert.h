@@ -15,14 +15,10 @@
 
 namespace ar3l::reward::server {
 
-grpc::Status ToGrpc(const Status& status);
-
 // Unset fields take the defaults documented in the proto; errors name the field.
 StatusOr<SessionSettings> SettingsFromProto(const v1::SessionConfig& config);
 v1::SessionConfig SettingsToProto(const SessionSettings& settings);
 
-// A view into `image` (which must outlive it). `where` names the field in errors.
-StatusOr<ImageView> ViewOf(const v1::Image& image, const std::string& where);
 StatusOr<storage::Frame> FrameFromProto(const v1::Image& image, const std::string& where);
 void FrameToProto(const storage::StoredFrame& stored, v1::Image* out);
 

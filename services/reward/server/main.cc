@@ -7,8 +7,8 @@
 #include <signal.h>
 
 #include <algorithm>
-#include <chrono>
 #include <atomic>
+#include <chrono>
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
@@ -101,23 +101,14 @@ int Run(const ServerOptions& options) {
   std::atomic<bool> serving{true};
   std::unique_ptr<HttpServer> http;
   if (options.metrics_listen != "off") {
-    auto host_port = SplitHostPort(options.metrics_listen, "--metrics-listen");
-    if (!host_port.ok()) {
-      Log("error", "bad_options", "\"error\":" + Quoted(host_port.status().ToString()));
-      return 2;
-    }
-    HttpServerOptions http_options;
-    http_options.address = host_port->first;
-    http_options.port = host_port->second;
-    http = std::make_unique<HttpServer>(http_options);
     // /healthz turns 503 once shutdown starts, so a load balancer stops sending traffic.
-    Status mounted =
-        MountMetricsAndHealth(http.get(), &metrics, [&serving] { return serving.load(); });
-    if (mounted.ok()) mounted = http->Start();
-    if (!mounted.ok()) {
-      Log("error", "metrics_listen", "\"error\":" + Quoted(mounted.ToString()));
-      return 1;
+    auto started =
+        StartMetricsServer(options.metrics_listen, &metrics, [&serving] { return serving.load(); });
+    if (!started.ok()) {
+      Log("error", "metrics_listen", "\"error\":" + Quoted(started.status().ToString()));
+      return started.status().code() == StatusCode::kInvalidArgument ? 2 : 1;
     }
+    http = std::move(*started);
   }
   if (!options.port_file.empty()) {
     Status written = WritePortFile(options.port_file, port);

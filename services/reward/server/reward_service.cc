@@ -4,6 +4,7 @@
 #include <thread>
 
 #include "services/common/grpc_support.h"
+#include "services/common/proto_image.h"
 #include "services/reward/server/convert.h"
 
 namespace ar3l::reward::server {
@@ -163,7 +164,7 @@ grpc::Status RewardServiceImpl::Serve(const char* rpc, grpc::ServerContext* cont
   result = CheckBearerToken(*context, options_.auth_token);
   if (result.ok()) {
     try {
-      result = ToGrpc(body());
+      result = ToGrpcStatus(body());
     } catch (const std::exception& e) {  // a bug must not take the server down
       result = grpc::Status(grpc::StatusCode::INTERNAL, std::string(rpc) + ": " + e.what());
     }
@@ -295,7 +296,7 @@ Status RewardServiceImpl::Compute(const v1::ComputeRewardsRequest& request,
       invalid[i] = InvalidArgumentError(where + ".env_reward: must be finite");
       continue;
     }
-    auto view = ViewOf(obs.frame(), where + ".frame");
+    auto view = ViewOfProtoImage(obs.frame(), where + ".frame");
     if (!view.ok()) {
       invalid[i] = view.status();
       continue;
