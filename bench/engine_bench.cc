@@ -24,6 +24,9 @@ namespace {
 
 using ar3l::testing::RandomFrames;
 
+// The serving layout: LibTorch at one thread, members spread over this pool (--threads=N).
+ComputePool* compute_pool = nullptr;
+
 // FLOPs of one frame through every encoder of both ensembles once (convs + linear layers).
 double MflopPerFrame(const ModelConfig& c) {
   double flops = 0;
@@ -51,7 +54,7 @@ void BM_DualReward(benchmark::State& state) {
       (*models)->Encode(RandomFrames(batch, (*models)->frame_floats(), 2).data(), batch);
   std::vector<float> dual(batch);
   for (auto _ : state) {
-    auto encoded = (*models)->Encode(frames.data(), batch);
+    auto encoded = (*models)->Encode(frames.data(), batch, compute_pool);
     auto compared =
         (*models)->Compare(earlier->embeddings.data(), encoded->embeddings.data(), batch);
     for (int i = 0; i < batch; ++i) {
@@ -71,7 +74,9 @@ void BM_EncodeOnly(benchmark::State& state) {
   const int batch = static_cast<int>(state.range(0));
   auto models = RewardModels::Create(ModelConfig{});
   const auto frames = RandomFrames(batch, (*models)->frame_floats(), 1);
-  for (auto _ : state) benchmark::DoNotOptimize((*models)->Encode(frames.data(), batch).ok());
+  for (auto _ : state) {
+    benchmark::DoNotOptimize((*models)->Encode(frames.data(), batch, compute_pool).ok());
+  }
   state.SetItemsProcessed(state.iterations() * batch);
 }
 BENCHMARK(BM_EncodeOnly)->Arg(1)->Arg(16)->Arg(64)->MinTime(1.0)->UseRealTime();
@@ -97,7 +102,9 @@ void BM_SessionStep(benchmark::State& state) {
   SessionSettings settings;
   settings.goal = "bench";
   (void)(*db)->sessions().Create({"bench", "bench", settings.ToText()}, 0);
-  auto session = Session::Open("bench", settings, db->get(), EngineLimits{}, nullptr);
+  EngineLimits limits;
+  limits.compute_pool = compute_pool;
+  auto session = Session::Open("bench", settings, db->get(), limits, nullptr);
   std::vector<uint8_t> raw(84 * 84 * 3);
   std::mt19937 rng(5);
   for (auto& v : raw) v = static_cast<uint8_t>(rng());
@@ -142,7 +149,7 @@ void BM_TrainUpdate(benchmark::State& state) {
   for (int i = 0; i < 256; ++i) {
     (void)(*trainer)->AddPair(&frames[2 * i * n], &frames[(2 * i + 1) * n], i % 2);
   }
-  for (auto _ : state) benchmark::DoNotOptimize((*trainer)->Train(1).ok());
+  for (auto _ : state) benchmark::DoNotOptimize((*trainer)->Train(1, compute_pool).ok());
   state.SetItemsProcessed(state.iterations());
 }
 BENCHMARK(BM_TrainUpdate)->Arg(32)->MinTime(5.0)->UseRealTime()->Unit(benchmark::kMillisecond);
@@ -150,13 +157,12 @@ BENCHMARK(BM_TrainUpdate)->Arg(32)->MinTime(5.0)->UseRealTime()->Unit(benchmark:
 // The machine's matrix-product rate on all cores: the FLOP ceiling the engine is compared to.
 void BM_Gemm(benchmark::State& state) {
   const int cores = static_cast<int>(std::thread::hardware_concurrency());
-  const int serving_threads = at::get_num_threads();
   ConfigureComputeThreads(cores, /*blas_threads=*/cores);
   const int64_t n = state.range(0);
   const at::Tensor a = at::rand({n, n}), b = at::rand({n, n});
   at::Tensor c = at::empty({n, n});
   for (auto _ : state) at::mm_out(c, a, b);
-  ConfigureComputeThreads(serving_threads);  // back to the serving layout
+  ConfigureComputeThreads(1);  // back to the serving layout
   state.counters["gflops"] =
       benchmark::Counter(2.0 * n * n * n * state.iterations() / 1e9, benchmark::Counter::kIsRate);
 }
@@ -176,6 +182,7 @@ class FlatJsonReporter : public benchmark::ConsoleReporter {
       if (name.rfind("BM_DualReward/", 0) == 0) {
         const std::string batch = name.substr(14, name.find('/', 14) - 14);
         figures["engine_frames_per_s_b" + batch] = rate;
+
       } else if (name.rfind("BM_SessionStep/", 0) == 0) {
         const std::string batch = name.substr(15, name.find('/', 15) - 15);
         figures["engine_session_frames_per_s_b" + batch] = rate;
@@ -207,7 +214,9 @@ int main(int argc, char** argv) {
       args.push_back(argv[i]);
   }
   int count = static_cast<int>(args.size());
-  ar3l::reward::ConfigureComputeThreads(threads);
+  ar3l::reward::ConfigureComputeThreads(1);
+  ar3l::reward::ComputePool pool(threads);
+  ar3l::reward::compute_pool = &pool;
   benchmark::Initialize(&count, args.data());
   ar3l::reward::FlatJsonReporter reporter;
   benchmark::RunSpecifiedBenchmarks(&reporter);

@@ -2,6 +2,7 @@
 // the C++ client's streams. Frames/s for 1 and 4 streams x 16 envs (raw RGB 84x84, PNG
 // 200x200), single-env step latency (p50/p99), and the server's RSS after a 100k-step run.
 // Writes a flat JSON object (name -> number) with --flat_json=FILE.
+#include <malloc.h>
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -11,6 +12,7 @@
 #include <chrono>
 #include <cstdio>
 #include <cstring>
+#include <deque>
 #include <filesystem>
 #include <fstream>
 #include <map>
@@ -72,7 +74,7 @@ std::string NewSession(const ar3l::client::RewardClient& client) {
 // each or `seconds` pass. Returns frames/s; per-step latencies go to `latencies_ms`.
 double Drive(const ar3l::client::RewardClient& client, const std::string& session, int streams,
              int envs, const std::vector<ar3l::v1::Image>& frames, int steps, double seconds,
-             std::vector<double>* latencies_ms = nullptr) {
+             std::vector<double>* latencies_ms = nullptr, int in_flight = 1) {
   std::atomic<uint64_t> frames_done{0};
   std::atomic<bool> failed{false};
   std::vector<std::vector<double>> latencies(streams);
@@ -82,6 +84,16 @@ double Drive(const ar3l::client::RewardClient& client, const std::string& sessio
   for (int s = 0; s < streams; ++s) {
     threads.emplace_back([&, s] {
       auto stream = client.OpenStream(session);
+      std::deque<Clock::time_point> sent;  // of the requests in flight, oldest first
+      auto receive = [&] {
+        auto result = stream.Receive();
+        if (!result.ok() || !result->ok()) return false;
+        latencies[s].push_back(
+            std::chrono::duration<double, std::milli>(Clock::now() - sent.front()).count());
+        sent.pop_front();
+        frames_done += envs;
+        return true;
+      };
       for (int t = 0; t < steps && Clock::now() < stop_at; ++t) {
         std::vector<ar3l::v1::Observation> batch;
         for (int e = 0; e < envs; ++e) {
@@ -91,15 +103,21 @@ double Drive(const ar3l::client::RewardClient& client, const std::string& sessio
                               .Frame(frames[(t + e) % frames.size()])
                               .Build());
         }
-        const auto sent = Clock::now();
-        auto result = stream.Step(std::move(batch));
-        if (!result.ok() || !result->ok()) {
+        sent.push_back(Clock::now());
+        if (!stream.Send(std::move(batch)).ok()) {
           failed = true;
           return;
         }
-        latencies[s].push_back(
-            std::chrono::duration<double, std::milli>(Clock::now() - sent).count());
-        frames_done += envs;
+        if (static_cast<int>(sent.size()) >= in_flight && !receive()) {
+          failed = true;
+          return;
+        }
+      }
+      while (!sent.empty()) {
+        if (!receive()) {
+          failed = true;
+          return;
+        }
       }
       (void)stream.Close();
     });
@@ -130,6 +148,11 @@ int main(int argc, char** argv) {
     if (arg.rfind("--seconds=", 0) == 0) seconds = std::stod(arg.substr(10));
     if (arg.rfind("--server=", 0) == 0) server_binary = arg.substr(9);
   }
+  // A trainer sending ~340 KB messages at kHz rates should keep them in the heap: with glibc's
+  // adaptive thresholds every serialized request was a fresh mapping (page faults were ~7% of
+  // the machine's cycles, half the client's). The server does the same at start-up.
+  mallopt(M_MMAP_THRESHOLD, 64 << 20);
+  mallopt(M_TRIM_THRESHOLD, 256 << 20);
   Server server(server_binary);
   if (!server.ok()) {
     std::fprintf(stderr, "the server did not start\n");
@@ -145,8 +168,12 @@ int main(int argc, char** argv) {
 
   f["service_frames_per_s_1x16_raw84"] =
       Drive(*client, NewSession(*client), 1, 16, raw84, 1 << 30, seconds);
+  f["service_frames_per_s_1x16_raw84_pipelined"] =
+      Drive(*client, NewSession(*client), 1, 16, raw84, 1 << 30, seconds, nullptr, 2);
   f["service_frames_per_s_4x16_raw84"] =
       Drive(*client, NewSession(*client), 4, 16, raw84, 1 << 30, seconds);
+  f["service_frames_per_s_4x16_raw84_pipelined"] =
+      Drive(*client, NewSession(*client), 4, 16, raw84, 1 << 30, seconds, nullptr, 2);
   f["service_frames_per_s_4x16_png200"] =
       Drive(*client, NewSession(*client), 4, 16, png200, 1 << 30, seconds);
   std::vector<double> latencies;

@@ -81,7 +81,7 @@ spec:
             failureThreshold: 6
           resources:
             # Size per docs/operations.md ("Sizing"): the engine uses the cores it is given
-            # (--compute-threads defaults to half of them); each session's replay buffer can
+            # (--compute-threads defaults to all of them); each session's replay buffer can
             # reach its replay_bytes (256 MiB by default).
             requests:
               cpu: "2"

@@ -9,6 +9,7 @@
 #include <cstring>
 #include <sstream>
 
+#include "services/reward/compute_pool.h"
 #include "services/reward/nn/model_set.h"
 
 namespace ar3l::reward {
@@ -198,7 +199,8 @@ int RewardModels::embedding_width() const {
   return config().ensemble_size * config().embedding_dim;
 }
 
-StatusOr<EncodedFrames> RewardModels::Encode(const float* frames, int count) const {
+StatusOr<EncodedFrames> RewardModels::Encode(const float* frames, int count,
+                                             ComputePool* pool) const {
   if (count < 0 || (count > 0 && frames == nullptr)) {
     return InvalidArgumentError("encode: no frames given");
   }
@@ -209,22 +211,31 @@ StatusOr<EncodedFrames> RewardModels::Encode(const float* frames, int count) con
   try {
     c10::InferenceMode inference;
     const torch::Tensor images = FramesTensor(frames, count, config());
-    torch::Tensor absolute, embeddings;
-    if (packed_) {
-      absolute = torch::zeros({count});
-      std::vector<torch::Tensor> member_embeddings;
-      const torch::Tensor packed_images = nn::PackedCnnEncoder::ToPacked(images);
-      for (size_t m = 0; m < packed_->absolute.size(); ++m) {
-        absolute += nets_->absolute->member(m)->score(packed_->absolute[m].forward(packed_images));
-        member_embeddings.push_back(nets_->relative->member(m)->embed_features(
-            packed_->relative[m].forward(packed_images)));
+    const int members = config().ensemble_size;
+    const torch::Tensor packed_images =
+        packed_ ? nn::PackedCnnEncoder::ToPacked(images) : torch::Tensor();
+    // Task m < M: absolute member m's scores [N]; task M + m: relative member m's
+    // embeddings [N, E]. Members share nothing, so they run on the pool's cores at once.
+    std::vector<torch::Tensor> outputs(2 * members);
+    RunTasks(pool, 2 * members, [&](int task) {
+      c10::InferenceMode member_inference;  // thread-local: each worker sets its own
+      const int m = task % members;
+      if (task < members) {
+        auto net = nets_->absolute->member(m);
+        outputs[task] = packed_ ? net->score(packed_->absolute[m].forward(packed_images))
+                                : net->forward(images);
+      } else {
+        auto net = nets_->relative->member(m);
+        outputs[task] = packed_ ? net->embed_features(packed_->relative[m].forward(packed_images))
+                                : net->embed(images);
       }
-      absolute = (absolute / static_cast<double>(packed_->absolute.size())).contiguous();
-      embeddings = torch::stack(member_embeddings, 1).contiguous();  // [N, M, E]
-    } else {
-      absolute = nets_->absolute->forward(images).contiguous();                     // [N]
-      embeddings = nets_->relative->embed(images).permute({1, 0, 2}).contiguous();  // [N, M, E]
-    }
+    });
+    torch::Tensor absolute = outputs[0].clone();
+    for (int m = 1; m < members; ++m) absolute += outputs[m];
+    absolute = (absolute / static_cast<double>(members)).contiguous();  // [N]
+    const torch::Tensor embeddings =
+        torch::stack(std::vector<torch::Tensor>(outputs.begin() + members, outputs.end()), 1)
+            .contiguous();  // [N, M, E]
     out.absolute.assign(absolute.data_ptr<float>(), absolute.data_ptr<float>() + count);
     out.embeddings.assign(embeddings.data_ptr<float>(),
                           embeddings.data_ptr<float>() + embeddings.numel());

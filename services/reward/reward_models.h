@@ -18,6 +18,7 @@ namespace nn {
 struct ModelSet;
 struct PackedEncoders;
 }  // namespace nn
+class ComputePool;
 class PreferenceTrainer;
 
 struct TrainingMetrics {
@@ -69,8 +70,9 @@ class RewardModels {
   int frame_floats() const;     // 3 * input_height * input_width
   int embedding_width() const;  // ensemble_size * embedding_dim
 
-  // frames: [count, 3, H, W] floats in [0, 1], H x W = the model input size.
-  StatusOr<EncodedFrames> Encode(const float* frames, int count) const;
+  // frames: [count, 3, H, W] floats in [0, 1], H x W = the model input size. With a pool, the
+  // members of both ensembles run on its threads at once; without, on this thread.
+  StatusOr<EncodedFrames> Encode(const float* frames, int count, ComputePool* pool = nullptr) const;
   // earlier/later: [count, embedding_width] embeddings from Encode (any order of frames).
   StatusOr<std::vector<Comparison>> Compare(const float* earlier, const float* later,
                                             int count) const;
@@ -94,7 +96,8 @@ class RewardModels {
 
 // Gives LibTorch's intra-op pool `intra_op_threads` threads and OpenBLAS `blas_threads`
 // (default 1), so the two pools do not oversubscribe the cores, and keeps large activation
-// buffers in the heap between calls. Call once at start-up.
+// buffers in the heap between calls. Call once at start-up. Serving uses 1 and spreads the
+// members over a ComputePool instead (see compute_pool.h).
 void ConfigureComputeThreads(int intra_op_threads, int blas_threads = 1);
 
 }  // namespace ar3l::reward

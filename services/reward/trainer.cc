@@ -7,6 +7,7 @@
 #include <numeric>
 #include <random>
 
+#include "services/reward/compute_pool.h"
 #include "services/reward/nn/model_set.h"
 
 namespace ar3l::reward {
@@ -140,52 +141,55 @@ Status PreferenceTrainer::AddPair(const float* first, const float* second, int l
   return Status::Ok();
 }
 
-StatusOr<TrainingMetrics> PreferenceTrainer::Train(int updates) {
+StatusOr<TrainingMetrics> PreferenceTrainer::Train(int updates, ComputePool* pool) {
   if (updates <= 0) return InvalidArgumentError("train: updates must be positive");
   if (labels_.empty()) return FailedPreconditionError("train: no labelled pairs yet");
   const ModelConfig& c = config();
+  const int members = c.ensemble_size;
   const torch::Tensor all_labels =
       torch::from_blob(labels_.data(), {static_cast<int64_t>(labels_.size())}, torch::kInt32)
           .to(torch::kLong);
+  // Task m < M: absolute member m, Bradley-Terry on its own minibatch (both images in one
+  // pass); task M + m: relative member m, cross-entropy on the comparison head. Members share
+  // no parameters, so each backward touches only its own member's gradients and the tasks
+  // can run at once; the optimisers then step every member together.
+  auto member_step = [&](int task) {
+    const int m = task % members;
+    const bool is_absolute = task < members;
+    MemberShuffle& shuffle =
+        is_absolute ? state_->absolute_shuffles[m] : state_->relative_shuffles[m];
+    const torch::Tensor index =
+        torch::tensor(shuffle.Draw(labels_.size(), c.batch_size), torch::kLong);
+    const int64_t b = index.size(0);
+    const torch::Tensor images =
+        torch::cat({GatherImages(first_pixels_, index, c), GatherImages(second_pixels_, index, c)});
+    const torch::Tensor labels = all_labels.index_select(0, index);
+    nn::LossAndAccuracy result;
+    if (is_absolute) {
+      const torch::Tensor scores = state_->nets.absolute->member(m)->forward(images);
+      result = nn::BradleyTerryLoss(scores.slice(0, 0, b), scores.slice(0, b), labels);
+    } else {
+      auto siamese = state_->nets.relative->member(m);
+      const torch::Tensor embeddings = siamese->embed(images);
+      result = nn::RelativeLoss(siamese->compare(embeddings.slice(0, 0, b), embeddings.slice(0, b)),
+                                labels);
+    }
+    result.loss.backward();
+    return result;
+  };
   StepTotals absolute, relative;
   try {
+    std::vector<nn::LossAndAccuracy> results(2 * members);
     for (int step = 0; step < updates; ++step) {
-      torch::Tensor absolute_loss, relative_loss;
-      for (int m = 0; m < c.ensemble_size; ++m) {
-        // Absolute member m: Bradley-Terry on its own minibatch; both images in one pass.
-        const torch::Tensor index = torch::tensor(
-            state_->absolute_shuffles[m].Draw(labels_.size(), c.batch_size), torch::kLong);
-        const int64_t b = index.size(0);
-        const torch::Tensor images = torch::cat(
-            {GatherImages(first_pixels_, index, c), GatherImages(second_pixels_, index, c)});
-        const torch::Tensor scores = state_->nets.absolute->member(m)->forward(images);
-        const auto a = nn::BradleyTerryLoss(scores.slice(0, 0, b), scores.slice(0, b),
-                                            all_labels.index_select(0, index));
-        absolute.Add(a);
-        absolute_loss = absolute_loss.defined() ? absolute_loss + a.loss : a.loss;
-
-        // Relative member m: cross-entropy on the comparison head, its own minibatch.
-        const torch::Tensor rel_index = torch::tensor(
-            state_->relative_shuffles[m].Draw(labels_.size(), c.batch_size), torch::kLong);
-        const int64_t rb = rel_index.size(0);
-        auto siamese = state_->nets.relative->member(m);
-        const torch::Tensor embeddings =
-            siamese->embed(torch::cat({GatherImages(first_pixels_, rel_index, c),
-                                       GatherImages(second_pixels_, rel_index, c)}));
-        const auto r =
-            nn::RelativeLoss(siamese->compare(embeddings.slice(0, 0, rb), embeddings.slice(0, rb)),
-                             all_labels.index_select(0, rel_index));
-        relative.Add(r);
-        relative_loss = relative_loss.defined() ? relative_loss + r.loss : r.loss;
-      }
-      // Members share no parameters, so one backward of the summed losses is the same as
-      // stepping each member on its own loss.
       state_->absolute_optimizer.zero_grad();
-      absolute_loss.backward();
-      state_->absolute_optimizer.step();
       state_->relative_optimizer.zero_grad();
-      relative_loss.backward();
+      RunTasks(pool, 2 * members, [&](int task) { results[task] = member_step(task); });
+      state_->absolute_optimizer.step();
       state_->relative_optimizer.step();
+      for (int m = 0; m < members; ++m) {
+        absolute.Add(results[m]);
+        relative.Add(results[members + m]);
+      }
     }
   } catch (const std::exception& e) {
     return InternalError(std::string("train: ") + e.what());

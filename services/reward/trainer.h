@@ -14,6 +14,8 @@
 
 namespace ar3l::reward {
 
+class ComputePool;
+
 class PreferenceTrainer {
  public:
   ~PreferenceTrainer();
@@ -34,9 +36,10 @@ class PreferenceTrainer {
   size_t pair_count() const { return labels_.size(); }
 
   // Runs `updates` gradient steps. In each, every member of both ensembles takes its own
-  // minibatch of batch_size pairs from its own shuffle of the pairs. FAILED_PRECONDITION
-  // when there are no pairs yet.
-  StatusOr<TrainingMetrics> Train(int updates);
+  // minibatch of batch_size pairs from its own shuffle of the pairs (on the pool's threads at
+  // once when one is given; the result is the same). FAILED_PRECONDITION when there are no
+  // pairs yet.
+  StatusOr<TrainingMetrics> Train(int updates, ComputePool* pool = nullptr);
   const TrainingMetrics& metrics() const { return metrics_; }
 
   // An immutable copy of the current weights with the next version number.

@@ -3,7 +3,7 @@ ar3l_add_test(reward_rule_tests
   LIBS ar3l_reward_rules)
 
 ar3l_add_test(reward_model_tests TORCH_MAIN
-  SOURCES networks_test.cc checkpoint_test.cc trainer_test.cc
+  SOURCES networks_test.cc checkpoint_test.cc trainer_test.cc compute_pool_test.cc
   LIBS ar3l_reward_models ar3l_torch ar3l_test_support)
 
 ar3l_add_test(reward_learning_tests TORCH_MAIN

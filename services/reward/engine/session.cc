@@ -88,32 +88,35 @@ Status Session::Restore() {
 
 std::vector<StatusOr<RewardValues>> Session::ComputeRewards(
     const std::vector<ObservationView>& batch) {
-  if (batch.empty()) return {};
-  PreparedBatch prepared = Prepare(batch);  // decoding runs on the caller's thread
-  if (!prepared.valid.empty()) {
-    InferenceJob job{&prepared, {}};
-    std::future<void> done = job.done.get_future();
-    bool inline_run = false;
-    {
-      std::lock_guard<std::mutex> lock(jobs_mutex_);
-      if (jobs_stop_) {
-        inline_run = true;  // shutting down: no batcher any more
-      } else {
-        jobs_.push_back(&job);
-      }
-    }
-    if (inline_run) {
-      Infer({&prepared});
-    } else {
-      jobs_wake_.notify_one();
-      done.wait();
-    }
-  }
-  Finish(prepared);
-  return std::move(prepared.results);
+  return Collect(Submit(batch));
 }
 
-Session::PreparedBatch Session::Prepare(const std::vector<ObservationView>& batch) {
+std::unique_ptr<Session::Pending> Session::Submit(const std::vector<ObservationView>& batch) {
+  auto pending = std::make_unique<Pending>();
+  pending->prepared = Prepare(batch);  // decoding runs on the caller's thread
+  if (pending->prepared.valid.empty()) return pending;
+  pending->queued = true;
+  pending->done_future = pending->done.get_future();
+  {
+    std::lock_guard<std::mutex> lock(jobs_mutex_);
+    if (!jobs_stop_) {
+      jobs_.push_back(pending.get());
+      jobs_wake_.notify_one();
+      return pending;
+    }
+  }
+  Infer({&pending->prepared});  // shutting down: no batcher any more
+  pending->done.set_value();
+  return pending;
+}
+
+std::vector<StatusOr<RewardValues>> Session::Collect(std::unique_ptr<Pending> pending) {
+  if (pending->queued) pending->done_future.wait();
+  Finish(pending->prepared);
+  return std::move(pending->prepared.results);
+}
+
+PreparedBatch Session::Prepare(const std::vector<ObservationView>& batch) {
   const ModelConfig& mc = settings_.model;
   const size_t floats = 3ull * mc.input_height * mc.input_width;
   PreparedBatch prepared;
@@ -140,24 +143,24 @@ Session::PreparedBatch Session::Prepare(const std::vector<ObservationView>& batc
 
 void Session::InferenceLoop() {
   for (;;) {
-    std::vector<InferenceJob*> jobs;
+    std::vector<Pending*> jobs;
     {
       std::unique_lock<std::mutex> lock(jobs_mutex_);
       jobs_wake_.wait(lock, [&] { return jobs_stop_ || !jobs_.empty(); });
       if (jobs_.empty()) return;  // stopping, and nothing left to answer
       // Everything queued, up to the batch cap: concurrent streams share one encoder pass.
       size_t frames = 0;
-      while (!jobs_.empty() && (jobs.empty() || frames + jobs_.front()->batch->valid.size() <=
+      while (!jobs_.empty() && (jobs.empty() || frames + jobs_.front()->prepared.valid.size() <=
                                                     limits_.max_inference_batch)) {
-        frames += jobs_.front()->batch->valid.size();
+        frames += jobs_.front()->prepared.valid.size();
         jobs.push_back(jobs_.front());
         jobs_.pop_front();
       }
     }
     std::vector<PreparedBatch*> batches;
-    for (InferenceJob* job : jobs) batches.push_back(job->batch);
+    for (Pending* job : jobs) batches.push_back(&job->prepared);
     Infer(batches);
-    for (InferenceJob* job : jobs) job->done.set_value();
+    for (Pending* job : jobs) job->done.set_value();
   }
 }
 
@@ -175,7 +178,7 @@ void Session::Infer(const std::vector<PreparedBatch*>& batches) {
     pixels = merged.data();
   }
   const std::shared_ptr<const RewardModels> snapshot = models();
-  auto encoded = snapshot->Encode(pixels, static_cast<int>(frames));
+  auto encoded = snapshot->Encode(pixels, static_cast<int>(frames), limits_.compute_pool);
   auto fail_all = [&](const Status& status) {
     for (PreparedBatch* b : batches) {
       for (size_t i : b->valid) b->results[i] = status;
@@ -413,7 +416,7 @@ Status Session::LoadNewLabels() {
 }
 
 Status Session::TrainAndPublish(int updates) {
-  auto metrics = trainer_->Train(updates);
+  auto metrics = trainer_->Train(updates, limits_.compute_pool);
   if (!metrics.ok()) return metrics.status();
   train_updates_ += updates;
   return Publish(trainer_->Snapshot());

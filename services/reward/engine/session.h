@@ -20,6 +20,7 @@
 
 #include "services/common/image.h"
 #include "services/common/status.h"
+#include "services/reward/compute_pool.h"
 #include "services/reward/engine/env_streams.h"
 #include "services/reward/engine/replay_buffer.h"
 #include "services/reward/engine/session_settings.h"
@@ -51,11 +52,11 @@ struct RewardValues {
 };
 
 struct SessionCounters {
-  uint64_t frames = 0;           // observations rewarded
-  uint64_t frame_errors = 0;     // observations rejected
-  uint64_t env_steps = 0;        // = frames: each rewarded observation is one env step
-  uint64_t queries_sampled = 0;  // pairs written as pending queries
-  uint64_t labels_loaded = 0;    // labels in the trainer's set
+  uint64_t frames = 0;            // observations rewarded
+  uint64_t frame_errors = 0;      // observations rejected
+  uint64_t env_steps = 0;         // = frames: each rewarded observation is one env step
+  uint64_t queries_sampled = 0;   // pairs written as pending queries
+  uint64_t labels_loaded = 0;     // labels in the trainer's set
   uint64_t labels_duplicate = 0;  // labels for already-labelled queries (nothing changed)
   uint64_t labels_rejected = 0;   // labels refused (bad value, frames, record)
   uint64_t train_updates = 0;
@@ -70,6 +71,19 @@ struct EngineLimits {
   size_t max_train_updates_per_round = 10;  // keeps the worker responsive to stop
   size_t max_inference_batch = 256;         // observations merged into one encoder pass
   uint64_t max_update_backlog = 500;        // scheduled updates not yet run, at most
+  // The cores model compute may use, shared by every session (inference and training); null
+  // runs each encoder pass and update on the calling thread alone. Not owned.
+  ComputePool* compute_pool = nullptr;
+};
+
+// One request on its way: decoded on the caller's thread (Prepare), rewarded on the session's
+// inference thread together with whatever else is queued (Infer), finished on the caller's
+// thread again (Finish: replay compression, counters).
+struct PreparedBatch {
+  const std::vector<ObservationView>* batch = nullptr;
+  std::vector<StatusOr<RewardValues>> results;
+  std::vector<float> pixels;  // [valid, 3, H, W]
+  std::vector<size_t> valid;  // request positions of decodable frames, in order
 };
 
 class Session {
@@ -93,6 +107,20 @@ class Session {
   // to EngineLimits::max_inference_batch observations); requests are applied in arrival
   // order, the observations of one request in their order.
   std::vector<StatusOr<RewardValues>> ComputeRewards(const std::vector<ObservationView>& batch);
+
+  // ComputeRewards in two halves, so that a caller with several requests in flight (a stream)
+  // decodes the next one while this one is in inference. Submit decodes on this thread and
+  // queues the batch; Collect waits for its rewards and finishes it (replay, counters). Every
+  // Submit must be Collected; batches are applied in Submit order. `batch` and the frames it
+  // views must stay alive until Collect returns.
+  struct Pending {  // one submitted batch; callers only hold it
+    PreparedBatch prepared;
+    std::promise<void> done;        // set by the inference thread
+    std::future<void> done_future;  // taken before queueing, waited on by Collect
+    bool queued = false;            // false: nothing to infer (every frame rejected)
+  };
+  std::unique_ptr<Pending> Submit(const std::vector<ObservationView>& batch);
+  std::vector<StatusOr<RewardValues>> Collect(std::unique_ptr<Pending> pending);
 
   // Runs `updates` gradient steps now on the labels in storage (offline use); publishes and
   // checkpoints. FAILED_PRECONDITION when there are no labels.
@@ -122,20 +150,6 @@ class Session {
  private:
   Session(std::string id, SessionSettings settings, storage::Database* db, EngineLimits limits,
           Clock clock);
-
-  // One request on its way: decoded on the caller's thread (Prepare), rewarded on the
-  // inference thread together with whatever else is queued (Infer), finished on the caller's
-  // thread again (Finish: replay compression, counters).
-  struct PreparedBatch {
-    const std::vector<ObservationView>* batch = nullptr;
-    std::vector<StatusOr<RewardValues>> results;
-    std::vector<float> pixels;  // [valid, 3, H, W]
-    std::vector<size_t> valid;  // request positions of decodable frames, in order
-  };
-  struct InferenceJob {
-    PreparedBatch* batch;
-    std::promise<void> done;
-  };
 
   Status Restore();
   PreparedBatch Prepare(const std::vector<ObservationView>& batch);
@@ -183,7 +197,7 @@ class Session {
 
   std::mutex jobs_mutex_;
   std::condition_variable jobs_wake_;
-  std::deque<InferenceJob*> jobs_;
+  std::deque<Pending*> jobs_;  // submitted, not yet inferred, in Submit order
   bool jobs_stop_ = false;
   std::thread inference_;  // one thread runs every reward computation: one compute pool
 

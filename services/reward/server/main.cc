@@ -40,12 +40,12 @@ int Run(const ServerOptions& options) {
   sigaddset(&signals, SIGINT);
   pthread_sigmask(SIG_BLOCK, &signals, nullptr);
 
-  // Default: half the cores. Each session's inference thread and its trainer thread run their
-  // own compute, and decoding and gRPC need a core too; on 2 cores one compute thread per pool
-  // measured 20% more frames/s with 4 streams and a 3x lower single-env p99 than two.
+  // Model compute: one pool of --compute-threads threads (default: every core) shared by all
+  // sessions, each encoder pass and training update spread over it member by member;
+  // LibTorch's own OpenMP pool stays at one thread (see services/reward/compute_pool.h).
   const int cores = std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
-  ConfigureComputeThreads(options.compute_threads > 0 ? options.compute_threads
-                                                      : std::max(1, cores / 2));
+  ConfigureComputeThreads(1);
+  ComputePool compute_pool(options.compute_threads > 0 ? options.compute_threads : cores);
   auto token = ReadBearerToken(options.auth_token_file, options.auth_token_env);
   auto credentials =
       ServerCredentialsFromFiles(options.tls_cert, options.tls_key, options.tls_client_ca);
@@ -62,6 +62,7 @@ int Run(const ServerOptions& options) {
   EngineLimits limits;
   limits.decode.max_pixels = options.max_pixels;
   limits.decode.max_side = options.max_side;
+  limits.compute_pool = &compute_pool;
   auto manager = SessionManager::Open(db->get(), limits, nullptr);
   if (!manager.ok()) {
     Log("error", "restore", "\"error\":" + Quoted(manager.status().ToString()));

@@ -1,6 +1,9 @@
 #include "services/reward/server/reward_service.h"
 
 #include <cmath>
+#include <condition_variable>
+#include <deque>
+#include <mutex>
 #include <thread>
 
 #include "services/common/grpc_support.h"
@@ -272,9 +275,8 @@ grpc::Status RewardServiceImpl::DeleteSession(grpc::ServerContext* context,
   });
 }
 
-Status RewardServiceImpl::Compute(const v1::ComputeRewardsRequest& request,
-                                  v1::ComputeRewardsResponse* response) {
-  response->set_request_id(request.request_id());
+Status RewardServiceImpl::StartCompute(ComputeCall* call) {
+  const v1::ComputeRewardsRequest& request = *call->request;
   AR3L_RETURN_IF_ERROR(RequireSessionId(request.session_id()));
   if (static_cast<uint32_t>(request.observations_size()) > options_.max_observations) {
     return ResourceExhaustedError("observations: " + std::to_string(request.observations_size()) +
@@ -283,52 +285,58 @@ Status RewardServiceImpl::Compute(const v1::ComputeRewardsRequest& request,
   }
   auto session = manager_->Get(request.session_id());
   if (!session.ok()) return session.status();
-  std::vector<ObservationView> batch(request.observations_size());
-  std::vector<std::optional<Status>> invalid(batch.size());
+  call->session = std::move(*session);
+  call->invalid.assign(request.observations_size(), std::nullopt);
   for (int i = 0; i < request.observations_size(); ++i) {
     const v1::Observation& obs = request.observations(i);
     const std::string where = "observations[" + std::to_string(i) + "]";
     if (obs.has_ground_truth() && !std::isfinite(obs.ground_truth())) {
-      invalid[i] = InvalidArgumentError(where + ".ground_truth: must be finite");
+      call->invalid[i] = InvalidArgumentError(where + ".ground_truth: must be finite");
       continue;
     }
     if (obs.has_env_reward() && !std::isfinite(obs.env_reward())) {
-      invalid[i] = InvalidArgumentError(where + ".env_reward: must be finite");
+      call->invalid[i] = InvalidArgumentError(where + ".env_reward: must be finite");
       continue;
     }
     auto view = ViewOfProtoImage(obs.frame(), where + ".frame");
     if (!view.ok()) {
-      invalid[i] = view.status();
+      call->invalid[i] = view.status();
       continue;
     }
-    batch[i] = {obs.env_id(),
-                obs.episode_id(),
-                obs.step(),
-                *view,
-                obs.has_ground_truth() ? std::optional<double>(obs.ground_truth()) : std::nullopt,
-                obs.has_env_reward() ? std::optional<double>(obs.env_reward()) : std::nullopt};
+    // Items whose encoding is unusable skip the engine but keep their place in the response.
+    call->usable.push_back(
+        {obs.env_id(), obs.episode_id(), obs.step(), *view,
+         obs.has_ground_truth() ? std::optional<double>(obs.ground_truth()) : std::nullopt,
+         obs.has_env_reward() ? std::optional<double>(obs.env_reward()) : std::nullopt});
+    call->position.push_back(i);
   }
-  // Items whose encoding is unusable skip the engine but keep their place in the response.
-  std::vector<ObservationView> usable;
-  std::vector<size_t> position;
-  for (size_t i = 0; i < batch.size(); ++i) {
-    if (invalid[i]) continue;
-    usable.push_back(batch[i]);
-    position.push_back(i);
+  const size_t rejected = request.observations_size() - call->usable.size();
+  if (rejected != 0) call->session->CountFrameErrors(rejected);
+  call->pending = call->session->Submit(call->usable);
+  return Status::Ok();
+}
+
+void RewardServiceImpl::FinishCompute(ComputeCall* call, v1::ComputeRewardsResponse* response) {
+  response->set_request_id(call->request->request_id());
+  if (!call->status.ok()) {  // the whole request was refused
+    response->mutable_error()->set_code(static_cast<int32_t>(call->status.code()));
+    response->mutable_error()->set_message(call->status.message());
+    return;
   }
-  if (usable.size() < batch.size()) (*session)->CountFrameErrors(batch.size() - usable.size());
-  const auto results = (*session)->ComputeRewards(usable);
-  std::vector<const StatusOr<RewardValues>*> by_item(batch.size(), nullptr);
-  for (size_t j = 0; j < results.size(); ++j) by_item[position[j]] = &results[j];
+  const auto results = call->session->Collect(std::move(call->pending));
+  const size_t count = call->invalid.size();
+  std::vector<const StatusOr<RewardValues>*> by_item(count, nullptr);
+  for (size_t j = 0; j < results.size(); ++j) by_item[call->position[j]] = &results[j];
   uint64_t ok = 0;
-  for (size_t i = 0; i < batch.size(); ++i) {
+  for (size_t i = 0; i < count; ++i) {
     v1::ComputeRewardsResponse::Item* item = response->add_items();
-    const Status status = invalid[i] ? *invalid[i] : by_item[i]->status();
+    const std::optional<Status>& invalid = call->invalid[i];
+    const Status status = invalid ? *invalid : by_item[i]->status();
     if (!status.ok()) {
       item->mutable_error()->set_code(static_cast<int32_t>(status.code()));
-      item->mutable_error()->set_message(invalid[i] ? status.message()
-                                                    : "observations[" + std::to_string(i) + "]." +
-                                                          status.message());
+      item->mutable_error()->set_message(invalid ? status.message()
+                                                 : "observations[" + std::to_string(i) + "]." +
+                                                       status.message());
       continue;
     }
     const RewardValues& r = by_item[i]->value();
@@ -340,36 +348,82 @@ Status RewardServiceImpl::Compute(const v1::ComputeRewardsRequest& request,
     ++ok;
   }
   if (frames_) frames_->Increment(double(ok));
-  if (frame_errors_) frame_errors_->Increment(double(batch.size() - ok));
-  return Status::Ok();
+  if (frame_errors_) frame_errors_->Increment(double(count - ok));
 }
 
 grpc::Status RewardServiceImpl::ComputeRewards(grpc::ServerContext* context,
                                                const v1::ComputeRewardsRequest* request,
                                                v1::ComputeRewardsResponse* response) {
-  return Serve("ComputeRewards", context, [&] { return Compute(*request, response); });
+  return Serve("ComputeRewards", context, [&]() -> Status {
+    ComputeCall call;
+    call.request = request;
+    Status status = StartCompute(&call);
+    if (!status.ok()) return status;  // unary: a refused request is the call's status
+    FinishCompute(&call, response);
+    return Status::Ok();
+  });
 }
 
 grpc::Status RewardServiceImpl::StreamRewards(
     grpc::ServerContext* context,
     grpc::ServerReaderWriter<v1::ComputeRewardsResponse, v1::ComputeRewardsRequest>* stream) {
   return Serve("StreamRewards", context, [&]() -> Status {
-    v1::ComputeRewardsRequest request;
-    while (stream->Read(&request)) {
-      v1::ComputeRewardsResponse response;
-      const auto start = Clock::now();
-      Status status = Compute(request, &response);
-      if (!status.ok()) {  // a bad request does not end the stream
-        response.clear_items();
-        response.mutable_error()->set_code(static_cast<int32_t>(status.code()));
-        response.mutable_error()->set_message(status.message());
+    // This thread reads and submits; `answers` collects and writes, in request order. A client
+    // with several requests in flight has the next one decoded while this one is in inference;
+    // at most kStreamReadAhead wait for their answers (beyond that, gRPC flow control holds
+    // the client back).
+    constexpr size_t kStreamReadAhead = 4;
+    std::mutex mutex;
+    std::condition_variable changed;
+    std::deque<std::unique_ptr<ComputeCall>> submitted;
+    bool reads_done = false;
+    std::thread answers([&] {
+      bool client_gone = false;
+      for (;;) {
+        std::unique_ptr<ComputeCall> call;
+        {
+          std::unique_lock<std::mutex> lock(mutex);
+          changed.wait(lock, [&] { return reads_done || !submitted.empty(); });
+          if (submitted.empty()) return;
+          call = std::move(submitted.front());
+          submitted.pop_front();
+        }
+        changed.notify_all();
+        v1::ComputeRewardsResponse response;
+        FinishCompute(call.get(), &response);  // always: every Submit is collected
+        if (latency_) {
+          latency_->WithLabels({"StreamRewards.message"})
+              .Observe(std::chrono::duration<double>(Clock::now() - call->start).count());
+        }
+        if (!client_gone && !stream->Write(response)) client_gone = true;
       }
-      if (latency_) {
-        latency_->WithLabels({"StreamRewards.message"})
-            .Observe(std::chrono::duration<double>(Clock::now() - start).count());
+    });
+    auto finish_reading = [&] {
+      {
+        std::lock_guard<std::mutex> lock(mutex);
+        reads_done = true;
       }
-      if (!stream->Write(response)) break;  // the client went away
+      changed.notify_all();
+      answers.join();
+    };
+    try {
+      for (;;) {
+        auto call = std::make_unique<ComputeCall>();
+        if (!stream->Read(&call->owned_request)) break;
+        call->request = &call->owned_request;
+        call->start = Clock::now();
+        call->status = StartCompute(call.get());  // a bad request does not end the stream
+        std::unique_lock<std::mutex> lock(mutex);
+        changed.wait(lock, [&] { return submitted.size() < kStreamReadAhead; });
+        submitted.push_back(std::move(call));
+        lock.unlock();
+        changed.notify_all();
+      }
+    } catch (...) {
+      finish_reading();
+      throw;
     }
+    finish_reading();
     return Status::Ok();
   });
 }

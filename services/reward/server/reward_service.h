@@ -5,7 +5,10 @@
 #include <grpcpp/grpcpp.h>
 
 #include <chrono>
+#include <memory>
+#include <optional>
 #include <string>
+#include <vector>
 
 #include "ar3l/v1/reward_service.grpc.pb.h"
 #include "services/common/metrics.h"
@@ -57,8 +60,23 @@ class RewardServiceImpl final : public v1::RewardService::Service {
   // Runs one handler body with authentication, metrics and exception safety around it.
   template <typename Body>
   grpc::Status Serve(const char* rpc, grpc::ServerContext* context, Body body);
-  // Rewards for one request; whole-request problems come back as a Status.
-  Status Compute(const v1::ComputeRewardsRequest& request, v1::ComputeRewardsResponse* response);
+  // One ComputeRewards request between its two halves: checked, converted and submitted to
+  // its session (StartCompute), then collected and answered (FinishCompute). Streams start
+  // the next request while this one is in inference.
+  struct ComputeCall {
+    const v1::ComputeRewardsRequest* request = nullptr;  // the engine views its frames
+    v1::ComputeRewardsRequest owned_request;             // a stream's message, read here
+    std::chrono::steady_clock::time_point start;
+    Status status;  // a refusal of the whole request (then nothing was submitted)
+    std::shared_ptr<Session> session;
+    std::vector<ObservationView> usable;         // observations given to the engine
+    std::vector<size_t> position;                // their indices in the request
+    std::vector<std::optional<Status>> invalid;  // per request item: refused before the engine
+    std::unique_ptr<Session::Pending> pending;
+  };
+  // Whole-request problems come back as a Status, and then nothing is submitted.
+  Status StartCompute(ComputeCall* call);
+  void FinishCompute(ComputeCall* call, v1::ComputeRewardsResponse* response);
   Status FillSession(const Session& session, v1::Session* out);
   Status FillModelInfo(const Session& session, v1::ModelInfo* out);
   void RegisterMetrics();

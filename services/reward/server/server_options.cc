@@ -135,7 +135,7 @@ std::string ServerOptions::Usage() {
   --metrics-listen HOST:PORT    Prometheus /metrics and /healthz (default 127.0.0.1:9464; off)
   --port-file PATH              write the bound gRPC port here once serving
   --max-message-bytes N         per message (default 67108864)
-  --compute-threads N           LibTorch threads per pool (default: half the cores)
+  --compute-threads N           model compute threads, shared by all sessions (default: cores)
   --max-pixels N                per decoded frame (default 16777216)
   --max-side N                  per frame side (default 16384)
   --tls-cert PEM --tls-key PEM  serve TLS

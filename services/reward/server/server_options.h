@@ -16,7 +16,7 @@ struct ServerOptions {
   std::string metrics_listen = "127.0.0.1:9464";  // Prometheus /metrics; "off" disables
   std::string port_file;                          // if set, the bound gRPC port is written here
   int64_t max_message_bytes = 64 << 20;           // per gRPC message, both directions
-  int compute_threads = 0;                  // LibTorch threads per compute pool; 0 = half the cores
+  int compute_threads = 0;                  // threads of the shared compute pool; 0 = every core
   uint64_t max_pixels = 4096ull * 4096ull;  // per decoded frame (decompression bombs)
   uint32_t max_side = 16384;                // per frame side
   std::string tls_cert, tls_key;            // PEM files; both set = TLS
