@@ -247,6 +247,47 @@ TEST_F(ClientTest, StreamAnswersInOrderAndSurvivesABadRequest) {
   EXPECT_EQ(stats->counters().frames(), 4u * (kSteps + 1));
 }
 
+// The server reads ahead of its answers on a stream (decoding the next request while one is
+// in inference): a client that sends everything before reading anything must get exactly the
+// rewards of a client that steps one request at a time, in order.
+TEST_F(ClientTest, ReadAheadGivesTheRewardsOfStepByStep) {
+  constexpr int kSteps = 30;  // well past the server's read-ahead, so flow control holds it
+  std::vector<std::vector<std::vector<RewardItem>>> runs;
+  for (const std::string id : {"stepped", "flooded"}) {
+    const std::string session = CreateRingSession(id);
+    RewardStream stream = client().OpenStream(session);
+    RingEnvs envs(3, 5);
+    std::vector<std::vector<RewardItem>> rewards;
+    if (id == "stepped") {
+      for (int t = 0; t < kSteps; ++t) {
+        auto batch = stream.Step(envs.Step());
+        ASSERT_TRUE(batch.ok() && batch->ok());
+        rewards.push_back(batch->items);
+      }
+    } else {
+      for (int t = 0; t < kSteps; ++t) ASSERT_TRUE(stream.Send(envs.Step()).ok());
+      for (int t = 0; t < kSteps; ++t) {
+        auto batch = stream.Receive();
+        ASSERT_TRUE(batch.ok() && batch->ok());
+        EXPECT_EQ(batch->request_id, static_cast<uint64_t>(t));
+        rewards.push_back(batch->items);
+      }
+    }
+    ASSERT_TRUE(stream.Close().ok());
+    runs.push_back(std::move(rewards));
+  }
+  for (int t = 0; t < kSteps; ++t) {
+    for (size_t env = 0; env < 3; ++env) {
+      const RewardItem& a = runs[0][t][env];
+      const RewardItem& b = runs[1][t][env];
+      ASSERT_TRUE(a.ok() && b.ok());
+      EXPECT_EQ(a.absolute, b.absolute) << "step " << t << " env " << env;
+      EXPECT_EQ(a.relative, b.relative) << "step " << t << " env " << env;
+      EXPECT_EQ(a.dual, b.dual) << "step " << t << " env " << env;
+    }
+  }
+}
+
 TEST_F(ClientTest, LeaseAndIngestRoundTripWithTheScriptedTeacher) {
   const std::string session = CreateRingSession("labels");
   {
