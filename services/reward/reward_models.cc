@@ -6,8 +6,10 @@
 #include <malloc.h>
 #include <torch/serialize/archive.h>
 
+#include <algorithm>
 #include <cstring>
 #include <sstream>
+#include <thread>
 
 #include "services/reward/compute_pool.h"
 #include "services/reward/nn/model_set.h"
@@ -398,6 +400,10 @@ void ConfigureComputeThreads(int intra_op_threads, int blas_threads) {
   // a page-fault storm measured here at up to 10x slower. Keep them in the heap instead.
   mallopt(M_MMAP_THRESHOLD, 64 << 20);
   mallopt(M_TRIM_THRESHOLD, 256 << 20);
+  // Those kept buffers are per malloc arena, and glibc makes up to 8 per core: with the
+  // compute pool and per-stream threads each arena kept its own peak of activations (server
+  // RSS 478 MiB after the 100k-step benchmark; 378 MiB with one arena per core).
+  mallopt(M_ARENA_MAX, std::max(2, static_cast<int>(std::thread::hardware_concurrency())));
 }
 
 }  // namespace ar3l::reward

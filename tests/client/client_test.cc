@@ -6,6 +6,7 @@
 #include <optional>
 #include <set>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "clients/cpp/reward_client.h"
@@ -429,6 +430,63 @@ TEST_F(ClientTest, TrainExportAndImportCheckpoint) {
   ASSERT_TRUE(stats.ok()) << stats.error().ToString();
   EXPECT_EQ(stats->sessions(), 1u);
   EXPECT_FALSE(stats->server_version().empty());
+}
+
+// ---- shutdown ---------------------------------------------------------------------------------
+
+// SIGTERM drains: a Train call running when the signal comes finishes with OK (and its
+// checkpoint is kept), new calls are refused UNAVAILABLE, and an idle stream and connection do
+// not hold the server for its 60 s grace period.
+TEST(ShutdownTest, DrainsWorkInProgressAndDoesNotWaitForIdleStreams) {
+  ServerProcessOptions options;
+  options.extra_args = {"--shutdown-grace-seconds", "60"};
+  ServerProcess server(options);
+  ASSERT_TRUE(server.Start());
+  auto connected = RewardClient::Connect(server.address());
+  ASSERT_TRUE(connected.ok());
+  RewardClient& client = *connected;
+  auto session = client.CreateSession("drain", RingConfig());
+  ASSERT_TRUE(session.ok()) << session.error().ToString();
+  std::vector<client::PairLabel> pairs;
+  for (int first = 0; first < kRingPositions; ++first) {
+    const int second = (first + 1) % kRingPositions;
+    pairs.push_back({"drain",
+                     client::EncodedImage(RingPng(first)),
+                     client::EncodedImage(RingPng(second)),
+                     double(first),
+                     double(second),
+                     RingWorldLabel(first, second),
+                     {}});
+  }
+  ASSERT_TRUE(client.IngestLabels(pairs).ok());
+  RewardStream idle_stream = client.OpenStream("drain");
+  ASSERT_TRUE(idle_stream.Step({RingObservation("0", "e", 0, 1)}).ok());
+
+  std::optional<client::Result<v1::ModelInfo>> trained;
+  std::thread training([&] { trained.emplace(client.Train("drain", 150)); });  // seconds long
+  std::this_thread::sleep_for(std::chrono::milliseconds(500));
+  const auto signalled = std::chrono::steady_clock::now();
+  int code = -1;
+  double seconds = 0;
+  std::thread stopper([&] {  // one SIGTERM (a second one ends the process at once)
+    code = server.Stop(std::chrono::seconds(50));
+    seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - signalled).count();
+  });
+  std::this_thread::sleep_for(std::chrono::milliseconds(200));
+  auto refused = client.GetModelInfo("drain");
+  training.join();
+  stopper.join();
+
+  ASSERT_TRUE(trained->ok()) << trained->error().ToString();
+  EXPECT_GE((*trained)->metrics().updates(), 150u);
+  if (!refused.ok()) {  // unless Train had already finished and the server stopped
+    EXPECT_TRUE(refused.error().code == grpc::StatusCode::UNAVAILABLE)
+        << refused.error().ToString();
+  }
+  EXPECT_EQ(code, 0) << server.ReadLog();
+  EXPECT_LT(seconds, 30.0) << "shutdown waited for the idle stream";
+  EXPECT_EQ(server.ReadLog().find("shutdown_grace_expired"), std::string::npos);
+  (void)idle_stream.Close();
 }
 
 // ---- bearer token ----------------------------------------------------------------------------

@@ -52,12 +52,13 @@ class SessionTest : public ::testing::Test {
     return s;
   }
 
-  std::unique_ptr<Session> Open(const SessionSettings& settings, bool create = true) {
+  std::unique_ptr<Session> Open(const SessionSettings& settings, bool create = true,
+                                EngineLimits limits = {}) {
     if (create) {
       storage::Session row{"s1", settings.goal, settings.ToText()};
       EXPECT_TRUE(db_->sessions().Create(row, 1).ok());
     }
-    auto session = Session::Open("s1", settings, db_.get(), EngineLimits{}, nullptr);
+    auto session = Session::Open("s1", settings, db_.get(), limits, nullptr);
     EXPECT_TRUE(session.ok()) << session.status().ToString();
     return session.ok() ? std::move(*session) : nullptr;
   }
@@ -184,6 +185,29 @@ TEST_F(SessionTest, QueriesAtTheRateLabelsTrainAndTheStateSurvivesARestart) {
   EXPECT_EQ(again[0]->absolute, last[0]->absolute);
   auto after_restart = db_->queries().CountByStatus("s1");
   EXPECT_EQ(after_restart->labelled, 100);
+}
+
+TEST_F(SessionTest, UpdatesBeyondTheBacklogAreCountedAsDropped) {
+  SessionSettings settings = Settings();
+  settings.updates_per_1000_steps = 1000;  // one update per env step: more than the CPU runs
+  EngineLimits limits;
+  limits.max_update_backlog = 5;
+  auto session = Open(settings, true, limits);
+  Run(*session, 4, 250);
+  ASSERT_TRUE(WaitFor([&] { return session->counters().queries_sampled >= 50; }));
+  LabelPending(*session);
+  ASSERT_TRUE(WaitFor([&] { return session->counters().labels_loaded >= 50; }));
+  const uint64_t before = session->counters().train_updates;
+  Run(*session, 4, 250, 250);  // 1000 more steps owe 1000 updates
+  // Every owed update is run, dropped, or (at most the backlog) still waiting.
+  auto accounted = [&] {
+    const SessionCounters c = session->counters();
+    return c.train_updates - before + c.train_updates_dropped;
+  };
+  ASSERT_TRUE(WaitFor([&] { return accounted() >= 1000 - limits.max_update_backlog; }))
+      << accounted();
+  EXPECT_LE(accounted(), 1000u);
+  EXPECT_GT(session->counters().train_updates_dropped, 0u);
 }
 
 TEST_F(SessionTest, FrozenSessionsOnlyInfer) {

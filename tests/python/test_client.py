@@ -488,6 +488,32 @@ def test_inline_pairs(client: ar3l.RewardClient, make_session: Any) -> None:
     assert session.model_info().labels_total == 2
 
 
+def test_ingest_labels_splits_large_uploads(address: str, make_session: Any) -> None:
+    """More labels than one call takes (by bytes and by count) go in several calls; outcomes,
+    indices and reasons read as if it were one."""
+    session = make_session(pairs_per_1000_steps=0, updates_per_1000_steps=0)
+    frames = random_frames(2, seed=21, size=84)  # 2 x 21 KB raw per pair
+    pairs = [ar3l.PairLabel(session.id, frames[0], frames[1], i % 2) for i in range(60)]
+    pairs[45] = ar3l.PairLabel(session.id, frames[0], frames[1], 9)  # in a later call
+    calls = []
+    with ar3l.RewardClient(address, timeout=30.0, max_message_bytes=1 << 20) as small:
+        original = small._stub.IngestLabels
+        small._stub.IngestLabels = lambda request, **kw: (
+            calls.append(len(request.labels)) or original(request, **kw)
+        )
+        outcomes = small.ingest_labels(pairs)
+        assert len(calls) >= 5 and sum(calls) == 60  # ~2.6 MB in calls of <= 512 KiB
+        assert [o.index for o in outcomes] == list(range(60))
+        assert [o.outcome for o in outcomes].count("ACCEPTED") == 59
+        assert outcomes[45].outcome == "REJECTED" and outcomes[45].reason.startswith("labels[45]")
+        assert session.model_info().labels_total == 59
+        calls.clear()
+        unknown = small.ingest_labels([ar3l.QueryLabel(10**9 + i, 1) for i in range(1200)])
+        assert calls == [1000, 200]
+        assert all(o.outcome == "REJECTED" for o in unknown)
+        assert unknown[1100].reason.startswith("labels[1100]"), unknown[1100].reason
+
+
 # ---- models ------------------------------------------------------------------------------------
 def test_train_export_import(client: ar3l.RewardClient, make_session: Any) -> None:
     session = make_session(pairs_per_1000_steps=0, updates_per_1000_steps=0, batch_size=8)

@@ -13,6 +13,7 @@ from typing import (
     Any,
     Callable,
     Iterable,
+    Iterator,
     List,
     Mapping,
     Optional,
@@ -120,6 +121,27 @@ def session_config(goal: Optional[str] = None, base: Any = None, **fields: Any) 
     return config
 
 
+# The server takes at most this many labels per IngestLabels call (its --max-labels default).
+_MAX_LABELS_PER_CALL = 1000
+
+
+def _label_chunks(
+    records: List[common_pb2.LabelRecord], max_bytes: int
+) -> Iterator[Tuple[int, List[common_pb2.LabelRecord]]]:
+    """(first index, records) runs of at most _MAX_LABELS_PER_CALL records and about
+    ``max_bytes`` serialized; a single larger record goes alone (the server then says why).
+    Always yields at least one (possibly empty) run."""
+    start, chunk, size = 0, [], 0
+    for i, record in enumerate(records):
+        record_bytes = record.ByteSize() + 8  # + field tag and length
+        if chunk and (len(chunk) == _MAX_LABELS_PER_CALL or size + record_bytes > max_bytes):
+            yield start, chunk
+            start, chunk, size = i, [], 0
+        chunk.append(record)
+        size += record_bytes
+    yield start, chunk
+
+
 class RewardClient:
     """A connection to one AR3L reward server (``ar3l-reward-server``).
 
@@ -186,6 +208,7 @@ class RewardClient:
         if max_message_bytes <= 0:
             raise invalid_argument("max_message_bytes: must be positive")
         self._address = address
+        self._max_message_bytes = max_message_bytes
         self._timeout = timeout
         self._long_timeout = long_timeout
         base: List[Tuple[str, str]] = [(k.lower(), v) for k, v in metadata]
@@ -480,11 +503,14 @@ class RewardClient:
     def ingest_labels(
         self, labels: Iterable[LabelLike], *, raise_on_rejected: bool = False
     ) -> List[LabelOutcome]:
-        """Stores labels for leased queries and/or inline pairs, durably, in one call.
+        """Stores labels for leased queries and/or inline pairs, durably.
 
         Args:
             labels: :class:`~ar3l.QueryLabel`, :class:`~ar3l.PairLabel` or
-                ``ar3l.v1.LabelRecord`` values, in any mix (0..1000).
+                ``ar3l.v1.LabelRecord`` values, in any mix and number. They go in calls of
+                at most 1000 labels and half of ``max_message_bytes`` each (inline pairs
+                carry two images); each call is stored atomically, in order, so after an
+                error the message says which labels earlier calls already stored.
             raise_on_rejected: Raise an AR3LError (INVALID_ARGUMENT, reasons in the message)
                 when any label was REJECTED. Accepted labels of the call stay stored.
 
@@ -507,12 +533,26 @@ class RewardClient:
                     f"{type(label).__name__}"
                 )
         routing = next(iter(sessions)) if len(sessions) == 1 else ""
-        request = pb.IngestLabelsRequest(labels=records)
-        response = self._call(self._stub.IngestLabels, request, routing)
-        outcomes = [
-            LabelOutcome(outcome_name(item.outcome), item.reason, int(item.label_id), i)
-            for i, item in enumerate(response.items)
-        ]
+        outcomes: List[LabelOutcome] = []
+        for start, chunk in _label_chunks(records, self._max_message_bytes // 2):
+            try:
+                response = self._call(
+                    self._stub.IngestLabels, pb.IngestLabelsRequest(labels=chunk), routing
+                )
+            except AR3LError as error:
+                if start == 0:
+                    raise
+                raise AR3LError(
+                    error.code,
+                    f"{error.message} (labels[0..{start - 1}] were stored by earlier calls)",
+                ) from error
+            for j, item in enumerate(response.items):
+                reason = item.reason
+                if reason.startswith(f"labels[{j}]"):  # the server names the chunk's index
+                    reason = f"labels[{start + j}]" + reason[len(f"labels[{j}]") :]
+                outcomes.append(
+                    LabelOutcome(outcome_name(item.outcome), reason, int(item.label_id), start + j)
+                )
         if raise_on_rejected:
             rejected = [o for o in outcomes if o.rejected]
             if rejected:

@@ -327,7 +327,9 @@ void Session::WorkerLoop() {
     if (trainer_->pair_count() == 0) continue;
     // On a busy CPU the schedule can outrun training; a bounded backlog keeps the trainer from
     // chasing an ever-growing debt (what it cannot run is dropped, not deferred forever).
-    pending_updates_ = std::min<uint64_t>(pending_updates_ + due, limits_.max_update_backlog);
+    const uint64_t owed = pending_updates_ + due;
+    pending_updates_ = std::min<uint64_t>(owed, limits_.max_update_backlog);
+    train_updates_dropped_ += owed - pending_updates_;
     const uint64_t now = std::min<uint64_t>(pending_updates_, limits_.max_train_updates_per_round);
     if (now == 0) continue;
     pending_updates_ -= now;
@@ -515,6 +517,7 @@ SessionCounters Session::counters() const {
   c.queries_sampled = queries_sampled_.load();
   c.labels_loaded = labels_loaded_.load();
   c.train_updates = train_updates_.load();
+  c.train_updates_dropped = train_updates_dropped_.load();
   {
     std::lock_guard<std::mutex> lock(const_cast<std::mutex&>(replay_mutex_));
     c.replay_frames = replay_.frame_count();

@@ -60,6 +60,7 @@ struct SessionCounters {
   uint64_t labels_duplicate = 0;  // labels for already-labelled queries (nothing changed)
   uint64_t labels_rejected = 0;   // labels refused (bad value, frames, record)
   uint64_t train_updates = 0;
+  uint64_t train_updates_dropped = 0;  // scheduled beyond EngineLimits::max_update_backlog
   uint64_t replay_frames = 0, replay_episodes = 0, replay_bytes = 0;
   double env_reward_sum = 0;       // of observations that carried one
   uint64_t env_reward_frames = 0;  // observations that carried one
@@ -190,6 +191,7 @@ class Session {
   std::atomic<uint64_t> frames_{0}, frame_errors_{0}, queries_sampled_{0}, labels_loaded_{0};
   std::atomic<uint64_t> labels_duplicate_{0}, labels_rejected_{0};
   std::atomic<uint64_t> train_updates_{0};
+  std::atomic<uint64_t> train_updates_dropped_{0};
   std::mutex env_reward_mutex_;
   double env_reward_sum_ = 0;
   uint64_t env_reward_frames_ = 0;

@@ -130,8 +130,13 @@ int Run(const ServerOptions& options) {
   serving.store(false);
   Log("info", "shutdown", "\"signal\":" + std::to_string(signal_number));
   server->GetHealthCheckService()->SetServingStatus(false);  // every service, for probes
-  server->Shutdown(std::chrono::system_clock::now() +
-                   std::chrono::seconds(options.shutdown_grace_seconds));
+  // Drain: new work is refused, work in progress finishes (within the grace period); then
+  // idle streams and connections are ended at once rather than waited for.
+  service.BeginDrain();
+  const bool drained = service.WaitUntilIdle(std::chrono::system_clock::now() +
+                                             std::chrono::seconds(options.shutdown_grace_seconds));
+  if (!drained) Log("warning", "shutdown_grace_expired", "");
+  server->Shutdown(std::chrono::system_clock::now());
   server->Wait();
   if (http) http->Stop();
   Status checkpointed = (*manager)->Shutdown();

@@ -4,6 +4,8 @@
 #include <condition_variable>
 #include <deque>
 #include <mutex>
+#include <optional>
+#include <string_view>
 #include <thread>
 
 #include "services/common/grpc_support.h"
@@ -151,6 +153,15 @@ void RewardServiceImpl::RegisterMetrics() {
                                       return out;
                                     });
   (void)metrics_->AddCallbackFamily(
+      MetricType::kCounter, "ar3l_train_updates_dropped_total",
+      "Scheduled online updates dropped because training fell too far behind.", {"session"},
+      [manager] {
+        std::vector<LabeledValue> out;
+        for (const auto& s : manager->List())
+          out.push_back({{s->id()}, double(s->counters().train_updates_dropped)});
+        return out;
+      });
+  (void)metrics_->AddCallbackFamily(
       MetricType::kCounter, "ar3l_labels_used", "Labels in each session's training set.",
       {"session"}, [manager] {
         std::vector<LabeledValue> out;
@@ -165,7 +176,12 @@ grpc::Status RewardServiceImpl::Serve(const char* rpc, grpc::ServerContext* cont
   const auto start = Clock::now();
   grpc::Status result;
   result = CheckBearerToken(*context, options_.auth_token);
-  if (result.ok()) {
+  const bool is_stream = std::string_view(rpc) == "StreamRewards";  // counted per message
+  std::optional<WorkScope> work;
+  if (!is_stream) work.emplace(this);
+  if (result.ok() && draining() && !is_stream) {
+    result = grpc::Status(grpc::StatusCode::UNAVAILABLE, "server is shutting down");
+  } else if (result.ok()) {
     try {
       result = ToGrpcStatus(body());
     } catch (const std::exception& e) {  // a bug must not take the server down
@@ -193,6 +209,7 @@ Status RewardServiceImpl::FillSession(const Session& session, v1::Session* out) 
   counters->set_env_steps(c.env_steps);
   counters->set_queries_sampled(c.queries_sampled);
   counters->set_train_updates(c.train_updates);
+  counters->set_train_updates_dropped(c.train_updates_dropped);
   counters->set_env_reward_sum(c.env_reward_sum);
   counters->set_env_reward_frames(c.env_reward_frames);
   counters->set_labels(c.labels_loaded);
@@ -396,6 +413,7 @@ grpc::Status RewardServiceImpl::StreamRewards(
               .Observe(std::chrono::duration<double>(Clock::now() - call->start).count());
         }
         if (!client_gone && !stream->Write(response)) client_gone = true;
+        call.reset();  // ends its WorkScope once answered
       }
     });
     auto finish_reading = [&] {
@@ -410,9 +428,13 @@ grpc::Status RewardServiceImpl::StreamRewards(
       for (;;) {
         auto call = std::make_unique<ComputeCall>();
         if (!stream->Read(&call->owned_request)) break;
+        call->work.emplace(this);
         call->request = &call->owned_request;
         call->start = Clock::now();
-        call->status = StartCompute(call.get());  // a bad request does not end the stream
+        // A bad request does not end the stream, and neither does shutdown: it answers the
+        // requests still arriving UNAVAILABLE until the server ends the call.
+        call->status =
+            draining() ? UnavailableError("server is shutting down") : StartCompute(call.get());
         std::unique_lock<std::mutex> lock(mutex);
         changed.wait(lock, [&] { return submitted.size() < kStreamReadAhead; });
         submitted.push_back(std::move(call));
@@ -446,7 +468,7 @@ grpc::Status RewardServiceImpl::LeaseQueries(grpc::ServerContext* context,
       auto leased = manager_->Lease(session_id, max_queries, lease_ms, request->labeler_id());
       if (!leased.ok()) return leased.status();
       for (const auto& query : *leased) QueryToProto(query, response->add_queries());
-      if (!leased->empty() || Clock::now() >= deadline || context->IsCancelled())
+      if (!leased->empty() || Clock::now() >= deadline || context->IsCancelled() || draining())
         return Status::Ok();
       std::this_thread::sleep_for(std::chrono::milliseconds(50));  // long-poll
     }
@@ -617,6 +639,7 @@ void AddCounters(const v1::Counters& from, v1::Counters* to) {
   to->set_labels_duplicate(to->labels_duplicate() + from.labels_duplicate());
   to->set_labels_rejected(to->labels_rejected() + from.labels_rejected());
   to->set_train_updates(to->train_updates() + from.train_updates());
+  to->set_train_updates_dropped(to->train_updates_dropped() + from.train_updates_dropped());
   to->set_env_reward_sum(to->env_reward_sum() + from.env_reward_sum());
   to->set_env_reward_frames(to->env_reward_frames() + from.env_reward_frames());
 }
@@ -658,6 +681,23 @@ grpc::Status RewardServiceImpl::GetStats(grpc::ServerContext* context,
     }
     return Status::Ok();
   });
+}
+
+RewardServiceImpl::WorkScope::WorkScope(RewardServiceImpl* service) : service_(service) {
+  std::lock_guard<std::mutex> lock(service_->work_mutex_);
+  ++service_->work_in_progress_;
+}
+
+RewardServiceImpl::WorkScope::~WorkScope() {
+  std::lock_guard<std::mutex> lock(service_->work_mutex_);
+  if (--service_->work_in_progress_ == 0) service_->work_done_.notify_all();
+}
+
+void RewardServiceImpl::BeginDrain() { draining_.store(true); }
+
+bool RewardServiceImpl::WaitUntilIdle(std::chrono::system_clock::time_point deadline) {
+  std::unique_lock<std::mutex> lock(work_mutex_);
+  return work_done_.wait_until(lock, deadline, [&] { return work_in_progress_ == 0; });
 }
 
 }  // namespace ar3l::reward::server

@@ -4,8 +4,11 @@
 
 #include <grpcpp/grpcpp.h>
 
+#include <atomic>
 #include <chrono>
+#include <condition_variable>
 #include <memory>
+#include <mutex>
 #include <optional>
 #include <string>
 #include <vector>
@@ -56,7 +59,28 @@ class RewardServiceImpl final : public v1::RewardService::Service {
                                 v1::ModelInfo*) override;
   grpc::Status GetStats(grpc::ServerContext*, const v1::GetStatsRequest*, v1::Stats*) override;
 
+  // Graceful shutdown, first half: from now on new calls and new stream messages are answered
+  // UNAVAILABLE ("shutting down"; clients retry elsewhere) and long polls return at once.
+  void BeginDrain();
+  // Waits until no call or stream message is being worked on, or `deadline`. True when idle.
+  // Then grpc::Server::Shutdown with a deadline of now ends what is left (idle streams and
+  // connections) instead of waiting out the whole grace period for them.
+  bool WaitUntilIdle(std::chrono::system_clock::time_point deadline);
+
  private:
+  // Counts one unit of work (a unary call, a stream message) for WaitUntilIdle.
+  class WorkScope {
+   public:
+    explicit WorkScope(RewardServiceImpl* service);
+    ~WorkScope();
+    WorkScope(const WorkScope&) = delete;
+    WorkScope& operator=(const WorkScope&) = delete;
+
+   private:
+    RewardServiceImpl* service_;
+  };
+  bool draining() const { return draining_.load(); }
+
   // Runs one handler body with authentication, metrics and exception safety around it.
   template <typename Body>
   grpc::Status Serve(const char* rpc, grpc::ServerContext* context, Body body);
@@ -73,6 +97,7 @@ class RewardServiceImpl final : public v1::RewardService::Service {
     std::vector<size_t> position;                // their indices in the request
     std::vector<std::optional<Status>> invalid;  // per request item: refused before the engine
     std::unique_ptr<Session::Pending> pending;
+    std::optional<WorkScope> work;  // from read to answer: shutdown waits for it
   };
   // Whole-request problems come back as a Status, and then nothing is submitted.
   Status StartCompute(ComputeCall* call);
@@ -80,6 +105,11 @@ class RewardServiceImpl final : public v1::RewardService::Service {
   Status FillSession(const Session& session, v1::Session* out);
   Status FillModelInfo(const Session& session, v1::ModelInfo* out);
   void RegisterMetrics();
+
+  std::atomic<bool> draining_{false};
+  std::mutex work_mutex_;
+  std::condition_variable work_done_;
+  int64_t work_in_progress_ = 0;
 
   SessionManager* const manager_;
   MetricsRegistry* const metrics_;
