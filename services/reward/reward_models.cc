@@ -400,10 +400,11 @@ void ConfigureComputeThreads(int intra_op_threads, int blas_threads) {
   // a page-fault storm measured here at up to 10x slower. Keep them in the heap instead.
   mallopt(M_MMAP_THRESHOLD, 64 << 20);
   mallopt(M_TRIM_THRESHOLD, 256 << 20);
-  // Those kept buffers are per malloc arena, and glibc makes up to 8 per core: with the
-  // compute pool and per-stream threads each arena kept its own peak of activations (server
-  // RSS 478 MiB after the 100k-step benchmark; 378 MiB with one arena per core).
-  mallopt(M_ARENA_MAX, std::max(2, static_cast<int>(std::thread::hardware_concurrency())));
+  // Those kept buffers are per malloc arena, and glibc makes up to 8 per core, each keeping
+  // its own peak of activations. After the 100k-step service benchmark on 2 cores: default
+  // arenas 444-465 MiB RSS, 4 arenas 363-367 MiB at the same frames/s, 2 arenas 353-358 MiB
+  // but 17% fewer frames/s (malloc lock contention). Two per core, then.
+  mallopt(M_ARENA_MAX, 2 * std::max(1, static_cast<int>(std::thread::hardware_concurrency())));
 }
 
 }  // namespace ar3l::reward
