@@ -1,6 +1,8 @@
 // End-to-end figures of the reward service over loopback: a real ar3l-reward-server process,
 // the C++ client's streams. Frames/s for 1 and 4 streams x 16 envs (raw RGB 84x84, PNG
-// 200x200), single-env step latency (p50/p99), and the server's RSS after a 100k-step run.
+// 200x200) with one synchronous Step per request, and the raw 84x84 cases again with
+// --pipeline-depth (2) requests in flight per stream (Send/Receive, *_pipelined); single-env
+// step latency (p50/p99); the server's RSS after a 100k-step run.
 // Writes a flat JSON object (name -> number) with --flat_json=FILE.
 #include <malloc.h>
 #include <signal.h>
@@ -142,11 +144,13 @@ double Percentile(std::vector<double> values, double q) {
 int main(int argc, char** argv) {
   std::string flat_json, server_binary = AR3L_REWARD_SERVER_PATH;
   double seconds = 8;
+  int depth = 2;  // requests in flight per stream in the *_pipelined figures
   for (int i = 1; i < argc; ++i) {
     const std::string arg = argv[i];
     if (arg.rfind("--flat_json=", 0) == 0) flat_json = arg.substr(12);
     if (arg.rfind("--seconds=", 0) == 0) seconds = std::stod(arg.substr(10));
     if (arg.rfind("--server=", 0) == 0) server_binary = arg.substr(9);
+    if (arg.rfind("--pipeline-depth=", 0) == 0) depth = std::stoi(arg.substr(17));
   }
   // A trainer sending ~340 KB messages at kHz rates should keep them in the heap: with glibc's
   // adaptive thresholds every serialized request was a fresh mapping (page faults were ~7% of
@@ -169,11 +173,11 @@ int main(int argc, char** argv) {
   f["service_frames_per_s_1x16_raw84"] =
       Drive(*client, NewSession(*client), 1, 16, raw84, 1 << 30, seconds);
   f["service_frames_per_s_1x16_raw84_pipelined"] =
-      Drive(*client, NewSession(*client), 1, 16, raw84, 1 << 30, seconds, nullptr, 2);
+      Drive(*client, NewSession(*client), 1, 16, raw84, 1 << 30, seconds, nullptr, depth);
   f["service_frames_per_s_4x16_raw84"] =
       Drive(*client, NewSession(*client), 4, 16, raw84, 1 << 30, seconds);
   f["service_frames_per_s_4x16_raw84_pipelined"] =
-      Drive(*client, NewSession(*client), 4, 16, raw84, 1 << 30, seconds, nullptr, 2);
+      Drive(*client, NewSession(*client), 4, 16, raw84, 1 << 30, seconds, nullptr, depth);
   f["service_frames_per_s_4x16_png200"] =
       Drive(*client, NewSession(*client), 4, 16, png200, 1 << 30, seconds);
   std::vector<double> latencies;
