@@ -150,12 +150,16 @@ StatusOr<ModelConfig> ModelConfig::FromText(const std::string& text) {
   return config;
 }
 
-std::string ModelConfig::ArchitectureMismatch(const ModelConfig& other) const {
+std::string ModelConfig::ArchitectureMismatch(const ModelConfig& other,
+                                              const std::string& other_name,
+                                              const std::string& this_name) const {
   const FieldMap mine = ArchitectureFields(*this);
   const FieldMap theirs = ArchitectureFields(other);
   for (const auto& [key, value] : mine) {
     const std::string& other_value = theirs.at(key);
-    if (value != other_value) return key + " is " + value + " here but " + other_value + " there";
+    if (value != other_value) {
+      return key + ": " + other_name + " " + other_value + ", " + this_name + " " + value;
+    }
   }
   return {};
 }

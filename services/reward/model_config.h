@@ -33,8 +33,11 @@ struct ModelConfig {
   // Full canonical text (architecture + training) and its inverse.
   std::string ToText() const;
   static StatusOr<ModelConfig> FromText(const std::string& text);
-  // The first architecture field that differs, as a readable sentence; empty when they match.
-  std::string ArchitectureMismatch(const ModelConfig& other) const;
+  // The first architecture field that differs, e.g. "ensemble_size: checkpoint 5, session 3"
+  // with other_name = "checkpoint" and this_name = "session"; empty when they match.
+  std::string ArchitectureMismatch(const ModelConfig& other,
+                                   const std::string& other_name = "other",
+                                   const std::string& this_name = "this") const;
 };
 
 // Spatial output size of the paper's CNN for one input side; <= 0 when the input is too small.

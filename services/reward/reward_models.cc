@@ -348,9 +348,9 @@ StatusOr<std::unique_ptr<RewardModels>> RewardModels::Deserialize(const std::str
     auto config = ModelConfig::FromText(ReadString(archive, "config"));
     if (!config.ok()) return InvalidArgumentError("checkpoint: " + config.status().message());
     if (expected != nullptr) {
-      const std::string mismatch = expected->ArchitectureMismatch(*config);
+      const std::string mismatch = expected->ArchitectureMismatch(*config, "checkpoint", "session");
       if (!mismatch.empty()) {
-        return InvalidArgumentError("checkpoint does not match the model config: " + mismatch);
+        return InvalidArgumentError("checkpoint does not match the session's models: " + mismatch);
       }
     }
     const int64_t version = ReadInt(archive, "version");

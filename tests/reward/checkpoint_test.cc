@@ -103,6 +103,11 @@ TEST(CheckpointTest, ConfigMismatchIsAClearError) {
     EXPECT_NE(result.status().message().find(field), std::string::npos)
         << result.status().message();
   }
+  ModelConfig five_members;  // the wording the proto documents
+  five_members.ensemble_size = 5;
+  EXPECT_EQ(RewardModels::Deserialize(*bytes, &five_members).status().message(),
+            "checkpoint does not match the session's models: ensemble_size: checkpoint 3, "
+            "session 5");
   ModelConfig other_training;  // training settings may differ: they follow the session
   other_training.learning_rate = 1e-3;
   EXPECT_TRUE(RewardModels::Deserialize(*bytes, &other_training).ok());
