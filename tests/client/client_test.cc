@@ -434,12 +434,12 @@ TEST_F(ClientTest, TrainExportAndImportCheckpoint) {
 
 // ---- shutdown ---------------------------------------------------------------------------------
 
-// SIGTERM drains: a Train call running when the signal comes finishes with OK (and its
-// checkpoint is kept), new calls are refused UNAVAILABLE, and an idle stream and connection do
-// not hold the server for its 60 s grace period.
+// SIGTERM drains: a Train call running when the signal comes finishes with OK, new calls are
+// refused UNAVAILABLE, and then the idle stream and connection do not hold the server for
+// the rest of its 120 s grace period.
 TEST(ShutdownTest, DrainsWorkInProgressAndDoesNotWaitForIdleStreams) {
   ServerProcessOptions options;
-  options.extra_args = {"--shutdown-grace-seconds", "60"};
+  options.extra_args = {"--shutdown-grace-seconds", "120"};
   ServerProcess server(options);
   ASSERT_TRUE(server.Start());
   auto connected = RewardClient::Connect(server.address());
@@ -462,15 +462,18 @@ TEST(ShutdownTest, DrainsWorkInProgressAndDoesNotWaitForIdleStreams) {
   RewardStream idle_stream = client.OpenStream("drain");
   ASSERT_TRUE(idle_stream.Step({RingObservation("0", "e", 0, 1)}).ok());
 
+  using Clock = std::chrono::steady_clock;
   std::optional<client::Result<v1::ModelInfo>> trained;
-  std::thread training([&] { trained.emplace(client.Train("drain", 150)); });  // seconds long
-  std::this_thread::sleep_for(std::chrono::milliseconds(500));
-  const auto signalled = std::chrono::steady_clock::now();
+  Clock::time_point trained_at, exited_at;
+  std::thread training([&] {  // ~10 s here; started well before the signal even on a busy machine
+    trained.emplace(client.Train("drain", 300));
+    trained_at = Clock::now();
+  });
+  std::this_thread::sleep_for(std::chrono::seconds(2));
   int code = -1;
-  double seconds = 0;
   std::thread stopper([&] {  // one SIGTERM (a second one ends the process at once)
-    code = server.Stop(std::chrono::seconds(50));
-    seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - signalled).count();
+    code = server.Stop(std::chrono::seconds(150));
+    exited_at = Clock::now();
   });
   std::this_thread::sleep_for(std::chrono::milliseconds(200));
   auto refused = client.GetModelInfo("drain");
@@ -478,13 +481,14 @@ TEST(ShutdownTest, DrainsWorkInProgressAndDoesNotWaitForIdleStreams) {
   stopper.join();
 
   ASSERT_TRUE(trained->ok()) << trained->error().ToString();
-  EXPECT_GE((*trained)->metrics().updates(), 150u);
+  EXPECT_GE((*trained)->metrics().updates(), 300u);
   if (!refused.ok()) {  // unless Train had already finished and the server stopped
     EXPECT_TRUE(refused.error().code == grpc::StatusCode::UNAVAILABLE)
         << refused.error().ToString();
   }
   EXPECT_EQ(code, 0) << server.ReadLog();
-  EXPECT_LT(seconds, 30.0) << "shutdown waited for the idle stream";
+  EXPECT_LT(std::chrono::duration<double>(exited_at - trained_at).count(), 30.0)
+      << "shutdown waited for the idle stream";
   EXPECT_EQ(server.ReadLog().find("shutdown_grace_expired"), std::string::npos);
   (void)idle_stream.Close();
 }

@@ -133,10 +133,13 @@ int Run(const ServerOptions& options) {
   // Drain: new work is refused, work in progress finishes (within the grace period); then
   // idle streams and connections are ended at once rather than waited for.
   service.BeginDrain();
-  const bool drained = service.WaitUntilIdle(std::chrono::system_clock::now() +
-                                             std::chrono::seconds(options.shutdown_grace_seconds));
+  const auto grace_end =
+      std::chrono::system_clock::now() + std::chrono::seconds(options.shutdown_grace_seconds);
+  const bool drained = service.WaitUntilIdle(grace_end);
   if (!drained) Log("warning", "shutdown_grace_expired", "");
-  server->Shutdown(std::chrono::system_clock::now());
+  // A handler that has returned may still be writing its response: give those a moment (not
+  // the whole grace period, which idle streams would otherwise take).
+  server->Shutdown(std::min(grace_end, std::chrono::system_clock::now() + std::chrono::seconds(1)));
   server->Wait();
   if (http) http->Stop();
   Status checkpointed = (*manager)->Shutdown();

@@ -407,7 +407,14 @@ grpc::Status RewardServiceImpl::StreamRewards(
         }
         changed.notify_all();
         v1::ComputeRewardsResponse response;
-        FinishCompute(call.get(), &response);  // always: every Submit is collected
+        try {
+          FinishCompute(call.get(), &response);  // always: every Submit is collected
+        } catch (const std::exception& e) {      // a bug answers this request, not the process
+          response.Clear();
+          response.set_request_id(call->request->request_id());
+          response.mutable_error()->set_code(static_cast<int32_t>(StatusCode::kInternal));
+          response.mutable_error()->set_message(std::string("StreamRewards: ") + e.what());
+        }
         if (latency_) {
           latency_->WithLabels({"StreamRewards.message"})
               .Observe(std::chrono::duration<double>(Clock::now() - call->start).count());
