@@ -128,6 +128,49 @@ void BM_SessionStep(benchmark::State& state) {
 }
 BENCHMARK(BM_SessionStep)->Arg(1)->Arg(16)->Arg(64)->MinTime(2.0)->UseRealTime();
 
+// The in-process counterpart of the service's 4 streams x 16 envs: 4 threads stepping 16 envs
+// each through one session at once (dynamic batching merges their requests).
+void BM_SessionConcurrentCallers(benchmark::State& state) {
+  const int callers = static_cast<int>(state.range(0));
+  constexpr int kEnvs = 16, kSteps = 20;
+  auto db = storage::Database::Open(":memory:");
+  SessionSettings settings;
+  settings.goal = "bench";
+  (void)(*db)->sessions().Create({"bench", "bench", settings.ToText()}, 0);
+  EngineLimits limits;
+  limits.compute_pool = compute_pool;
+  auto session = Session::Open("bench", settings, db->get(), limits, nullptr);
+  std::vector<uint8_t> raw(84 * 84 * 3);
+  std::mt19937 rng(5);
+  for (auto& v : raw) v = static_cast<uint8_t>(rng());
+  std::vector<std::string> env_ids;
+  for (int e = 0; e < callers * kEnvs; ++e) env_ids.push_back("env" + std::to_string(e));
+  uint64_t first_step = 0;
+  for (auto _ : state) {
+    std::vector<std::thread> threads;
+    for (int c = 0; c < callers; ++c) {
+      threads.emplace_back([&, c] {
+        for (uint64_t t = first_step; t < first_step + kSteps; ++t) {
+          std::vector<ObservationView> batch;
+          for (int e = 0; e < kEnvs; ++e) {
+            batch.push_back({env_ids[c * kEnvs + e],
+                             "ep",
+                             t,
+                             {ImageEncoding::kRawRgb8, raw.data(), raw.size(), 84, 84},
+                             {},
+                             {}});
+          }
+          benchmark::DoNotOptimize((*session)->ComputeRewards(batch).size());
+        }
+      });
+    }
+    for (auto& thread : threads) thread.join();
+    first_step += kSteps;
+  }
+  state.SetItemsProcessed(state.iterations() * callers * kEnvs * kSteps);
+}
+BENCHMARK(BM_SessionConcurrentCallers)->Arg(4)->MinTime(3.0)->UseRealTime();
+
 // Raw 256x256 RGB8 (a typical render) -> 84x84 CHW float, the per-frame input cost.
 void BM_PrepareRawFrame(benchmark::State& state) {
   std::vector<uint8_t> raw(256 * 256 * 3, 77);
@@ -186,6 +229,8 @@ class FlatJsonReporter : public benchmark::ConsoleReporter {
       } else if (name.rfind("BM_SessionStep/", 0) == 0) {
         const std::string batch = name.substr(15, name.find('/', 15) - 15);
         figures["engine_session_frames_per_s_b" + batch] = rate;
+      } else if (name.rfind("BM_SessionConcurrentCallers/4/", 0) == 0) {
+        figures["engine_session_frames_per_s_4x16"] = rate;
       } else if (name.rfind("BM_TrainUpdate/32", 0) == 0) {
         figures["train_updates_per_s_b32"] = rate;
       } else if (name.rfind("BM_PrepareRawFrame", 0) == 0) {
