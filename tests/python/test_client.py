@@ -488,6 +488,16 @@ def test_inline_pairs(client: ar3l.RewardClient, make_session: Any) -> None:
     assert session.model_info().labels_total == 2
 
 
+def test_tune_allocator_applies_on_glibc(make_session: Any) -> None:
+    """The opt-in malloc tuning for high-rate trainers is applied here (glibc) and leaves the
+    client working; it is idempotent."""
+    assert ar3l.tune_allocator() is True
+    assert ar3l.tune_allocator() is True
+    session = make_session(pairs_per_1000_steps=0)
+    batch = session.compute_rewards(random_frames(4, seed=3), steps=0, env_ids=list("abcd"))
+    assert batch.ok.all() and len(batch.dual) == 4
+
+
 def test_ingest_labels_splits_large_uploads(address: str, make_session: Any) -> None:
     """More labels than one call takes (by bytes and by count) go in several calls; outcomes,
     indices and reasons read as if it were one."""

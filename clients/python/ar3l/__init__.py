@@ -12,9 +12,11 @@ preference queries and send labels. Quick start::
 Every failure raises :class:`AR3LError` (``.code`` is a :class:`grpc.StatusCode`). Trainer
 wrappers (gymnasium, stable-baselines3) are in :mod:`ar3l.wrappers`. The wire messages are
 the generated ``ar3l_pb.v1`` modules (``from ar3l_pb.v1 import reward_service_pb2``).
+A trainer sending many frames per second should call :func:`tune_allocator` once at start-up.
 """
 
 from ._proto import common_pb2, reward_service_pb2
+from .allocator import tune_allocator
 from .client import RewardClient, Session, session_config
 from .errors import AR3LError, ItemError, status_code
 from .frames import build_observations, build_request, to_image
@@ -57,4 +59,5 @@ __all__ = [
     "session_config",
     "status_code",
     "to_image",
+    "tune_allocator",
 ]
