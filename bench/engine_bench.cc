@@ -94,34 +94,59 @@ void BM_CompareOnly(benchmark::State& state) {
 }
 BENCHMARK(BM_CompareOnly)->Arg(1)->Arg(16)->Arg(64)->MinTime(1.0)->UseRealTime();
 
+// A session on an in-memory database with the serving compute layout; every env shows the
+// same random raw 84x84 frame.
+struct BenchSession {
+  std::unique_ptr<storage::Database> db;  // declared first: outlives the session
+  std::unique_ptr<Session> session;
+  std::vector<uint8_t> frame = std::vector<uint8_t>(84 * 84 * 3);
+
+  BenchSession() {
+    auto opened = storage::Database::Open(":memory:");
+    db = std::move(*opened);
+    SessionSettings settings;
+    settings.goal = "bench";
+    (void)db->sessions().Create({"bench", "bench", settings.ToText()}, 0);
+    EngineLimits limits;
+    limits.compute_pool = compute_pool;
+    auto session_opened = Session::Open("bench", settings, db.get(), limits, nullptr);
+    session = std::move(*session_opened);
+    std::mt19937 rng(5);
+    for (auto& v : frame) v = static_cast<uint8_t>(rng());
+  }
+
+  // One step of `env_ids[first, first + count)`.
+  std::vector<ObservationView> Step(const std::vector<std::string>& env_ids, size_t first,
+                                    size_t count, uint64_t step) const {
+    std::vector<ObservationView> batch;
+    for (size_t e = first; e < first + count; ++e) {
+      batch.push_back({env_ids[e],
+                       "ep",
+                       step,
+                       {ImageEncoding::kRawRgb8, frame.data(), frame.size(), 84, 84},
+                       {},
+                       {}});
+    }
+    return batch;
+  }
+};
+
+std::vector<std::string> EnvIds(int count) {
+  std::vector<std::string> ids;
+  for (int e = 0; e < count; ++e) ids.push_back("env" + std::to_string(e));
+  return ids;
+}
+
 // The engine's session path in process (decode, encoders, rings, replay, no network): what
 // the service adds on top of BM_DualReward before gRPC.
 void BM_SessionStep(benchmark::State& state) {
   const int envs = static_cast<int>(state.range(0));
-  auto db = storage::Database::Open(":memory:");
-  SessionSettings settings;
-  settings.goal = "bench";
-  (void)(*db)->sessions().Create({"bench", "bench", settings.ToText()}, 0);
-  EngineLimits limits;
-  limits.compute_pool = compute_pool;
-  auto session = Session::Open("bench", settings, db->get(), limits, nullptr);
-  std::vector<uint8_t> raw(84 * 84 * 3);
-  std::mt19937 rng(5);
-  for (auto& v : raw) v = static_cast<uint8_t>(rng());
-  std::vector<std::string> env_ids;
-  for (int e = 0; e < envs; ++e) env_ids.push_back("env" + std::to_string(e));
+  const BenchSession bench;
+  const std::vector<std::string> env_ids = EnvIds(envs);
   uint64_t step = 0;
   for (auto _ : state) {
-    std::vector<ObservationView> batch;
-    for (int e = 0; e < envs; ++e) {
-      batch.push_back({env_ids[e],
-                       "ep",
-                       step,
-                       {ImageEncoding::kRawRgb8, raw.data(), raw.size(), 84, 84},
-                       {},
-                       {}});
-    }
-    benchmark::DoNotOptimize((*session)->ComputeRewards(batch).size());
+    benchmark::DoNotOptimize(
+        bench.session->ComputeRewards(bench.Step(env_ids, 0, envs, step)).size());
     ++step;
   }
   state.SetItemsProcessed(state.iterations() * envs);
@@ -133,34 +158,16 @@ BENCHMARK(BM_SessionStep)->Arg(1)->Arg(16)->Arg(64)->MinTime(2.0)->UseRealTime()
 void BM_SessionConcurrentCallers(benchmark::State& state) {
   const int callers = static_cast<int>(state.range(0));
   constexpr int kEnvs = 16, kSteps = 20;
-  auto db = storage::Database::Open(":memory:");
-  SessionSettings settings;
-  settings.goal = "bench";
-  (void)(*db)->sessions().Create({"bench", "bench", settings.ToText()}, 0);
-  EngineLimits limits;
-  limits.compute_pool = compute_pool;
-  auto session = Session::Open("bench", settings, db->get(), limits, nullptr);
-  std::vector<uint8_t> raw(84 * 84 * 3);
-  std::mt19937 rng(5);
-  for (auto& v : raw) v = static_cast<uint8_t>(rng());
-  std::vector<std::string> env_ids;
-  for (int e = 0; e < callers * kEnvs; ++e) env_ids.push_back("env" + std::to_string(e));
+  const BenchSession bench;
+  const std::vector<std::string> env_ids = EnvIds(callers * kEnvs);
   uint64_t first_step = 0;
   for (auto _ : state) {
     std::vector<std::thread> threads;
     for (int c = 0; c < callers; ++c) {
       threads.emplace_back([&, c] {
         for (uint64_t t = first_step; t < first_step + kSteps; ++t) {
-          std::vector<ObservationView> batch;
-          for (int e = 0; e < kEnvs; ++e) {
-            batch.push_back({env_ids[c * kEnvs + e],
-                             "ep",
-                             t,
-                             {ImageEncoding::kRawRgb8, raw.data(), raw.size(), 84, 84},
-                             {},
-                             {}});
-          }
-          benchmark::DoNotOptimize((*session)->ComputeRewards(batch).size());
+          benchmark::DoNotOptimize(
+              bench.session->ComputeRewards(bench.Step(env_ids, c * kEnvs, kEnvs, t)).size());
         }
       });
     }

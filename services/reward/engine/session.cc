@@ -95,7 +95,6 @@ std::unique_ptr<Session::Pending> Session::Submit(const std::vector<ObservationV
   auto pending = std::make_unique<Pending>();
   pending->prepared = Prepare(batch);  // decoding runs on the caller's thread
   if (pending->prepared.valid.empty()) return pending;
-  pending->queued = true;
   pending->done_future = pending->done.get_future();
   {
     std::lock_guard<std::mutex> lock(jobs_mutex_);
@@ -111,7 +110,7 @@ std::unique_ptr<Session::Pending> Session::Submit(const std::vector<ObservationV
 }
 
 std::vector<StatusOr<RewardValues>> Session::Collect(std::unique_ptr<Pending> pending) {
-  if (pending->queued) pending->done_future.wait();
+  if (pending->done_future.valid()) pending->done_future.wait();
   Finish(pending->prepared);
   return std::move(pending->prepared.results);
 }

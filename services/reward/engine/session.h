@@ -117,8 +117,7 @@ class Session {
   struct Pending {  // one submitted batch; callers only hold it
     PreparedBatch prepared;
     std::promise<void> done;        // set by the inference thread
-    std::future<void> done_future;  // taken before queueing, waited on by Collect
-    bool queued = false;            // false: nothing to infer (every frame rejected)
+    std::future<void> done_future;  // taken when queued; invalid when nothing was to infer
   };
   std::unique_ptr<Pending> Submit(const std::vector<ObservationView>& batch);
   std::vector<StatusOr<RewardValues>> Collect(std::unique_ptr<Pending> pending);

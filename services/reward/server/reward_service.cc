@@ -5,7 +5,6 @@
 #include <deque>
 #include <mutex>
 #include <optional>
-#include <string_view>
 #include <thread>
 
 #include "services/common/grpc_support.h"
@@ -172,14 +171,14 @@ void RewardServiceImpl::RegisterMetrics() {
 }
 
 template <typename Body>
-grpc::Status RewardServiceImpl::Serve(const char* rpc, grpc::ServerContext* context, Body body) {
+grpc::Status RewardServiceImpl::Serve(const char* rpc, grpc::ServerContext* context, Body body,
+                                      bool counts_work_per_message) {
   const auto start = Clock::now();
   grpc::Status result;
   result = CheckBearerToken(*context, options_.auth_token);
-  const bool is_stream = std::string_view(rpc) == "StreamRewards";  // counted per message
   std::optional<WorkScope> work;
-  if (!is_stream) work.emplace(this);
-  if (result.ok() && draining() && !is_stream) {
+  if (!counts_work_per_message) work.emplace(this);
+  if (result.ok() && draining() && !counts_work_per_message) {
     result = grpc::Status(grpc::StatusCode::UNAVAILABLE, "server is shutting down");
   } else if (result.ok()) {
     try {
@@ -384,77 +383,82 @@ grpc::Status RewardServiceImpl::ComputeRewards(grpc::ServerContext* context,
 grpc::Status RewardServiceImpl::StreamRewards(
     grpc::ServerContext* context,
     grpc::ServerReaderWriter<v1::ComputeRewardsResponse, v1::ComputeRewardsRequest>* stream) {
-  return Serve("StreamRewards", context, [&]() -> Status {
-    // This thread reads and submits; `answers` collects and writes, in request order. A client
-    // with several requests in flight has the next one decoded while this one is in inference;
-    // at most kStreamReadAhead wait for their answers (beyond that, gRPC flow control holds
-    // the client back).
-    constexpr size_t kStreamReadAhead = 4;
-    std::mutex mutex;
-    std::condition_variable changed;
-    std::deque<std::unique_ptr<ComputeCall>> submitted;
-    bool reads_done = false;
-    std::thread answers([&] {
-      bool client_gone = false;
-      for (;;) {
-        std::unique_ptr<ComputeCall> call;
-        {
-          std::unique_lock<std::mutex> lock(mutex);
-          changed.wait(lock, [&] { return reads_done || !submitted.empty(); });
-          if (submitted.empty()) return;
-          call = std::move(submitted.front());
-          submitted.pop_front();
-        }
-        changed.notify_all();
-        v1::ComputeRewardsResponse response;
-        try {
-          FinishCompute(call.get(), &response);  // always: every Submit is collected
-        } catch (const std::exception& e) {      // a bug answers this request, not the process
-          response.Clear();
-          response.set_request_id(call->request->request_id());
-          response.mutable_error()->set_code(static_cast<int32_t>(StatusCode::kInternal));
-          response.mutable_error()->set_message(std::string("StreamRewards: ") + e.what());
-        }
-        if (latency_) {
-          latency_->WithLabels({"StreamRewards.message"})
-              .Observe(std::chrono::duration<double>(Clock::now() - call->start).count());
-        }
-        if (!client_gone && !stream->Write(response)) client_gone = true;
-        call.reset();  // ends its WorkScope once answered
-      }
-    });
-    auto finish_reading = [&] {
+  return Serve(
+      "StreamRewards", context, [&] { return AnswerStream(stream); },
+      /*counts_work_per_message=*/true);
+}
+
+Status RewardServiceImpl::AnswerStream(
+    grpc::ServerReaderWriter<v1::ComputeRewardsResponse, v1::ComputeRewardsRequest>* stream) {
+  // This thread reads and submits; `answers` collects and writes, in request order. A client
+  // with several requests in flight has the next one decoded while this one is in inference;
+  // at most kStreamReadAhead wait for their answers (beyond that, gRPC flow control holds
+  // the client back).
+  constexpr size_t kStreamReadAhead = 4;
+  std::mutex mutex;
+  std::condition_variable changed;
+  std::deque<std::unique_ptr<ComputeCall>> submitted;
+  bool reads_done = false;
+  std::thread answers([&] {
+    bool client_gone = false;
+    for (;;) {
+      std::unique_ptr<ComputeCall> call;
       {
-        std::lock_guard<std::mutex> lock(mutex);
-        reads_done = true;
+        std::unique_lock<std::mutex> lock(mutex);
+        changed.wait(lock, [&] { return reads_done || !submitted.empty(); });
+        if (submitted.empty()) return;
+        call = std::move(submitted.front());
+        submitted.pop_front();
       }
       changed.notify_all();
-      answers.join();
-    };
-    try {
-      for (;;) {
-        auto call = std::make_unique<ComputeCall>();
-        if (!stream->Read(&call->owned_request)) break;
-        call->work.emplace(this);
-        call->request = &call->owned_request;
-        call->start = Clock::now();
-        // A bad request does not end the stream, and neither does shutdown: it answers the
-        // requests still arriving UNAVAILABLE until the server ends the call.
-        call->status =
-            draining() ? UnavailableError("server is shutting down") : StartCompute(call.get());
-        std::unique_lock<std::mutex> lock(mutex);
-        changed.wait(lock, [&] { return submitted.size() < kStreamReadAhead; });
-        submitted.push_back(std::move(call));
-        lock.unlock();
-        changed.notify_all();
+      v1::ComputeRewardsResponse response;
+      try {
+        FinishCompute(call.get(), &response);  // always: every Submit is collected
+      } catch (const std::exception& e) {      // a bug answers this request, not the process
+        response.Clear();
+        response.set_request_id(call->request->request_id());
+        response.mutable_error()->set_code(static_cast<int32_t>(StatusCode::kInternal));
+        response.mutable_error()->set_message(std::string("StreamRewards: ") + e.what());
       }
-    } catch (...) {
-      finish_reading();
-      throw;
+      if (latency_) {
+        latency_->WithLabels({"StreamRewards.message"})
+            .Observe(std::chrono::duration<double>(Clock::now() - call->start).count());
+      }
+      if (!client_gone && !stream->Write(response)) client_gone = true;
+      call.reset();  // ends its WorkScope once answered
     }
-    finish_reading();
-    return Status::Ok();
   });
+  auto finish_reading = [&] {
+    {
+      std::lock_guard<std::mutex> lock(mutex);
+      reads_done = true;
+    }
+    changed.notify_all();
+    answers.join();
+  };
+  try {
+    for (;;) {
+      auto call = std::make_unique<ComputeCall>();
+      if (!stream->Read(&call->owned_request)) break;
+      call->work.emplace(this);
+      call->request = &call->owned_request;
+      call->start = Clock::now();
+      // A bad request does not end the stream, and neither does shutdown: it answers the
+      // requests still arriving UNAVAILABLE until the server ends the call.
+      call->status =
+          draining() ? UnavailableError("server is shutting down") : StartCompute(call.get());
+      std::unique_lock<std::mutex> lock(mutex);
+      changed.wait(lock, [&] { return submitted.size() < kStreamReadAhead; });
+      submitted.push_back(std::move(call));
+      lock.unlock();
+      changed.notify_all();
+    }
+  } catch (...) {
+    finish_reading();
+    throw;
+  }
+  finish_reading();
+  return Status::Ok();
 }
 
 grpc::Status RewardServiceImpl::LeaseQueries(grpc::ServerContext* context,

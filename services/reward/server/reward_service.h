@@ -81,9 +81,12 @@ class RewardServiceImpl final : public v1::RewardService::Service {
   };
   bool draining() const { return draining_.load(); }
 
-  // Runs one handler body with authentication, metrics and exception safety around it.
+  // Runs one handler body with authentication, metrics and exception safety around it. The
+  // call counts as work in progress for WaitUntilIdle and is refused while draining, unless
+  // `counts_work_per_message` (a stream: its messages count and are refused one by one).
   template <typename Body>
-  grpc::Status Serve(const char* rpc, grpc::ServerContext* context, Body body);
+  grpc::Status Serve(const char* rpc, grpc::ServerContext* context, Body body,
+                     bool counts_work_per_message = false);
   // One ComputeRewards request between its two halves: checked, converted and submitted to
   // its session (StartCompute), then collected and answered (FinishCompute). Streams start
   // the next request while this one is in inference.
@@ -99,6 +102,9 @@ class RewardServiceImpl final : public v1::RewardService::Service {
     std::unique_ptr<Session::Pending> pending;
     std::optional<WorkScope> work;  // from read to answer: shutdown waits for it
   };
+  // The body of StreamRewards: answers every request of `stream` in order.
+  Status AnswerStream(
+      grpc::ServerReaderWriter<v1::ComputeRewardsResponse, v1::ComputeRewardsRequest>* stream);
   // Whole-request problems come back as a Status, and then nothing is submitted.
   Status StartCompute(ComputeCall* call);
   void FinishCompute(ComputeCall* call, v1::ComputeRewardsResponse* response);
