@@ -30,6 +30,11 @@ ARG SRC_DIR=/src
 # makes the keys of paths below SRC_DIR relative, so a build at another SRC_DIR hits too.
 ARG CCACHE_BASEDIR=
 ENV CCACHE_DIR=/ccache CCACHE_BASEDIR=${CCACHE_BASEDIR} LANG=C.UTF-8
+# A RUN first, so that the layer cache tells one SRC_DIR from another: buildah (1.28, Debian's
+# podman 4.3) records WORKDIR ${SRC_DIR} and COPY . . unexpanded, so without it a build at a new
+# path reused the WORKDIR and COPY layers of an identical tree built at another path, and cmake
+# then ran in an empty directory. A RUN's cache key carries the build args' values.
+RUN mkdir -p "${SRC_DIR}"
 WORKDIR ${SRC_DIR}
 COPY . .
 # Configure like `make build` (Release, Ninja, ccache as the launcher) and build only what the
