@@ -1009,7 +1009,13 @@ class State:
             if k:
                 self.by_prompt_kind[k] = self.by_prompt_kind.get(k, 0) + 1
             limit = self.config["log_limit"]
-            self.log.append(entry)
+            # In arrival (seq) order: an answer leaves before its entry is written here, so the
+            # client's next request, on another connection, may be recorded first.
+            seq = entry.get("seq")
+            at = len(self.log)
+            while seq is not None and at > 0 and (self.log[at - 1].get("seq") or 0) > seq:
+                at -= 1
+            self.log.insert(at, entry)
             if len(self.log) > limit:
                 drop = len(self.log) - limit
                 del self.log[:drop]
