@@ -268,22 +268,24 @@ int ChooseInterpolation(const cv::Size& from, const cv::Size& to) {
   return (to.width >= from.width && to.height >= from.height) ? cv::INTER_LINEAR : cv::INTER_AREA;
 }
 
-// The one pass over the output: HWC uint8 -> planar float.
-void DeinterleaveToChw(const cv::Mat& rgb, float* dst) {
+// One row of the one pass over the output: HWC uint8 -> planar float.
+void DeinterleaveRow(const uint8_t* p, size_t width, float* r, float* g, float* b) {
   constexpr float kScale = 1.0f / 255.0f;
+  for (size_t x = 0; x < width; ++x) {
+    r[x] = p[3 * x] * kScale;
+    g[x] = p[3 * x + 1] * kScale;
+    b[x] = p[3 * x + 2] * kScale;
+  }
+}
+
+void DeinterleaveToChw(const cv::Mat& rgb, float* dst) {
   const size_t width = static_cast<size_t>(rgb.cols);
   const size_t plane = width * static_cast<size_t>(rgb.rows);
-  float* r = dst;
-  float* g = dst + plane;
-  float* b = dst + 2 * plane;
   for (int y = 0; y < rgb.rows; ++y) {
-    const uint8_t* p = rgb.ptr<uint8_t>(y);  // Per row: the input may be an ROI.
     const size_t row = static_cast<size_t>(y) * width;
-    for (size_t x = 0; x < width; ++x) {
-      r[row + x] = p[3 * x] * kScale;
-      g[row + x] = p[3 * x + 1] * kScale;
-      b[row + x] = p[3 * x + 2] * kScale;
-    }
+    // Per row: the input may be an ROI.
+    DeinterleaveRow(rgb.ptr<uint8_t>(y), width, dst + row, dst + plane + row,
+                    dst + 2 * plane + row);
   }
 }
 
@@ -363,6 +365,54 @@ Status PrepareFrame(const ImageView& image, const DecodeLimits& limits, int out_
   StatusOr<cv::Mat> rgb = DecodeRgb(image, limits);
   if (!rgb.ok()) return rgb.status();
   return RgbToChwFloat(*rgb, out_width, out_height, dst);
+}
+
+bool IsRawAtSize(const ImageView& image, int width, int height) {
+  return image.encoding == ImageEncoding::kRawRgb8 && width > 0 && height > 0 &&
+         image.width == static_cast<uint32_t>(width) &&
+         image.height == static_cast<uint32_t>(height);
+}
+
+StatusOr<const uint8_t*> PrepareFrameRgb(const ImageView& image, const DecodeLimits& limits,
+                                         int out_width, int out_height, uint8_t* scratch) {
+  if (out_width <= 0 || out_height <= 0) {
+    return InvalidArgumentError("rgb frame: output size " + std::to_string(out_width) + "x" +
+                                std::to_string(out_height) + " must be positive");
+  }
+  if (image.encoding == ImageEncoding::kRawRgb8) {
+    AR3L_RETURN_IF_ERROR(ValidateRaw(image, limits));
+    if (IsRawAtSize(image, out_width, out_height)) return image.data;
+  }
+  if (scratch == nullptr) return InvalidArgumentError("rgb frame: null scratch buffer");
+  cv::Mat rgb;
+  if (image.encoding == ImageEncoding::kRawRgb8) {
+    rgb = WrapRaw(image);
+  } else {
+    StatusOr<cv::Mat> decoded = DecodeRgb(image, limits);
+    if (!decoded.ok()) return decoded.status();
+    rgb = std::move(*decoded);
+  }
+  const cv::Size out(out_width, out_height);
+  cv::Mat dst(out, CV_8UC3, scratch);  // resize writes here: same size and type
+  try {
+    if (rgb.size() == out) {
+      rgb.copyTo(dst);
+    } else {
+      cv::resize(rgb, dst, out, 0, 0, ChooseInterpolation(rgb.size(), out));
+    }
+  } catch (const std::exception& e) {
+    return InternalError(std::string("rgb frame: resize failed: ") + e.what());
+  }
+  if (dst.data != scratch) return InternalError("rgb frame: resize reallocated its output");
+  return static_cast<const uint8_t*>(scratch);
+}
+
+void HwcToChwFloat(const uint8_t* hwc, int width, int height, float* dst) {
+  const size_t w = static_cast<size_t>(width);
+  const size_t plane = w * static_cast<size_t>(height);
+  for (size_t y = 0; y < static_cast<size_t>(height); ++y) {
+    DeinterleaveRow(hwc + 3 * w * y, w, dst + y * w, dst + plane + y * w, dst + 2 * plane + y * w);
+  }
 }
 
 StatusOr<std::string> EncodeRgb(const cv::Mat& rgb, ImageEncoding encoding, int jpeg_quality,

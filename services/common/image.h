@@ -58,6 +58,19 @@ Status RgbToChwFloat(const cv::Mat& rgb, int out_width, int out_height, float* d
 Status PrepareFrame(const ImageView& image, const DecodeLimits& limits, int out_width,
                     int out_height, float* dst);
 
+// The frame as HWC RGB8 at out_width x out_height, left as bytes so that a batch of frames can
+// be converted to floats later in one place (HwcToChwFloat). A raw frame already at that size
+// is not copied: the result points into image.data (IsRawAtSize). Any other frame is decoded
+// and resized into `scratch` (out_height*out_width*3 bytes, may be null only when
+// IsRawAtSize). Same validation and errors as PrepareFrame; scratch is untouched on error.
+bool IsRawAtSize(const ImageView& image, int width, int height);
+StatusOr<const uint8_t*> PrepareFrameRgb(const ImageView& image, const DecodeLimits& limits,
+                                         int out_width, int out_height, uint8_t* scratch);
+
+// HWC uint8 (width*height*3 bytes, no padding) -> 3*height*width floats, planes R, G, B, values
+// v * (1/255.f): exactly what RgbToChwFloat writes at equal size.
+void HwcToChwFloat(const uint8_t* hwc, int width, int height, float* dst);
+
 // PNG or JPEG bytes of a CV_8UC3 RGB image, for storage and for the VLM. If max_side > 0 and
 // the longer side exceeds it, the image is first shrunk (INTER_AREA, aspect kept, longer side
 // == max_side); it is never enlarged. jpeg_quality is 1..100 and ignored for PNG.

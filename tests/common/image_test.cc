@@ -882,5 +882,70 @@ TEST(RealFileTest, CartPoleFrameDecodes) {
   for (float v : chw) ASSERT_TRUE(v >= 0.0f && v <= 1.0f) << v;
 }
 
+// ---- frames kept as RGB8 for a later batch conversion -----------------------------------------
+
+// PrepareFrameRgb then HwcToChwFloat must give PrepareFrame's floats bit for bit.
+std::vector<float> ViaRgb(const ImageView& image, int width, int height,
+                          std::vector<uint8_t>& scratch) {
+  scratch.assign(size_t(3) * width * height, 0);
+  StatusOr<const uint8_t*> rgb = PrepareFrameRgb(image, {}, width, height, scratch.data());
+  EXPECT_TRUE(rgb.ok()) << rgb.status().ToString();
+  std::vector<float> chw(size_t(3) * width * height, kSentinel);
+  if (rgb.ok()) HwcToChwFloat(*rgb, width, height, chw.data());
+  return chw;
+}
+
+std::vector<float> ViaFloat(const ImageView& image, int width, int height) {
+  std::vector<float> chw(size_t(3) * width * height, kSentinel);
+  EXPECT_TRUE(PrepareFrame(image, {}, width, height, chw.data()).ok());
+  return chw;
+}
+
+TEST(PrepareFrameRgbTest, RawFrameAtTheModelSizeIsNotCopied) {
+  const std::vector<uint8_t> bytes = MatBytes(Pattern(84, 84));
+  const ImageView view = Raw(bytes, 84, 84);
+  EXPECT_TRUE(IsRawAtSize(view, 84, 84));
+  StatusOr<const uint8_t*> rgb = PrepareFrameRgb(view, {}, 84, 84, /*scratch=*/nullptr);
+  ASSERT_TRUE(rgb.ok()) << rgb.status().ToString();
+  EXPECT_EQ(*rgb, bytes.data());
+  std::vector<float> chw(3 * 84 * 84, kSentinel);
+  HwcToChwFloat(*rgb, 84, 84, chw.data());
+  EXPECT_EQ(chw, ViaFloat(view, 84, 84));
+}
+
+TEST(PrepareFrameRgbTest, ResizedAndDecodedFramesMatchPrepareFrame) {
+  std::vector<uint8_t> scratch;
+  const cv::Mat wide = Pattern(160, 120);
+  const std::vector<uint8_t> raw = MatBytes(wide);
+  EXPECT_FALSE(IsRawAtSize(Raw(raw, 160, 120), 64, 48));
+  EXPECT_EQ(ViaRgb(Raw(raw, 160, 120), 64, 48, scratch), ViaFloat(Raw(raw, 160, 120), 64, 48));
+  const std::string png = EncodeRgbWithCv(Pattern(200, 100), ".png");
+  const ImageView encoded = Encoded(ImageEncoding::kPng, png);
+  EXPECT_FALSE(IsRawAtSize(encoded, 200, 100));
+  EXPECT_EQ(ViaRgb(encoded, 84, 84, scratch), ViaFloat(encoded, 84, 84));
+  EXPECT_EQ(ViaRgb(encoded, 200, 100, scratch), ViaFloat(encoded, 200, 100));  // no resize
+  EXPECT_EQ(ViaRgb(encoded, 300, 150, scratch), ViaFloat(encoded, 300, 150));  // enlarged
+}
+
+TEST(PrepareFrameRgbTest, ErrorsAreThoseOfPrepareFrameAndLeaveScratchAlone) {
+  const std::vector<uint8_t> bytes(84 * 84 * 3 - 1, 7);
+  std::vector<uint8_t> scratch(84 * 84 * 3, 0xAB);
+  StatusOr<const uint8_t*> rgb = PrepareFrameRgb(Raw(bytes, 84, 84), {}, 84, 84, scratch.data());
+  ASSERT_FALSE(rgb.ok());
+  std::vector<float> chw(3 * 84 * 84);
+  const Status via_float = PrepareFrame(Raw(bytes, 84, 84), {}, 84, 84, chw.data());
+  EXPECT_EQ(rgb.status().code(), via_float.code());
+  EXPECT_EQ(rgb.status().message(), via_float.message());
+  const std::string garbage = "\x89PNG not really";
+  EXPECT_FALSE(
+      PrepareFrameRgb(Encoded(ImageEncoding::kPng, garbage), {}, 84, 84, scratch.data()).ok());
+  for (uint8_t v : scratch) ASSERT_EQ(v, 0xAB);
+  const std::vector<uint8_t> other = MatBytes(Pattern(10, 10));
+  StatusOr<const uint8_t*> no_scratch = PrepareFrameRgb(Raw(other, 10, 10), {}, 84, 84, nullptr);
+  ASSERT_FALSE(no_scratch.ok());
+  EXPECT_EQ(no_scratch.status().code(), StatusCode::kInvalidArgument);
+  EXPECT_FALSE(PrepareFrameRgb(Raw(other, 10, 10), {}, 0, 84, scratch.data()).ok());
+}
+
 }  // namespace
 }  // namespace ar3l

@@ -8,6 +8,7 @@
 #include <atomic>
 #include <deque>
 #include <filesystem>
+#include <opencv2/imgproc.hpp>
 #include <thread>
 
 #include "tests/support/synthetic_frames.h"
@@ -148,6 +149,42 @@ TEST_F(SessionTest, RewardsWithPerItemErrors) {
   auto back = session->ComputeRewards({Obs("a", 0, 5), Obs("a", 2, 5), Obs("a", 1, 5)});
   EXPECT_TRUE(back[0].ok() && back[1].ok());
   EXPECT_EQ(back[2].status().code(), StatusCode::kInvalidArgument);
+}
+
+// Frames reach the encoders as RGB8 (a raw frame at the model size without a copy, the others
+// decoded and resized) and are converted in one batch: each must get the reward it gets alone,
+// whatever its encoding and wherever it sits among rejected frames.
+TEST_F(SessionTest, EveryEncodingInOneBatchGetsItsOwnReward) {
+  auto session = Open(Settings());
+  cv::Mat small;
+  cv::resize(ar3l::testing::RenderRingWorld(3, 128), small, cv::Size(84, 84), 0, 0, cv::INTER_AREA);
+  const std::vector<uint8_t> raw84(small.data, small.data + small.total() * 3);
+  auto png = EncodeRgb(ar3l::testing::RenderRingWorld(5, 128), ImageEncoding::kPng);
+  ASSERT_TRUE(png.ok()) << png.status().ToString();
+  const std::vector<uint8_t> short_frame(10);
+  auto frames = [&](const std::string& suffix) {
+    std::vector<ObservationView> batch = {Obs("raw84" + suffix, 0, 0), Obs("bad" + suffix, 0, 0),
+                                          Obs("png" + suffix, 0, 0), Obs("raw128" + suffix, 0, 7)};
+    batch[0].frame = {ImageEncoding::kRawRgb8, raw84.data(), raw84.size(), 84, 84};
+    batch[1].frame.data = short_frame.data();
+    batch[1].frame.size = short_frame.size();
+    batch[2].frame = {ImageEncoding::kPng, reinterpret_cast<const uint8_t*>(png->data()),
+                      png->size(), 0, 0};
+    return batch;
+  };
+  const auto together = session->ComputeRewards(frames(""));
+  ASSERT_EQ(together.size(), 4u);
+  EXPECT_FALSE(together[1].ok());
+  const std::vector<ObservationView> alone = frames("-alone");
+  for (size_t i : {0u, 2u, 3u}) {
+    ASSERT_TRUE(together[i].ok()) << i << ": " << together[i].status().ToString();
+    const auto single = session->ComputeRewards({alone[i]});
+    ASSERT_TRUE(single[0].ok()) << single[0].status().ToString();
+    EXPECT_EQ(together[i]->absolute, single[0]->absolute) << i;
+  }
+  // Three different frames: three different scores (the test would pass on a constant model).
+  EXPECT_NE(together[0]->absolute, together[2]->absolute);
+  EXPECT_NE(together[2]->absolute, together[3]->absolute);
 }
 
 TEST_F(SessionTest, QueriesAtTheRateLabelsTrainAndTheStateSurvivesARestart) {

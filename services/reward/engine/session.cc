@@ -117,27 +117,53 @@ std::vector<StatusOr<RewardValues>> Session::Collect(std::unique_ptr<Pending> pe
 
 PreparedBatch Session::Prepare(const std::vector<ObservationView>& batch) {
   const ModelConfig& mc = settings_.model;
-  const size_t floats = 3ull * mc.input_height * mc.input_width;
+  const size_t frame_bytes = 3ull * mc.input_height * mc.input_width;
   PreparedBatch prepared;
   prepared.batch = &batch;
   prepared.results.assign(batch.size(), InternalError("not computed"));
-  prepared.pixels.resize(batch.size() * floats);
+  prepared.frames.reserve(batch.size());
   for (size_t i = 0; i < batch.size(); ++i) {
     const ObservationView& obs = batch[i];
     if (obs.env_id.empty()) {
       prepared.results[i] = InvalidArgumentError("env_id: must not be empty");
       continue;
     }
-    Status status = PrepareFrame(obs.frame, limits_.decode, mc.input_width, mc.input_height,
-                                 prepared.pixels.data() + prepared.valid.size() * floats);
-    if (!status.ok()) {
-      prepared.results[i] = Status(status.code(), "frame: " + status.message());
+    uint8_t* scratch = nullptr;
+    if (!IsRawAtSize(obs.frame, mc.input_width, mc.input_height)) {
+      // Sized once, before any pointer into it is kept.
+      if (prepared.decoded.empty()) prepared.decoded.resize(batch.size() * frame_bytes);
+      scratch = prepared.decoded.data() + i * frame_bytes;
+    }
+    StatusOr<const uint8_t*> frame =
+        PrepareFrameRgb(obs.frame, limits_.decode, mc.input_width, mc.input_height, scratch);
+    if (!frame.ok()) {
+      prepared.results[i] = Status(frame.status().code(), "frame: " + frame.status().message());
       continue;
     }
+    prepared.frames.push_back(*frame);
     prepared.valid.push_back(i);
   }
-  prepared.pixels.resize(prepared.valid.size() * floats);
   return prepared;
+}
+
+std::vector<float> Session::EncoderInput(const std::vector<PreparedBatch*>& batches) const {
+  const ModelConfig& mc = settings_.model;
+  const size_t floats = 3ull * mc.input_height * mc.input_width;
+  std::vector<const uint8_t*> frames;
+  for (const PreparedBatch* b : batches) {
+    frames.insert(frames.end(), b->frames.begin(), b->frames.end());
+  }
+  std::vector<float> input(frames.size() * floats);
+  // A few frames per task: the conversion is memory-bound, and every core takes part.
+  constexpr size_t kFramesPerTask = 8;
+  const int tasks = static_cast<int>((frames.size() + kFramesPerTask - 1) / kFramesPerTask);
+  RunTasks(limits_.compute_pool, tasks, [&](int task) {
+    const size_t end = std::min(frames.size(), (task + 1) * kFramesPerTask);
+    for (size_t i = task * kFramesPerTask; i < end; ++i) {
+      HwcToChwFloat(frames[i], mc.input_width, mc.input_height, input.data() + i * floats);
+    }
+  });
+  return input;
 }
 
 void Session::InferenceLoop() {
@@ -164,20 +190,11 @@ void Session::InferenceLoop() {
 }
 
 void Session::Infer(const std::vector<PreparedBatch*>& batches) {
-  // One contiguous input: the single batch's own buffer, or the batches' frames in order.
-  std::vector<float> merged;
-  const float* pixels = batches.front()->pixels.data();
   size_t frames = 0;
   for (const PreparedBatch* b : batches) frames += b->valid.size();
-  if (batches.size() > 1) {
-    merged.reserve(frames * (batches.front()->pixels.size() /
-                             std::max<size_t>(1, batches.front()->valid.size())));
-    for (const PreparedBatch* b : batches)
-      merged.insert(merged.end(), b->pixels.begin(), b->pixels.end());
-    pixels = merged.data();
-  }
+  const std::vector<float> pixels = EncoderInput(batches);  // the batches' frames in order
   const std::shared_ptr<const RewardModels> snapshot = models();
-  auto encoded = snapshot->Encode(pixels, static_cast<int>(frames), limits_.compute_pool);
+  auto encoded = snapshot->Encode(pixels.data(), static_cast<int>(frames), limits_.compute_pool);
   auto fail_all = [&](const Status& status) {
     for (PreparedBatch* b : batches) {
       for (size_t i : b->valid) b->results[i] = status;

@@ -83,8 +83,12 @@ struct EngineLimits {
 struct PreparedBatch {
   const std::vector<ObservationView>* batch = nullptr;
   std::vector<StatusOr<RewardValues>> results;
-  std::vector<float> pixels;  // [valid, 3, H, W]
-  std::vector<size_t> valid;  // request positions of decodable frames, in order
+  // HWC RGB8 at the model size, one per valid frame: into the request when a raw frame has
+  // that size already, else into `decoded`. The inference thread converts them to floats
+  // straight into the merged encoder input, on the compute pool.
+  std::vector<const uint8_t*> frames;
+  std::vector<uint8_t> decoded;  // [batch size, H, W, 3] once any frame needs decoding
+  std::vector<size_t> valid;     // request positions of decodable frames, in order
 };
 
 class Session {
@@ -153,6 +157,8 @@ class Session {
 
   Status Restore();
   PreparedBatch Prepare(const std::vector<ObservationView>& batch);
+  // [frames of all batches, 3, H, W] floats, converted on the compute pool.
+  std::vector<float> EncoderInput(const std::vector<PreparedBatch*>& batches) const;
   void Infer(const std::vector<PreparedBatch*>& batches);
   void Finish(PreparedBatch& prepared);
   void InferenceLoop();
