@@ -268,7 +268,12 @@ int ChooseInterpolation(const cv::Size& from, const cv::Size& to) {
   return (to.width >= from.width && to.height >= from.height) ? cv::INTER_LINEAR : cv::INTER_AREA;
 }
 
-// One row of the one pass over the output: HWC uint8 -> planar float.
+// The one pass over the output: `width` HWC uint8 pixels -> three float planes. x86-64's
+// baseline (SSE2) has no byte shuffles, so GCC's AVX2 clone of this loop is ~4x faster (7.9
+// -> 2.1 us per 84x84 frame here); the values are the same, one exact multiply per pixel.
+#if defined(__GNUC__) && defined(__x86_64__) && !defined(__clang__)
+__attribute__((target_clones("avx2", "default")))
+#endif
 void DeinterleaveRow(const uint8_t* p, size_t width, float* r, float* g, float* b) {
   constexpr float kScale = 1.0f / 255.0f;
   for (size_t x = 0; x < width; ++x) {
@@ -408,11 +413,9 @@ StatusOr<const uint8_t*> PrepareFrameRgb(const ImageView& image, const DecodeLim
 }
 
 void HwcToChwFloat(const uint8_t* hwc, int width, int height, float* dst) {
-  const size_t w = static_cast<size_t>(width);
-  const size_t plane = w * static_cast<size_t>(height);
-  for (size_t y = 0; y < static_cast<size_t>(height); ++y) {
-    DeinterleaveRow(hwc + 3 * w * y, w, dst + y * w, dst + plane + y * w, dst + 2 * plane + y * w);
-  }
+  // No padding anywhere: the whole frame is one row.
+  const size_t plane = static_cast<size_t>(width) * static_cast<size_t>(height);
+  DeinterleaveRow(hwc, plane, dst, dst + plane, dst + 2 * plane);
 }
 
 StatusOr<std::string> EncodeRgb(const cv::Mat& rgb, ImageEncoding encoding, int jpeg_quality,
