@@ -86,6 +86,12 @@ int Run(const ServerOptions& options) {
   builder.SetMaxReceiveMessageSize(static_cast<int>(options.max_message_bytes));
   builder.SetMaxSendMessageSize(static_cast<int>(options.max_message_bytes));
   builder.RegisterService(&service);
+  // HTTP/2 flow control: with gRPC's default 64 KiB starting window, clients pipelining
+  // 340 KB requests (4 streams x 16 raw frames, 2 in flight each) stalled on window updates
+  // for whole seconds: 3 of 5 benchmark runs had a phase at 2,100-2,900 frames/s instead of
+  // ~5,500, none of 5 with this. The cost: a client may have up to 8 MiB per stream in
+  // flight beyond what the server has read (StreamRewards reads 4 requests ahead).
+  builder.AddChannelArgument(GRPC_ARG_HTTP2_STREAM_LOOKAHEAD_BYTES, 8 << 20);
   // Linking grpc++_reflection registers its plugin for every server; "off" takes it out again.
   if (!reflection) builder.SetOption(WithoutServerReflection());
   std::vector<std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface>> guards;
