@@ -178,6 +178,14 @@ cv::Mat WrapRaw(const ImageView& image) {
                  const_cast<uint8_t*>(image.data));
 }
 
+// The frame's RGB8 pixels: a raw frame validated and read in place (the Mat does not own
+// them), anything else decoded.
+StatusOr<cv::Mat> ViewOrDecode(const ImageView& image, const DecodeLimits& limits) {
+  if (image.encoding != ImageEncoding::kRawRgb8) return DecodeRgb(image, limits);
+  AR3L_RETURN_IF_ERROR(ValidateRaw(image, limits));
+  return WrapRaw(image);
+}
+
 // libjpeg only warns on a truncated stream and returns gray-filled rows, so a missing EOI is
 // the one cheap sign of truncation we get. Trailing zero padding is tolerated.
 Status CheckJpegEnd(const uint8_t* data, size_t size) {
@@ -363,11 +371,7 @@ Status RgbToChwFloat(const cv::Mat& rgb, int out_width, int out_height, float* d
 
 Status PrepareFrame(const ImageView& image, const DecodeLimits& limits, int out_width,
                     int out_height, float* dst) {
-  if (image.encoding == ImageEncoding::kRawRgb8) {
-    AR3L_RETURN_IF_ERROR(ValidateRaw(image, limits));
-    return RgbToChwFloat(WrapRaw(image), out_width, out_height, dst);
-  }
-  StatusOr<cv::Mat> rgb = DecodeRgb(image, limits);
+  StatusOr<cv::Mat> rgb = ViewOrDecode(image, limits);
   if (!rgb.ok()) return rgb.status();
   return RgbToChwFloat(*rgb, out_width, out_height, dst);
 }
@@ -384,19 +388,11 @@ StatusOr<const uint8_t*> PrepareFrameRgb(const ImageView& image, const DecodeLim
     return InvalidArgumentError("rgb frame: output size " + std::to_string(out_width) + "x" +
                                 std::to_string(out_height) + " must be positive");
   }
-  if (image.encoding == ImageEncoding::kRawRgb8) {
-    AR3L_RETURN_IF_ERROR(ValidateRaw(image, limits));
-    if (IsRawAtSize(image, out_width, out_height)) return image.data;
-  }
+  StatusOr<cv::Mat> decoded = ViewOrDecode(image, limits);
+  if (!decoded.ok()) return decoded.status();
+  if (IsRawAtSize(image, out_width, out_height)) return image.data;
   if (scratch == nullptr) return InvalidArgumentError("rgb frame: null scratch buffer");
-  cv::Mat rgb;
-  if (image.encoding == ImageEncoding::kRawRgb8) {
-    rgb = WrapRaw(image);
-  } else {
-    StatusOr<cv::Mat> decoded = DecodeRgb(image, limits);
-    if (!decoded.ok()) return decoded.status();
-    rgb = std::move(*decoded);
-  }
+  const cv::Mat& rgb = *decoded;
   const cv::Size out(out_width, out_height);
   cv::Mat dst(out, CV_8UC3, scratch);  // resize writes here: same size and type
   try {

@@ -122,13 +122,17 @@ void RewardServiceImpl::RegisterMetrics() {
                                       return out;
                                     });
   SessionManager* manager = manager_;
-  (void)metrics_->AddCallbackFamily(MetricType::kGauge, "ar3l_model_version",
-                                    "Model version served, by session.", {"session"}, [manager] {
-                                      std::vector<LabeledValue> out;
-                                      for (const auto& s : manager->List())
-                                        out.push_back({{s->id()}, double(s->models()->version())});
-                                      return out;
-                                    });
+  // One value per session, read when scraped.
+  auto per_session = [this, manager](MetricType type, const char* name, const char* help,
+                                     double (*value)(const Session&)) {
+    (void)metrics_->AddCallbackFamily(type, name, help, {"session"}, [manager, value] {
+      std::vector<LabeledValue> out;
+      for (const auto& s : manager->List()) out.push_back({{s->id()}, value(*s)});
+      return out;
+    });
+  };
+  per_session(MetricType::kGauge, "ar3l_model_version", "Model version served, by session.",
+              [](const Session& s) { return double(s.models()->version()); });
   (void)metrics_->AddCallbackFamily(MetricType::kGauge, "ar3l_training_loss",
                                     "Mean training loss of the last round.", {"session", "model"},
                                     [manager] {
@@ -151,23 +155,11 @@ void RewardServiceImpl::RegisterMetrics() {
                                       }
                                       return out;
                                     });
-  (void)metrics_->AddCallbackFamily(
-      MetricType::kCounter, "ar3l_train_updates_dropped_total",
-      "Scheduled online updates dropped because training fell too far behind.", {"session"},
-      [manager] {
-        std::vector<LabeledValue> out;
-        for (const auto& s : manager->List())
-          out.push_back({{s->id()}, double(s->counters().train_updates_dropped)});
-        return out;
-      });
-  (void)metrics_->AddCallbackFamily(
-      MetricType::kCounter, "ar3l_labels_used", "Labels in each session's training set.",
-      {"session"}, [manager] {
-        std::vector<LabeledValue> out;
-        for (const auto& s : manager->List())
-          out.push_back({{s->id()}, double(s->counters().labels_loaded)});
-        return out;
-      });
+  per_session(MetricType::kCounter, "ar3l_train_updates_dropped_total",
+              "Scheduled online updates dropped because training fell too far behind.",
+              [](const Session& s) { return double(s.counters().train_updates_dropped); });
+  per_session(MetricType::kCounter, "ar3l_labels_used", "Labels in each session's training set.",
+              [](const Session& s) { return double(s.counters().labels_loaded); });
 }
 
 template <typename Body>
