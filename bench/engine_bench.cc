@@ -67,7 +67,7 @@ void BM_DualReward(benchmark::State& state) {
   state.SetItemsProcessed(state.iterations() * batch);
   state.counters["mflop_per_frame"] = MflopPerFrame(ModelConfig{});
 }
-BENCHMARK(BM_DualReward)->Arg(1)->Arg(16)->Arg(64)->MinTime(3.0)->UseRealTime();
+BENCHMARK(BM_DualReward)->Arg(1)->Arg(16)->Arg(32)->Arg(64)->MinTime(3.0)->UseRealTime();
 
 // Where the time of one step goes: the encoders, then the comparison heads.
 void BM_EncodeOnly(benchmark::State& state) {

@@ -3,7 +3,8 @@
 // 200x200) with one synchronous Step per request, and the raw 84x84 cases again with
 // --pipeline-depth (2) requests in flight per stream (Send/Receive, *_pipelined); single-env
 // step latency (p50/p99); the server's RSS after a 100k-step run.
-// Writes a flat JSON object (name -> number) with --flat_json=FILE.
+// Writes a flat JSON object (name -> number) with --flat_json=FILE; --only=SUBSTRING runs just
+// the figures whose names contain it (e.g. --only=4x16_raw84).
 #include <malloc.h>
 #include <signal.h>
 #include <sys/wait.h>
@@ -37,9 +38,10 @@ using Clock = std::chrono::steady_clock;
 // The server binary on a free port with a fresh database; SIGTERM on destruction.
 class Server : public ar3l::bench::Subprocess {
  public:
-  explicit Server(const std::string& binary)
+  Server(const std::string& binary, int compute_threads)
       : Subprocess("service", {binary, "--listen", "127.0.0.1:0", "--port-file", "{port_file}",
-                               "--db", "{dir}/bench.db", "--metrics-listen", "off"}) {}
+                               "--db", "{dir}/bench.db", "--metrics-listen", "off",
+                               "--compute-threads", std::to_string(compute_threads)}) {}
   double RssMiB(const char* field) const { return StatusMiB(field); }
 };
 
@@ -143,21 +145,26 @@ double Percentile(std::vector<double> values, double q) {
 
 int main(int argc, char** argv) {
   std::string flat_json, server_binary = AR3L_REWARD_SERVER_PATH;
+  std::string only;  // --only=SUBSTRING: just the figures whose names contain it
   double seconds = 8;
-  int depth = 2;  // requests in flight per stream in the *_pipelined figures
+  int depth = 2;            // requests in flight per stream in the *_pipelined figures
+  int compute_threads = 0;  // the server's --compute-threads (0: every core)
   for (int i = 1; i < argc; ++i) {
     const std::string arg = argv[i];
     if (arg.rfind("--flat_json=", 0) == 0) flat_json = arg.substr(12);
     if (arg.rfind("--seconds=", 0) == 0) seconds = std::stod(arg.substr(10));
     if (arg.rfind("--server=", 0) == 0) server_binary = arg.substr(9);
     if (arg.rfind("--pipeline-depth=", 0) == 0) depth = std::stoi(arg.substr(17));
+    if (arg.rfind("--only=", 0) == 0) only = arg.substr(7);
+    if (arg.rfind("--compute-threads=", 0) == 0) compute_threads = std::stoi(arg.substr(18));
   }
+  auto wanted = [&](const std::string& name) { return name.find(only) != std::string::npos; };
   // A trainer sending ~340 KB messages at kHz rates should keep them in the heap: with glibc's
   // adaptive thresholds every serialized request was a fresh mapping (page faults were ~7% of
   // the machine's cycles, half the client's). The server does the same at start-up.
   mallopt(M_MMAP_THRESHOLD, 64 << 20);
   mallopt(M_TRIM_THRESHOLD, 256 << 20);
-  Server server(server_binary);
+  Server server(server_binary, compute_threads);
   if (!server.ok()) {
     std::fprintf(stderr, "the server did not start\n");
     return 1;
@@ -170,29 +177,35 @@ int main(int argc, char** argv) {
   const std::string warm = NewSession(*client);
   Drive(*client, warm, 1, 16, raw84, 1 << 30, 1.0);  // warm up allocator and caches
 
-  f["service_frames_per_s_1x16_raw84"] =
-      Drive(*client, NewSession(*client), 1, 16, raw84, 1 << 30, seconds);
-  f["service_frames_per_s_1x16_raw84_pipelined"] =
-      Drive(*client, NewSession(*client), 1, 16, raw84, 1 << 30, seconds, nullptr, depth);
-  f["service_frames_per_s_4x16_raw84"] =
-      Drive(*client, NewSession(*client), 4, 16, raw84, 1 << 30, seconds);
-  f["service_frames_per_s_4x16_raw84_pipelined"] =
-      Drive(*client, NewSession(*client), 4, 16, raw84, 1 << 30, seconds, nullptr, depth);
-  f["service_frames_per_s_4x16_png200"] =
-      Drive(*client, NewSession(*client), 4, 16, png200, 1 << 30, seconds);
-  std::vector<double> latencies;
-  Drive(*client, NewSession(*client), 1, 1, raw84, 3000, seconds, &latencies);
-  f["service_p50_ms_single_env"] = Percentile(latencies, 0.50);
-  f["service_p99_ms_single_env"] = Percentile(latencies, 0.99);
+  // Each figure on a session of its own.
+  auto measure = [&](const std::string& name, int streams, int envs,
+                     const std::vector<ar3l::v1::Image>& frames, int depth_here) {
+    if (!wanted(name)) return;
+    f[name] = Drive(*client, NewSession(*client), streams, envs, frames, 1 << 30, seconds, nullptr,
+                    depth_here);
+  };
+  measure("service_frames_per_s_1x16_raw84", 1, 16, raw84, 1);
+  measure("service_frames_per_s_1x16_raw84_pipelined", 1, 16, raw84, depth);
+  measure("service_frames_per_s_4x16_raw84", 4, 16, raw84, 1);
+  measure("service_frames_per_s_4x16_raw84_pipelined", 4, 16, raw84, depth);
+  measure("service_frames_per_s_4x16_png200", 4, 16, png200, 1);
+  if (wanted("service_p50_ms_single_env")) {
+    std::vector<double> latencies;
+    Drive(*client, NewSession(*client), 1, 1, raw84, 3000, seconds, &latencies);
+    f["service_p50_ms_single_env"] = Percentile(latencies, 0.50);
+    f["service_p99_ms_single_env"] = Percentile(latencies, 0.99);
+  }
 
-  const double rss_before = server.RssMiB("VmRSS:");
-  const std::string long_run = NewSession(*client);  // 4 streams x 16 envs x 1563 steps = 100k
-  f["service_frames_per_s_100k_run"] = Drive(*client, long_run, 4, 16, raw84, 1563, 600);
-  f["service_rss_mib_100k_steps"] = server.RssMiB("VmRSS:");
-  f["service_rss_mib_before_100k"] = rss_before;
-  f["service_peak_rss_mib"] = server.RssMiB("VmHWM:");
-  auto stats = client->GetStats(long_run);
-  if (stats.ok()) f["service_replay_mib_100k_steps"] = stats->replay().bytes() / 1048576.0;
+  if (wanted("service_rss_mib_100k_steps")) {
+    const double rss_before = server.RssMiB("VmRSS:");
+    const std::string long_run = NewSession(*client);  // 4 streams x 16 envs x 1563 steps = 100k
+    f["service_frames_per_s_100k_run"] = Drive(*client, long_run, 4, 16, raw84, 1563, 600);
+    f["service_rss_mib_100k_steps"] = server.RssMiB("VmRSS:");
+    f["service_rss_mib_before_100k"] = rss_before;
+    f["service_peak_rss_mib"] = server.RssMiB("VmHWM:");
+    auto stats = client->GetStats(long_run);
+    if (stats.ok()) f["service_replay_mib_100k_steps"] = stats->replay().bytes() / 1048576.0;
+  }
 
   for (const auto& [name, value] : f) std::printf("%-36s %12.3f\n", name.c_str(), value);
   ar3l::bench::WriteFlatJson(flat_json, f);

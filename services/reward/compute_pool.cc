@@ -2,6 +2,8 @@
 
 #include <algorithm>
 
+#include "services/common/thread_name.h"
+
 namespace ar3l::reward {
 
 struct ComputePool::Job {
@@ -13,7 +15,9 @@ struct ComputePool::Job {
 };
 
 ComputePool::ComputePool(int threads) {
-  for (int i = 1; i < std::max(1, threads); ++i) helpers_.emplace_back([this] { HelperLoop(); });
+  for (int i = 1; i < std::max(1, threads); ++i) {
+    NameThread(helpers_.emplace_back([this] { HelperLoop(); }), "ar3l-compute");
+  }
 }
 
 ComputePool::~ComputePool() {

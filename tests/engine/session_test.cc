@@ -8,7 +8,10 @@
 #include <atomic>
 #include <deque>
 #include <filesystem>
+#include <fstream>
 #include <opencv2/imgproc.hpp>
+#include <set>
+#include <string>
 #include <thread>
 
 #include "tests/support/synthetic_frames.h"
@@ -255,6 +258,27 @@ TEST_F(SessionTest, FrozenSessionsOnlyInfer) {
   std::this_thread::sleep_for(std::chrono::milliseconds(200));
   EXPECT_EQ(session->counters().queries_sampled, 0u);
   EXPECT_EQ(session->TrainNow(5).status().code(), StatusCode::kFailedPrecondition);
+}
+
+// The names of this process's threads, as top and perf show them, with repeats.
+std::multiset<std::string> ThreadNames() {
+  std::multiset<std::string> names;
+  for (const auto& task : std::filesystem::directory_iterator("/proc/self/task")) {
+    std::ifstream comm(task.path() / "comm");
+    std::string name;
+    if (std::getline(comm, name)) names.insert(name);
+  }
+  return names;
+}
+
+TEST_F(SessionTest, EachSessionNamesItsInferenceAndTrainingThreads) {
+  const std::multiset<std::string> before = ThreadNames();
+  auto session = Open(Settings());
+  const std::multiset<std::string> with = ThreadNames();
+  EXPECT_EQ(with.count("ar3l-infer"), before.count("ar3l-infer") + 1);
+  EXPECT_EQ(with.count("ar3l-train"), before.count("ar3l-train") + 1);
+  session.reset();
+  EXPECT_EQ(ThreadNames().count("ar3l-infer"), before.count("ar3l-infer"));
 }
 
 TEST_F(SessionTest, TrainNowNeedsLabels) {

@@ -3,6 +3,7 @@
 #include "services/reward/compute_pool.h"
 
 #include <gtest/gtest.h>
+#include <pthread.h>
 
 #include <atomic>
 #include <chrono>
@@ -10,6 +11,7 @@
 #include <random>
 #include <set>
 #include <stdexcept>
+#include <string>
 #include <thread>
 
 #include "services/reward/reward_models.h"
@@ -33,6 +35,26 @@ TEST(ComputePoolTest, EveryTaskRunsOnceAndTheHelpersTakePart) {
   });
   for (const auto& r : runs) EXPECT_EQ(r.load(), 1);
   EXPECT_GE(threads.size(), 2u);
+}
+
+// What a task's thread is called, as top and perf show it.
+std::string ThisThreadName() {
+  char name[16] = {};
+  pthread_getname_np(pthread_self(), name, sizeof name);
+  return name;
+}
+
+TEST(ComputePoolTest, HelpersAreNamedForTopAndPerf) {
+  ComputePool pool(2);
+  std::mutex mutex;
+  std::set<std::string> names;
+  pool.Run(8, [&](int) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));  // long enough to share out
+    std::lock_guard<std::mutex> lock(mutex);
+    names.insert(ThisThreadName());
+  });
+  EXPECT_EQ(names.count("ar3l-compute"), 1u);
+  EXPECT_EQ(names.size(), 2u);  // the caller keeps its own name
 }
 
 TEST(ComputePoolTest, AThrownErrorComesBackAfterTheOtherTasksFinish) {

@@ -5,6 +5,7 @@
 #include <cstdio>
 #include <iterator>
 
+#include "services/common/thread_name.h"
 #include "services/reward/engine/stored_frames.h"
 #include "services/reward/trainer.h"
 
@@ -52,8 +53,11 @@ StatusOr<std::unique_ptr<Session>> Session::Open(std::string id, SessionSettings
       new Session(std::move(id), std::move(settings), db, limits, std::move(clock)));
   AR3L_RETURN_IF_ERROR(session->Restore());
   session->inference_ = std::thread([s = session.get()] { s->InferenceLoop(); });
-  if (!session->settings_.frozen)
+  NameThread(session->inference_, "ar3l-infer");
+  if (!session->settings_.frozen) {
     session->worker_ = std::thread([s = session.get()] { s->WorkerLoop(); });
+    NameThread(session->worker_, "ar3l-train");
+  }
   return session;
 }
 

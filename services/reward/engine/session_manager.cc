@@ -2,6 +2,7 @@
 
 #include <random>
 
+#include "services/common/thread_name.h"
 #include "services/reward/engine/stored_frames.h"
 
 namespace ar3l::reward {
@@ -46,6 +47,7 @@ StatusOr<std::unique_ptr<SessionManager>> SessionManager::Open(storage::Database
     manager->sessions_.emplace(row.id, std::move(*session));
   }
   manager->sweeper_ = std::thread([m = manager.get()] { m->SweepLeases(); });
+  NameThread(manager->sweeper_, "ar3l-leases");
   return manager;
 }
 
