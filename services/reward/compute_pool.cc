@@ -60,6 +60,65 @@ void ComputePool::Run(int count, const std::function<void(int)>& task) {
   if (job.error) std::rethrow_exception(job.error);
 }
 
+struct ComputePool::Started::State {
+  ComputePool* pool;
+  std::function<void(int)> task;  // the job points here
+  Job job;
+  bool waited = false;
+};
+
+ComputePool::Started::Started(std::unique_ptr<State> state) : state_(std::move(state)) {}
+
+ComputePool::Started::~Started() {
+  if (state_->waited) return;
+  try {
+    Wait();
+  } catch (...) {  // the owner did not wait: nobody is left to hear of it
+  }
+}
+
+void ComputePool::Started::Help() {
+  ComputePool& pool = *state_->pool;
+  std::unique_lock<std::mutex> lock(pool.mutex_);
+  while (state_->job.next < state_->job.count) pool.RunNext(&state_->job, lock);
+}
+
+bool ComputePool::Started::HelpOnce() {
+  ComputePool& pool = *state_->pool;
+  std::unique_lock<std::mutex> lock(pool.mutex_);
+  if (state_->job.next == state_->job.count) return false;
+  pool.RunNext(&state_->job, lock);
+  return true;
+}
+
+bool ComputePool::Started::Finished() const {
+  std::lock_guard<std::mutex> lock(state_->pool->mutex_);
+  return state_->job.finished == state_->job.count;
+}
+
+void ComputePool::Started::Wait() {
+  Help();  // what no helper has claimed yet would otherwise wait for one
+  ComputePool& pool = *state_->pool;
+  std::unique_lock<std::mutex> lock(pool.mutex_);
+  pool.done_.wait(lock, [&] { return state_->job.finished == state_->job.count; });
+  state_->waited = true;
+  lock.unlock();
+  if (state_->job.error) std::rethrow_exception(state_->job.error);
+}
+
+std::unique_ptr<ComputePool::Started> ComputePool::Start(int count, std::function<void(int)> task) {
+  auto state = std::make_unique<Started::State>();
+  state->pool = this;
+  state->task = std::move(task);
+  state->job = Job{&state->task, std::max(0, count), 0, 0, nullptr};
+  if (state->job.count > 0) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    jobs_.push_back(&state->job);
+    work_.notify_all();
+  }
+  return std::unique_ptr<Started>(new Started(std::move(state)));
+}
+
 void ComputePool::HelperLoop() {
   std::unique_lock<std::mutex> lock(mutex_);
   for (;;) {

@@ -10,6 +10,7 @@
 #include <deque>
 #include <exception>
 #include <functional>
+#include <memory>
 #include <mutex>
 #include <thread>
 #include <vector>
@@ -30,6 +31,28 @@ class ComputePool {
   // returns when all have finished. Safe from many threads at once (their tasks interleave).
   // The first exception a task throws is rethrown here after the others have finished.
   void Run(int count, const std::function<void(int)>& task);
+
+  // Run in three steps, so that the caller can do other work while the helpers run its tasks:
+  // Start hands them out and returns at once; Help runs unclaimed ones on the caller until
+  // none is left (some may still be running elsewhere); Wait returns when all have finished
+  // and rethrows the first exception. Tasks are claimed in index order.
+  class Started {
+   public:
+    ~Started();  // waits for the tasks (an exception is then dropped)
+    Started(const Started&) = delete;
+    Started& operator=(const Started&) = delete;
+    void Help();
+    bool HelpOnce();        // runs one unclaimed task; false when none was left
+    bool Finished() const;  // every task has returned
+    void Wait();
+
+   private:
+    friend class ComputePool;
+    struct State;
+    explicit Started(std::unique_ptr<State> state);
+    std::unique_ptr<State> state_;
+  };
+  std::unique_ptr<Started> Start(int count, std::function<void(int)> task);
 
  private:
   struct Job;

@@ -203,48 +203,123 @@ int RewardModels::embedding_width() const {
 
 StatusOr<EncodedFrames> RewardModels::Encode(const float* frames, int count,
                                              ComputePool* pool) const {
-  if (count < 0 || (count > 0 && frames == nullptr)) {
-    return InvalidArgumentError("encode: no frames given");
-  }
-  EncodedFrames out;
-  out.count = count;
-  out.embedding_width = embedding_width();
-  if (count == 0) return out;
+  StatusOr<std::unique_ptr<EncoderPass>> pass = StartEncode(frames, count, pool);
+  if (!pass.ok()) return pass.status();
+  (*pass)->Help();
+  return (*pass)->Finish();
+}
+
+struct EncoderPass::State {
+  int count = 0;
+  int members = 0;
+  int embedding_width = 0;
+  // Task m < M: absolute member m's scores [N]; task M + m: relative member m's embeddings
+  // [N, E]. Members share nothing, so they run on the pool's cores at once.
+  std::function<void(int)> task;
+  std::vector<torch::Tensor> outputs;             // [2 M], filled by the tasks
+  std::unique_ptr<ComputePool::Started> started;  // null without a pool
+  int next_unpooled = 0;                          // without a pool: Help runs them all
+  std::string error;  // a member's exception without a pool (Wait rethrows the pool's)
+};
+
+EncoderPass::EncoderPass(std::unique_ptr<State> state) : state_(std::move(state)) {}
+
+EncoderPass::~EncoderPass() = default;  // ~Started waits for the members still running
+
+void EncoderPass::Help() {
+  if (state_->started) return state_->started->Help();
   try {
+    for (; state_->next_unpooled < 2 * state_->members; ++state_->next_unpooled) {
+      state_->task(state_->next_unpooled);
+    }
+  } catch (const std::exception& e) {
+    state_->error = e.what();
+  }
+}
+
+bool EncoderPass::HelpOnce() {
+  if (state_->started) return state_->started->HelpOnce();
+  if (state_->next_unpooled == 2 * state_->members) return false;
+  try {
+    state_->task(state_->next_unpooled++);
+  } catch (const std::exception& e) {
+    state_->error = e.what();
+  }
+  return true;
+}
+
+bool EncoderPass::Finished() const {
+  if (state_->started) return state_->started->Finished();
+  return state_->next_unpooled == 2 * state_->members;
+}
+
+StatusOr<EncodedFrames> EncoderPass::Finish() {
+  State& st = *state_;
+  EncodedFrames out;
+  out.count = st.count;
+  out.embedding_width = st.embedding_width;
+  try {
+    if (st.started) {
+      st.started->Wait();
+    } else {
+      Help();
+    }
+    if (!st.error.empty()) return InternalError("encode: " + st.error);
+    if (st.count == 0) return out;
     c10::InferenceMode inference;
-    const torch::Tensor images = FramesTensor(frames, count, config());
-    const int members = config().ensemble_size;
-    const torch::Tensor packed_images =
-        packed_ ? nn::PackedCnnEncoder::ToPacked(images) : torch::Tensor();
-    // Task m < M: absolute member m's scores [N]; task M + m: relative member m's
-    // embeddings [N, E]. Members share nothing, so they run on the pool's cores at once.
-    std::vector<torch::Tensor> outputs(2 * members);
-    RunTasks(pool, 2 * members, [&](int task) {
-      c10::InferenceMode member_inference;  // thread-local: each worker sets its own
-      const int m = task % members;
-      if (task < members) {
-        auto net = nets_->absolute->member(m);
-        outputs[task] = packed_ ? net->score(packed_->absolute[m].forward(packed_images))
-                                : net->forward(images);
-      } else {
-        auto net = nets_->relative->member(m);
-        outputs[task] = packed_ ? net->embed_features(packed_->relative[m].forward(packed_images))
-                                : net->embed(images);
-      }
-    });
-    torch::Tensor absolute = outputs[0].clone();
-    for (int m = 1; m < members; ++m) absolute += outputs[m];
-    absolute = (absolute / static_cast<double>(members)).contiguous();  // [N]
+    torch::Tensor absolute = st.outputs[0].clone();
+    for (int m = 1; m < st.members; ++m) absolute += st.outputs[m];
+    absolute = (absolute / static_cast<double>(st.members)).contiguous();  // [N]
     const torch::Tensor embeddings =
-        torch::stack(std::vector<torch::Tensor>(outputs.begin() + members, outputs.end()), 1)
+        torch::stack(std::vector<torch::Tensor>(st.outputs.begin() + st.members, st.outputs.end()),
+                     1)
             .contiguous();  // [N, M, E]
-    out.absolute.assign(absolute.data_ptr<float>(), absolute.data_ptr<float>() + count);
+    out.absolute.assign(absolute.data_ptr<float>(), absolute.data_ptr<float>() + st.count);
     out.embeddings.assign(embeddings.data_ptr<float>(),
                           embeddings.data_ptr<float>() + embeddings.numel());
   } catch (const std::exception& e) {
     return InternalError(std::string("encode: ") + e.what());
   }
   return out;
+}
+
+StatusOr<std::unique_ptr<EncoderPass>> RewardModels::StartEncode(const float* frames, int count,
+                                                                 ComputePool* pool) const {
+  if (count < 0 || (count > 0 && frames == nullptr)) {
+    return InvalidArgumentError("encode: no frames given");
+  }
+  auto state = std::make_unique<EncoderPass::State>();
+  state->count = count;
+  state->embedding_width = embedding_width();
+  if (count == 0) return std::unique_ptr<EncoderPass>(new EncoderPass(std::move(state)));
+  state->members = config().ensemble_size;
+  state->outputs.resize(2 * state->members);
+  torch::Tensor images, packed_images;
+  try {
+    c10::InferenceMode inference;
+    images = FramesTensor(frames, count, config());
+    if (packed_) packed_images = nn::PackedCnnEncoder::ToPacked(images);
+  } catch (const std::exception& e) {
+    return InternalError(std::string("encode: ") + e.what());
+  }
+  const int members = state->members;
+  std::vector<torch::Tensor>* outputs = &state->outputs;
+  state->task = [this, members, outputs, images, packed_images](int task) {
+    c10::InferenceMode member_inference;  // thread-local: each worker sets its own
+    const int m = task % members;
+    if (task < members) {
+      auto net = nets_->absolute->member(m);
+      (*outputs)[task] =
+          packed_ ? net->score(packed_->absolute[m].forward(packed_images)) : net->forward(images);
+    } else {
+      auto net = nets_->relative->member(m);
+      (*outputs)[task] = packed_ ? net->embed_features(packed_->relative[m].forward(packed_images))
+                                 : net->embed(images);
+    }
+  };
+  if (pool != nullptr && pool->threads() > 1)
+    state->started = pool->Start(2 * members, state->task);
+  return std::unique_ptr<EncoderPass>(new EncoderPass(std::move(state)));
 }
 
 StatusOr<std::vector<Comparison>> RewardModels::Compare(const float* earlier, const float* later,

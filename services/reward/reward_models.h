@@ -51,6 +51,27 @@ struct PairAccuracy {
   int64_t relative_pairs = 0;
 };
 
+// One encoder pass under way (RewardModels::StartEncode): the frames packed on the caller, the
+// members of both ensembles handed to a compute pool. Help runs members nobody has started yet
+// on the calling thread; Finish waits for every member and gathers the result. The models and
+// the frames must outlive it; destroying it unfinished waits for its members.
+class EncoderPass {
+ public:
+  ~EncoderPass();
+  EncoderPass(const EncoderPass&) = delete;
+  EncoderPass& operator=(const EncoderPass&) = delete;
+  void Help();
+  bool HelpOnce();        // one member nobody has started; false when none was left
+  bool Finished() const;  // every member has returned (Finish will not wait)
+  StatusOr<EncodedFrames> Finish();
+
+ private:
+  friend class RewardModels;
+  struct State;
+  explicit EncoderPass(std::unique_ptr<State> state);
+  std::unique_ptr<State> state_;
+};
+
 class RewardModels {
  public:
   ~RewardModels();
@@ -73,6 +94,11 @@ class RewardModels {
   // frames: [count, 3, H, W] floats in [0, 1], H x W = the model input size. With a pool, the
   // members of both ensembles run on its threads at once; without, on this thread.
   StatusOr<EncodedFrames> Encode(const float* frames, int count, ComputePool* pool = nullptr) const;
+  // Encode in steps, so that the caller can work on something else while the pool's helpers
+  // run the members: Start, then Help (the caller's share) and Finish. Without a pool the
+  // members all run in Help.
+  StatusOr<std::unique_ptr<EncoderPass>> StartEncode(const float* frames, int count,
+                                                     ComputePool* pool) const;
   // earlier/later: [count, embedding_width] embeddings from Encode (any order of frames).
   StatusOr<std::vector<Comparison>> Compare(const float* earlier, const float* later,
                                             int count) const;

@@ -303,6 +303,83 @@ TEST_F(SessionTest, ImportValidatesAndVersionsMoveForward) {
   EXPECT_EQ(session->models()->version(), 1u);
 }
 
+// Callers with two requests in flight each, on a compute pool, so that encoder passes
+// overlap: every env's steps still reach its ring in order, and every reward is the one the
+// same steps get one request at a time.
+TEST_F(SessionTest, OverlappingPassesKeepEachEnvsStepsInOrder) {
+  SessionSettings settings = Settings();
+  settings.frozen = true;  // the same models throughout
+  settings.rule.k = 2;
+  constexpr int kCallers = 3, kEnvs = 4, kSteps = 24;
+  std::vector<std::vector<std::string>> names(kCallers);
+  for (int c = 0; c < kCallers; ++c) {
+    for (int e = 0; e < kEnvs; ++e)
+      names[c].push_back("c" + std::to_string(c) + "e" + std::to_string(e));
+  }
+  auto step = [&](int c, int t) {
+    std::vector<ObservationView> batch;
+    for (int e = 0; e < kEnvs; ++e) {
+      const int position = (t * (c + 1) + e) % kRingPositions;
+      ObservationView obs;
+      obs.env_id = names[c][e];
+      obs.episode_id = "ep";
+      obs.step = static_cast<uint64_t>(t);
+      obs.frame = {ImageEncoding::kRawRgb8, renders_[position].data(), renders_[position].size(),
+                   128, 128};
+      batch.push_back(obs);
+    }
+    return batch;
+  };
+  using Rewards = std::vector<std::vector<std::vector<StatusOr<RewardValues>>>>;  // [c][t][e]
+
+  ComputePool pool(2);
+  EngineLimits limits;
+  limits.compute_pool = &pool;
+  auto overlapped = Open(settings, true, limits);
+  Rewards got(kCallers, std::vector<std::vector<StatusOr<RewardValues>>>(kSteps));
+  std::vector<std::thread> callers;
+  for (int c = 0; c < kCallers; ++c) {
+    callers.emplace_back([&, c] {
+      std::deque<std::pair<std::unique_ptr<std::vector<ObservationView>>,
+                           std::unique_ptr<Session::Pending>>>
+          in_flight;
+      int collected = 0;
+      auto collect_oldest = [&] {
+        got[c][collected++] = overlapped->Collect(std::move(in_flight.front().second));
+        in_flight.pop_front();
+      };
+      for (int t = 0; t < kSteps; ++t) {
+        auto batch = std::make_unique<std::vector<ObservationView>>(step(c, t));
+        auto pending = overlapped->Submit(*batch);
+        in_flight.emplace_back(std::move(batch), std::move(pending));
+        if (in_flight.size() == 2) collect_oldest();
+      }
+      while (!in_flight.empty()) collect_oldest();
+    });
+  }
+  for (auto& caller : callers) caller.join();
+
+  storage::Session row{"s2", settings.goal, settings.ToText()};
+  ASSERT_TRUE(db_->sessions().Create(row, 1).ok());
+  auto one_at_a_time = Session::Open("s2", settings, db_.get(), EngineLimits{}, nullptr);
+  ASSERT_TRUE(one_at_a_time.ok()) << one_at_a_time.status().ToString();
+  for (int c = 0; c < kCallers; ++c) {
+    for (int t = 0; t < kSteps; ++t) {
+      const auto expected = (*one_at_a_time)->ComputeRewards(step(c, t));
+      ASSERT_EQ(got[c][t].size(), expected.size());
+      for (int e = 0; e < kEnvs; ++e) {
+        ASSERT_TRUE(got[c][t][e].ok()) << got[c][t][e].status().ToString();
+        ASSERT_TRUE(expected[e].ok()) << expected[e].status().ToString();
+        EXPECT_EQ(got[c][t][e]->absolute, expected[e]->absolute) << c << " " << t << " " << e;
+        EXPECT_NEAR(got[c][t][e]->relative, expected[e]->relative, 1e-6)
+            << c << " " << t << " " << e;
+      }
+    }
+  }
+  // A step applied out of order would have come back as an error ("step N ... is before its
+  // newest step"), which the ok() checks above catch.
+}
+
 TEST_F(SessionTest, InferenceDoesNotWaitForTraining) {
   auto session = Open(Settings());
   Run(*session, 4, 250);

@@ -96,6 +96,52 @@ TEST(ComputePoolTest, NullPoolRunsInOrderOnTheCaller) {
   EXPECT_EQ(order, (std::vector<int>{0, 1, 2, 3}));
 }
 
+TEST(ComputePoolTest, StartedTasksRunWhileTheCallerDoesSomethingElse) {
+  ComputePool pool(2);
+  std::vector<std::atomic<int>> runs(6);
+  std::atomic<int> finished{0};
+  std::mutex mutex;
+  std::set<std::thread::id> threads;
+  auto started = pool.Start(6, [&](int i) {
+    runs[i].fetch_add(1);
+    {
+      std::lock_guard<std::mutex> lock(mutex);
+      threads.insert(std::this_thread::get_id());
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+    finished.fetch_add(1);
+  });
+  // The helper works on them before the caller joins in.
+  for (int i = 0; i < 200 && finished.load() == 0; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  }
+  EXPECT_GE(finished.load(), 1);
+  EXPECT_TRUE(started->HelpOnce() || finished.load() + 1 >= 6);  // one on this thread, if left
+  started->Help();
+  EXPECT_FALSE(started->HelpOnce());  // every task claimed
+  started->Wait();
+  EXPECT_TRUE(started->Finished());
+  EXPECT_EQ(finished.load(), 6);
+  for (const auto& r : runs) EXPECT_EQ(r.load(), 1);
+  EXPECT_EQ(threads.size(), 2u);
+}
+
+TEST(ComputePoolTest, StartedTasksRethrowOnWaitAndFinishBeforeTheHandleGoes) {
+  ComputePool pool(2);
+  auto failing = pool.Start(4, [](int i) {
+    if (i == 1) throw std::runtime_error("task 1 failed");
+  });
+  EXPECT_THROW(failing->Wait(), std::runtime_error);
+  std::atomic<int> finished{0};
+  {
+    auto unwaited = pool.Start(4, [&](int) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(5));
+      finished.fetch_add(1);
+    });
+  }  // destroyed unwaited: waits (the caller takes part), so nothing outlives the handle
+  EXPECT_EQ(finished.load(), 4);
+}
+
 std::vector<float> Frames(int count) {
   std::vector<float> frames;
   for (int i = 0; i < count; ++i) {
@@ -115,6 +161,32 @@ TEST(ComputePoolTest, EncodeGivesTheSameAnswersOnThePool) {
   ASSERT_TRUE(alone.ok() && pooled.ok());
   EXPECT_EQ(alone->absolute, pooled->absolute);
   EXPECT_EQ(alone->embeddings, pooled->embeddings);
+}
+
+TEST(ComputePoolTest, EncodeInStepsGivesTheSameAnswers) {
+  ComputePool pool(2);
+  auto models = RewardModels::Create(ModelConfig{});
+  ASSERT_TRUE(models.ok());
+  const auto frames = Frames(9);
+  auto whole = (*models)->Encode(frames.data(), 9, &pool);
+  ASSERT_TRUE(whole.ok());
+  for (ComputePool* p : {static_cast<ComputePool*>(nullptr), &pool}) {
+    auto pass = (*models)->StartEncode(frames.data(), 9, p);
+    ASSERT_TRUE(pass.ok()) << pass.status().ToString();
+    EXPECT_TRUE((*pass)->HelpOnce());  // 6 members: one at least is left for this thread
+    auto stepped = (*pass)->Finish();
+    ASSERT_TRUE(stepped.ok()) << stepped.status().ToString();
+    EXPECT_TRUE((*pass)->Finished());
+    EXPECT_EQ(stepped->absolute, whole->absolute);
+    EXPECT_EQ(stepped->embeddings, whole->embeddings);
+  }
+  auto none = (*models)->StartEncode(frames.data(), 0, &pool);
+  ASSERT_TRUE(none.ok());
+  auto empty = (*none)->Finish();
+  ASSERT_TRUE(empty.ok());
+  EXPECT_EQ(empty->count, 0);
+  EXPECT_EQ((*models)->StartEncode(nullptr, 2, &pool).status().code(),
+            StatusCode::kInvalidArgument);
 }
 
 TEST(ComputePoolTest, TrainingOnThePoolGivesTheSameModels) {

@@ -170,40 +170,85 @@ std::vector<float> Session::EncoderInput(const std::vector<PreparedBatch*>& batc
   return input;
 }
 
+std::vector<Session::Pending*> Session::TakeJobs(bool wait) {
+  std::vector<Pending*> jobs;
+  std::unique_lock<std::mutex> lock(jobs_mutex_);
+  if (wait) jobs_wake_.wait(lock, [&] { return jobs_stop_ || !jobs_.empty(); });
+  // Everything queued, up to the batch cap: concurrent streams share one encoder pass.
+  size_t frames = 0;
+  while (!jobs_.empty() && (jobs.empty() || frames + jobs_.front()->prepared.valid.size() <=
+                                                limits_.max_inference_batch)) {
+    frames += jobs_.front()->prepared.valid.size();
+    jobs.push_back(jobs_.front());
+    jobs_.pop_front();
+  }
+  return jobs;
+}
+
 void Session::InferenceLoop() {
+  // Passes overlap by one. Once this thread has run its share of a pass's members, it takes
+  // what is queued, packs it and hands its members to the pool; it works on those until the
+  // helpers have finished the first pass's last members, then finishes the first pass (rings,
+  // comparison heads, answers) while the helpers go on with the second. Passes finish in
+  // order, so ring updates stay in Submit order. With 4 synchronous streams x 16 envs this
+  // gave ~7% more frames/s (docs/benchmarks.md).
+  std::unique_ptr<Pass> current;
   for (;;) {
-    std::vector<Pending*> jobs;
-    {
-      std::unique_lock<std::mutex> lock(jobs_mutex_);
-      jobs_wake_.wait(lock, [&] { return jobs_stop_ || !jobs_.empty(); });
-      if (jobs_.empty()) return;  // stopping, and nothing left to answer
-      // Everything queued, up to the batch cap: concurrent streams share one encoder pass.
-      size_t frames = 0;
-      while (!jobs_.empty() && (jobs.empty() || frames + jobs_.front()->prepared.valid.size() <=
-                                                    limits_.max_inference_batch)) {
-        frames += jobs_.front()->prepared.valid.size();
-        jobs.push_back(jobs_.front());
-        jobs_.pop_front();
-      }
+    std::vector<Pending*> jobs = TakeJobs(/*wait=*/current == nullptr);
+    if (jobs.empty() && current == nullptr) return;  // stopping, and nothing left to answer
+    std::unique_ptr<Pass> next;
+    if (!jobs.empty()) {
+      std::vector<PreparedBatch*> batches;
+      for (Pending* job : jobs) batches.push_back(&job->prepared);
+      next = StartPass(std::move(batches));
+      next->jobs = std::move(jobs);
     }
-    std::vector<PreparedBatch*> batches;
-    for (Pending* job : jobs) batches.push_back(&job->prepared);
-    Infer(batches);
-    for (Pending* job : jobs) job->done.set_value();
+    if (current != nullptr) {
+      if (current->encoding != nullptr && next != nullptr && next->encoding != nullptr) {
+        while (!current->encoding->Finished() && next->encoding->HelpOnce()) {
+        }
+      }
+      FinishPass(*current);
+      for (Pending* job : current->jobs) job->done.set_value();
+    }
+    if (next != nullptr && next->encoding != nullptr) next->encoding->Help();
+    current = std::move(next);
   }
 }
 
 void Session::Infer(const std::vector<PreparedBatch*>& batches) {
-  size_t frames = 0;
-  for (const PreparedBatch* b : batches) frames += b->valid.size();
-  const std::vector<float> pixels = EncoderInput(batches);  // the batches' frames in order
-  const std::shared_ptr<const RewardModels> snapshot = models();
-  auto encoded = snapshot->Encode(pixels.data(), static_cast<int>(frames), limits_.compute_pool);
+  std::unique_ptr<Pass> pass = StartPass(batches);
+  if (pass->encoding != nullptr) pass->encoding->Help();
+  FinishPass(*pass);
+}
+
+std::unique_ptr<Session::Pass> Session::StartPass(std::vector<PreparedBatch*> batches) {
+  auto pass = std::make_unique<Pass>();
+  pass->batches = std::move(batches);
+  for (const PreparedBatch* b : pass->batches) pass->frames += b->valid.size();
+  pass->pixels = EncoderInput(pass->batches);  // the batches' frames in order
+  pass->snapshot = models();
+  auto encoding = pass->snapshot->StartEncode(
+      pass->pixels.data(), static_cast<int>(pass->frames), limits_.compute_pool);
+  if (encoding.ok()) {
+    pass->encoding = std::move(*encoding);
+  } else {
+    pass->start_error = encoding.status();
+  }
+  return pass;
+}
+
+void Session::FinishPass(Pass& pass) {
+  const std::vector<PreparedBatch*>& batches = pass.batches;
+  const size_t frames = pass.frames;
+  const std::shared_ptr<const RewardModels>& snapshot = pass.snapshot;
   auto fail_all = [&](const Status& status) {
     for (PreparedBatch* b : batches) {
       for (size_t i : b->valid) b->results[i] = status;
     }
   };
+  if (pass.encoding == nullptr) return fail_all(pass.start_error);
+  auto encoded = pass.encoding->Finish();
   if (!encoded.ok()) return fail_all(encoded.status());
 
   // References under the streams lock, in arrival order (an env may appear several times).

@@ -159,6 +159,20 @@ class Session {
   PreparedBatch Prepare(const std::vector<ObservationView>& batch);
   // [frames of all batches, 3, H, W] floats, converted on the compute pool.
   std::vector<float> EncoderInput(const std::vector<PreparedBatch*>& batches) const;
+  // One encoder pass: started (frames converted and packed, members handed to the pool), then
+  // finished (rings, comparison heads, results). Infer does both at once.
+  struct Pass {
+    std::vector<Pending*> jobs;  // answered once the pass is finished
+    std::vector<PreparedBatch*> batches;
+    size_t frames = 0;
+    std::vector<float> pixels;  // [frames, 3, H, W], read by `encoding` until it finishes
+    std::shared_ptr<const RewardModels> snapshot;
+    std::unique_ptr<EncoderPass> encoding;  // null when it could not start (start_error: why)
+    Status start_error;
+  };
+  std::vector<Pending*> TakeJobs(bool wait);
+  std::unique_ptr<Pass> StartPass(std::vector<PreparedBatch*> batches);
+  void FinishPass(Pass& pass);
   void Infer(const std::vector<PreparedBatch*>& batches);
   void Finish(PreparedBatch& prepared);
   void InferenceLoop();
