@@ -47,17 +47,9 @@ void ComputePool::RunNext(Job* job, std::unique_lock<std::mutex>& lock) {
 }
 
 void ComputePool::Run(int count, const std::function<void(int)>& task) {
-  if (count <= 0) return;
-  Job job{&task, count, 0, 0, nullptr};
-  std::unique_lock<std::mutex> lock(mutex_);
-  jobs_.push_back(&job);
-  if (count > 1) work_.notify_all();
-  // The caller works on its own job only, so a latency-bound call (inference) never runs a
-  // long task of someone else's (a training step) before its own.
-  while (job.next < job.count) RunNext(&job, lock);
-  done_.wait(lock, [&] { return job.finished == job.count; });
-  lock.unlock();
-  if (job.error) std::rethrow_exception(job.error);
+  // The caller works on its own job only (Wait helps with it alone), so a latency-bound call
+  // (inference) never runs a long task of someone else's (a training step) before its own.
+  if (count > 0) Start(count, task)->Wait();
 }
 
 struct ComputePool::Started::State {
@@ -78,9 +70,8 @@ ComputePool::Started::~Started() {
 }
 
 void ComputePool::Started::Help() {
-  ComputePool& pool = *state_->pool;
-  std::unique_lock<std::mutex> lock(pool.mutex_);
-  while (state_->job.next < state_->job.count) pool.RunNext(&state_->job, lock);
+  while (HelpOnce()) {
+  }
 }
 
 bool ComputePool::Started::HelpOnce() {

@@ -227,13 +227,7 @@ EncoderPass::EncoderPass(std::unique_ptr<State> state) : state_(std::move(state)
 EncoderPass::~EncoderPass() = default;  // ~Started waits for the members still running
 
 void EncoderPass::Help() {
-  if (state_->started) return state_->started->Help();
-  try {
-    for (; state_->next_unpooled < 2 * state_->members; ++state_->next_unpooled) {
-      state_->task(state_->next_unpooled);
-    }
-  } catch (const std::exception& e) {
-    state_->error = e.what();
+  while (HelpOnce()) {
   }
 }
 
