@@ -3,9 +3,13 @@
 
 It starts an ``ar3l-reward-server`` and an ``ar3l-labeler`` (the scripted RingWorld teacher by
 default; a real VLM with ``--vlm gemini|openai|anthropic``) on free loopback ports with a
-temporary database, then trains tabular Q-learning agents on RingWorld three ways — absolute
-reward only (alpha = 1), relative only (alpha = 0), dual (alpha = 0.5) — several seeds each,
-all sessions concurrently on the one server. Each agent learns only from the service's reward
+temporary database, then trains tabular Q-learning agents on RingWorld four ways — absolute
+reward only (alpha = 1), relative only (alpha = 0), dual (alpha = 0.5, the paper's form
+``0.5 * absolute(x_t) + 0.5 * relative``) and dual_potential (alpha = 0.5 with the session's
+``absolute_term = ABSOLUTE_TERM_POTENTIAL``: the absolute term is the potential-based shaping
+``(gamma * absolute(x_t) - absolute(x_prev)) / 2`` with gamma = the agent's discount, which
+leaves the relative reward's optimal policies unchanged) — several seeds each, all sessions
+concurrently on the one server. Each agent learns only from the service's reward
 (``AR3LVecEnvWrapper`` over a vectorised RingWorld); the env's own reward (clockwise
 displacement) is only logged. Greedy evaluation episodes (ground truth only, no service)
 measure clockwise progress per step. At the end: a table, ``demo-results/ringworld.json`` and
@@ -57,8 +61,31 @@ from ringworld_env import (  # noqa: E402
     move_of,
 )
 
-#: Variant name -> alpha (weight of the absolute reward in the dual reward).
-VARIANTS: Dict[str, float] = {"absolute": 1.0, "relative": 0.0, "dual": 0.5}
+
+@dataclass(frozen=True)
+class Variant:
+    """How a run's session makes the dual reward the agent learns from:
+    ``alpha * absolute_term + (1 - alpha) * relative``."""
+
+    #: Weight of the absolute term (SessionConfig.alpha).
+    alpha: float
+    #: SessionConfig.absolute_term: "ABSOLUTE_TERM_LEVEL" (the paper's absolute(x_t); the
+    #: server's default, not sent) or "ABSOLUTE_TERM_POTENTIAL" ((gamma * absolute(x_t) -
+    #: absolute(x_prev)) / 2, sent with potential_gamma = the agent's discount).
+    absolute_term: str = "ABSOLUTE_TERM_LEVEL"
+
+    @property
+    def potential(self) -> bool:
+        return self.absolute_term == "ABSOLUTE_TERM_POTENTIAL"
+
+
+#: The variants a demo can run (all by default), by name.
+VARIANTS: Dict[str, Variant] = {
+    "absolute": Variant(1.0),
+    "relative": Variant(0.0),
+    "dual": Variant(0.5),
+    "dual_potential": Variant(0.5, "ABSOLUTE_TERM_POTENTIAL"),
+}
 
 #: VLM backends the labeler supports, with a default model and the key's variable.
 VLM_BACKENDS: Dict[str, Dict[str, str]] = {
@@ -336,6 +363,8 @@ class Run:
     variant: str
     seed: int
     alpha: float
+    absolute_term: str = "ABSOLUTE_TERM_LEVEL"  # Variant.absolute_term
+    potential_gamma: Optional[float] = None  # sent with ABSOLUTE_TERM_POTENTIAL only
     session_id: str = ""
     env_steps: int = 0
     model_version: int = 0
@@ -350,6 +379,7 @@ class Run:
     agent_reward_count: int = 0
     service_reward_sum: float = 0.0  # the same rewards, as the wrapper received them
     reward_mismatches: int = 0  # steps where the agent's reward was not the service's
+    shaping_check: Dict[str, Any] = field(default_factory=dict)  # ShapingCheck (POTENTIAL)
     reward_model: Dict[str, Any] = field(default_factory=dict)  # probe_reward_model()
     reward_by_move: List[float] = field(default_factory=lambda: [math.nan] * 3)
     train_updates: int = 0
@@ -380,15 +410,19 @@ def train(run: Run, client: Any, config: DemoConfig, stop: threading.Event) -> N
             pairs_per_1000_steps=config.pairs_per_1000_steps,
             updates_per_1000_steps=config.updates_per_1000_steps,
             seed=run.seed,
+            **absolute_term_fields(run),
         )
         run.session_id = session.id
+        check_effective_config(session, run)
         n = config.n_envs
         venv = VecRingWorld(
             [lambda: TerminalFrameWrapper(RingWorldEnv()) for _ in range(n)],
             seed=1000 * run.seed,
         )
-        # reward="dual": the service's dual reward alpha * absolute + (1 - alpha) * relative,
-        # i.e. exactly the absolute reward at alpha = 1 and the relative one at alpha = 0.
+        # reward="dual": the service's dual reward alpha * absolute_term + (1 - alpha) *
+        # relative, i.e. exactly the absolute reward at alpha = 1 and the relative one at
+        # alpha = 0; absolute_term is absolute(x_t) (LEVEL) or, for dual_potential, the shaped
+        # (gamma * absolute(x_t) - absolute(x_prev)) / 2 (POTENTIAL).
         env = AR3LVecEnvWrapper(
             venv,
             session,
@@ -411,8 +445,17 @@ def train(run: Run, client: Any, config: DemoConfig, stop: threading.Event) -> N
         # The service's reward of the last steps by what the step really did (ccw, stay, cw).
         window: List[Deque[float]] = [deque(maxlen=400) for _ in range(3)]
         next_pace = config.pace_every
+        shaping = ShapingCheck(run) if run.potential_gamma is not None else None
         try:
             obs = env.reset()
+            if shaping is not None:
+                shaping.episode_starts(env.reset_infos, range(n))
+                if shaping.first_frame_nonzero:  # e.g. a server that ignores absolute_term
+                    raise DemoError(
+                        f"{session.id}: the reset frames got dual rewards "
+                        f"{[info['ar3l_dual'] for info in env.reset_infos]}, but under "
+                        "ABSOLUTE_TERM_POTENTIAL an episode's first frame gets 0"
+                    )
             states = obs[:, 0].astype(np.int64)
             next_eval = 0
             while run.env_steps < config.env_steps:
@@ -437,6 +480,9 @@ def train(run: Run, client: Any, config: DemoConfig, stop: threading.Event) -> N
                 service = np.array([info["ar3l_dual"] for info in infos], dtype=np.float32)
                 run.reward_mismatches += int(np.sum(service != rewards))
                 run.service_reward_sum += float(service.sum())
+                if shaping is not None:
+                    shaping.steps(infos)
+                    shaping.episode_starts(env.reset_infos, np.flatnonzero(dones))
                 for i, info in enumerate(infos):
                     move = clockwise_delta(states[i], next_states[i])  # what the step did
                     window[move + 1].append(float(rewards[i]))
@@ -454,6 +500,8 @@ def train(run: Run, client: Any, config: DemoConfig, stop: threading.Event) -> N
             agent.end_all(states)
         finally:
             env.close()
+        if shaping is not None:
+            run.shaping_check = shaping.summary()
         run.final_progress = evaluate(agent, eval_rng)
         run.final_return = run.final_progress * EPISODE_STEPS
         run.progress = run.final_progress
@@ -465,7 +513,7 @@ def train(run: Run, client: Any, config: DemoConfig, stop: threading.Event) -> N
         # Its figures collected, the session goes: the server stops training it (its backlog
         # of scheduled updates would only take CPU from the runs still going).
         collect_counters(run, client)
-        run.reward_model = probe_reward_model(session, run.alpha, config)
+        run.reward_model = probe_reward_model(session, run, config)
         session.delete()
     except Exception as error:  # noqa: BLE001 - reported by the main thread
         if not stop.is_set():
@@ -473,6 +521,117 @@ def train(run: Run, client: Any, config: DemoConfig, stop: threading.Event) -> N
     finally:
         run.wall_s = time.monotonic() - started
         run.done = True
+
+
+def absolute_term_number(variant: str) -> int:
+    """The SessionConfig.AbsoluteTerm number of `variant`'s absolute term (the client passes
+    fields to protobuf, which takes enum numbers, not names)."""
+    from ar3l_pb.v1 import reward_service_pb2
+
+    enum = getattr(reward_service_pb2.SessionConfig, "AbsoluteTerm", None)
+    if enum is None:
+        raise DemoError(
+            "the generated Python stubs have no SessionConfig.absolute_term (needed by "
+            f"{variant}): rebuild them with `make build`"
+        )
+    return int(enum.Value(VARIANTS[variant].absolute_term))
+
+
+def absolute_term_fields(run: Run) -> Dict[str, Any]:
+    """The SessionConfig fields of the run's absolute term: none for LEVEL (the server's
+    default, so those sessions are created exactly as before); ``absolute_term`` and
+    ``potential_gamma`` for POTENTIAL."""
+    if run.potential_gamma is None:
+        return {}
+    return {"absolute_term": absolute_term_number(run.variant),
+            "potential_gamma": run.potential_gamma}  # fmt: skip
+
+
+def check_effective_config(session: Any, run: Run) -> None:
+    """A server that does not know ``absolute_term`` would ignore the field (an unknown
+    field) and give the LEVEL reward: the session's effective config must echo it."""
+    if run.potential_gamma is None:
+        return
+    config = session.config
+    want = absolute_term_number(run.variant)
+    gamma = float(np.float32(run.potential_gamma))
+    if config.absolute_term != want or not math.isclose(config.potential_gamma, gamma,
+                                                        abs_tol=1e-6):  # fmt: skip
+        raise DemoError(
+            f"session {session.id} has absolute_term {config.absolute_term} and "
+            f"potential_gamma {config.potential_gamma}, not {want} and {gamma}: the reward "
+            "server predates SessionConfig.absolute_term (rebuild it with `make build`)"
+        )
+
+
+class ShapingCheck:
+    """Checks every reward of a POTENTIAL session against the formula, from the rewards the
+    wrapper reports: dual(x_t) = alpha * (gamma * absolute(x_t) - absolute(x_prev)) / 2 +
+    (1 - alpha) * relative(x_t), where x_prev is the env's previous frame in the episode (for
+    an episode's first agent step: the reset frame, which the wrapper sends as step 0 and
+    whose rewards go to ``reset_infos``, not to the agent; its dual must be 0, the first-frame
+    rule). ``absolute`` is the raw score of each frame, as the server scored it then; a step
+    whose model version differs from its previous frame's is counted apart (the server may
+    score x_prev with either snapshot), not checked."""
+
+    TOLERANCE = 1e-5  # float32 arithmetic on numbers in [-1, 1]
+
+    def __init__(self, run: Run) -> None:
+        assert run.potential_gamma is not None
+        self.alpha = float(np.float32(run.alpha))
+        self.gamma = float(np.float32(run.potential_gamma))
+        self.prev_absolute: Dict[int, float] = {}
+        self.prev_version: Dict[int, int] = {}
+        self.checked = 0
+        self.mismatches = 0
+        self.max_error = 0.0
+        self.version_changes = 0
+        self.version_change_max_error = 0.0
+        self.first_frames = 0
+        self.first_frame_nonzero = 0
+        self.terms: List[float] = []  # the shaped terms of the checked steps (for the stats)
+
+    def episode_starts(self, reset_infos: Sequence[Dict[str, Any]], envs: Any) -> None:
+        for i in envs:
+            info = reset_infos[int(i)]
+            self.first_frames += 1
+            if info["ar3l_dual"] != 0.0:
+                self.first_frame_nonzero += 1
+            self.prev_absolute[int(i)] = float(info["ar3l_absolute"])
+            self.prev_version[int(i)] = int(info["ar3l_model_version"])
+
+    def steps(self, infos: Sequence[Dict[str, Any]]) -> None:
+        for i, info in enumerate(infos):
+            absolute, version = float(info["ar3l_absolute"]), int(info["ar3l_model_version"])
+            term = (self.gamma * absolute - self.prev_absolute[i]) / 2
+            want = self.alpha * term + (1 - self.alpha) * float(info["ar3l_relative"])
+            error = abs(float(info["ar3l_dual"]) - want)
+            if version != self.prev_version[i]:
+                self.version_changes += 1
+                self.version_change_max_error = max(self.version_change_max_error, error)
+            else:
+                self.checked += 1
+                self.max_error = max(self.max_error, error)
+                self.mismatches += int(error > self.TOLERANCE)
+                self.terms.append(term)
+            self.prev_absolute[i], self.prev_version[i] = absolute, version
+
+    def summary(self) -> Dict[str, Any]:
+        terms = np.asarray(self.terms) if self.terms else np.zeros(1)
+        return {
+            "formula": "dual = alpha * (gamma * absolute(x_t) - absolute(x_prev)) / 2 + "
+            "(1 - alpha) * relative(x_t)",
+            "steps_checked": self.checked,
+            "mismatches": self.mismatches,
+            "max_error": self.max_error,
+            "steps_with_a_new_model_version": self.version_changes,
+            "max_error_on_those": self.version_change_max_error,
+            "first_frames": self.first_frames,
+            "first_frames_with_nonzero_dual": self.first_frame_nonzero,
+            "absolute_term_mean": round(float(terms.mean()), 4),
+            "absolute_term_min": round(float(terms.min()), 4),
+            "absolute_term_max": round(float(terms.max()), 4),
+        }
 
 
 def pace(session: Any, run: Run, config: DemoConfig, stop: threading.Event) -> None:
@@ -500,13 +659,20 @@ def pace(session: Any, run: Run, config: DemoConfig, stop: threading.Event) -> N
         time.sleep(0.1)
 
 
-def probe_reward_model(session: Any, alpha: float, config: DemoConfig) -> Dict[str, Any]:
+def probe_reward_model(session: Any, run: Run, config: DemoConfig) -> Dict[str, Any]:
     """What the session's final models say about every RingWorld transition: the absolute
-    reward of each position's frame, and the relative and dual rewards of a clockwise step, a
+    score of each position's frame, and the relative and dual rewards of a clockwise step, a
     counter-clockwise step and staying, from each position (each transition sent as a fresh
-    two-frame episode, so the second frame is compared with the first). With k = 1 that is
+    two-frame episode: the first frame is step 0, the second step 1, so the second is compared
+    with the first, and under POTENTIAL its absolute term is the shaped term of exactly that
+    transition, (gamma * absolute(next) - absolute(position)) / 2, as in training, where the
+    step's previous frame is always the position the agent moved from). With k = 1 that is
     exactly the reward the agent gets, and the best policy under it is computed by value
-    iteration (gamma as the agent's): does the reward itself say "go round", or "park"?"""
+    iteration (gamma as the agent's): does the reward itself say "go round", or "park"?
+
+    For a POTENTIAL session also: the shaped terms, how far the server's dual is from the
+    formula (computed here from its absolute and relative rewards), and the best policy under
+    the relative reward alone, which potential shaping must leave unchanged."""
     frames, steps, env_ids = [], [], []
     for p in range(POSITIONS):
         for d in (1, -1, 0):
@@ -523,21 +689,53 @@ def probe_reward_model(session: Any, alpha: float, config: DemoConfig) -> Dict[s
         "relative_cw_ccw_stay": [[round(x, 3) for x in row] for row in relative],
         "dual_cw_ccw_stay": [[round(x, 3) for x in row] for row in dual],
     }
+    moves = np.array([1, -1, 0])
+    nxt = (np.arange(POSITIONS)[:, None] + moves[None, :]) % POSITIONS
+    if run.potential_gamma is not None:
+        gamma = float(np.float32(run.potential_gamma))
+        first = batch.absolute[0::2].astype(float).reshape(POSITIONS, 3)  # x_prev: position
+        second = batch.absolute[1::2].astype(float).reshape(POSITIONS, 3)  # x_t: next one
+        term = (gamma * second - first) / 2
+        want = run.alpha * term + (1 - run.alpha) * relative
+        probe["absolute_term_cw_ccw_stay"] = [[round(x, 3) for x in row] for row in term]
+        probe["dual_formula_max_error"] = float(np.abs(dual - want).max())
+        probe["first_frames_max_abs_dual"] = float(np.abs(batch.dual[0::2]).max())
+        reported = getattr(batch, "absolute_term", None)  # Reward.absolute_term (newer client)
+        if reported is not None:
+            reported = np.asarray(reported, dtype=float)
+            probe["reported_absolute_term_max_error"] = float(
+                np.abs(reported[1::2].reshape(POSITIONS, 3) - term).max()
+            )
+            probe["first_frames_max_abs_absolute_term"] = float(np.abs(reported[0::2]).max())
+        if config.k == 1:
+            best, _ = optimal_policy(relative, nxt, config.gamma)
+            probe["optimal_policy_of_relative"] = policy_letters(moves[best])
     if config.k == 1:
-        moves = np.array([1, -1, 0])
-        nxt = (np.arange(POSITIONS)[:, None] + moves[None, :]) % POSITIONS
-        v = np.zeros(POSITIONS)
-        for _ in range(2000):
-            v = (dual + config.gamma * v[nxt]).max(axis=1)
-        best = (dual + config.gamma * v[nxt]).argmax(axis=1)
-        position, total = 0, 0
-        for _ in range(POSITIONS * EPISODE_STEPS):  # from 0; the cycle it ends in decides
-            total += int(moves[best[position]])
-            position = int(nxt[position, best[position]])
-        probe["optimal_policy"] = "".join(">" if m == 1 else "<" if m == -1 else "."
-                                          for m in moves[best])  # fmt: skip
-        probe["optimal_progress"] = round(total / (POSITIONS * EPISODE_STEPS), 3)
+        best, progress = optimal_policy(dual, nxt, config.gamma)
+        probe["optimal_policy"] = policy_letters(moves[best])
+        probe["optimal_progress"] = progress
     return probe
+
+
+def optimal_policy(reward: np.ndarray, nxt: np.ndarray, gamma: float) -> Any:
+    """Value iteration for the deterministic ring MDP `reward[position, choice]` (choices
+    cw, ccw, stay; `nxt` the positions they lead to): the optimal choice per position, and
+    the clockwise progress per step of following it from position 0 (the cycle it ends in
+    decides)."""
+    moves = np.array([1, -1, 0])
+    v = np.zeros(POSITIONS)
+    for _ in range(2000):
+        v = (reward + gamma * v[nxt]).max(axis=1)
+    best = (reward + gamma * v[nxt]).argmax(axis=1)
+    position, total = 0, 0
+    for _ in range(POSITIONS * EPISODE_STEPS):
+        total += int(moves[best[position]])
+        position = int(nxt[position, best[position]])
+    return best, round(total / (POSITIONS * EPISODE_STEPS), 3)
+
+
+def policy_letters(moves: np.ndarray) -> str:
+    return "".join(">" if m == 1 else "<" if m == -1 else "." for m in moves)
 
 
 def collect_counters(run: Run, client: Any) -> None:
@@ -585,7 +783,7 @@ def progress_lines(runs: List[Run], client: Any, config: DemoConfig, t: float) -
         prog = " ".join(_fmt(r.progress) for r in group)
         by_move = np.nanmean([r.reward_by_move for r in group], axis=0) if group else []
         lines.append(
-            f"[{t:4.0f}s] {variant:<8} steps {steps / 1000:5.1f}k/"
+            f"[{t:4.0f}s] {variant:<14} steps {steps / 1000:5.1f}k/"
             f"{len(group) * config.env_steps / 1000:.0f}k  labels {labels:5d}  model "
             f"v{versions:<3d} reward cw/stay/ccw {_fmt(by_move[2])}/{_fmt(by_move[1])}/"
             f"{_fmt(by_move[0])}  clockwise progress {prog}"
@@ -606,7 +804,7 @@ def summarize(runs: List[Run], config: DemoConfig, lab: Optional[Any], wall_s: f
         group = sorted((r for r in runs if r.variant == variant), key=lambda r: r.seed)
         per_seed = [r.final_progress for r in group]
         results[variant] = {
-            "alpha": VARIANTS[variant],
+            "alpha": VARIANTS[variant].alpha,
             "clockwise_progress_per_step": float(np.mean(per_seed)),
             "per_seed": per_seed,
             "seeds": [r.seed for r in group],
@@ -638,13 +836,19 @@ def summarize(runs: List[Run], config: DemoConfig, lab: Optional[Any], wall_s: f
                 "clockwise_progress_per_seed": [r.curve_progress for r in group],
             },
         }
+        if VARIANTS[variant].potential:  # the other variants' entries keep their old shape
+            results[variant]["absolute_term"] = VARIANTS[variant].absolute_term
+            results[variant]["potential_gamma"] = group[0].potential_gamma
+            results[variant]["shaping_check_per_seed"] = [r.shaping_check for r in group]
     results["config"] = {
         **asdict(config),
-        "alphas": {v: VARIANTS[v] for v in config.variants},
+        "alphas": {v: VARIANTS[v].alpha for v in config.variants},
         "goal": GOAL,
         "render_side": 256,
         "episode_steps": EPISODE_STEPS,
-        "reward_given_to_agent": "service dual reward (= absolute at alpha 1, relative at 0)",
+        "reward_given_to_agent": "service dual reward alpha * absolute_term + (1 - alpha) * "
+        "relative (= absolute at alpha 1, relative at 0; absolute_term = absolute(x_t), or for "
+        "dual_potential (potential_gamma * absolute(x_t) - absolute(x_prev)) / 2)",
     }
     if lab is not None:
         results["labeler"] = {
@@ -672,7 +876,7 @@ def optimum(result: Dict[str, Any], i: int) -> str:
 def table(results: Dict[str, Any], config: DemoConfig) -> str:
     """The results table: one row per (variant, seed), then the variant's mean [min, max]."""
     head = (
-        f"{'variant':<9}{'alpha':>5}  {'seed':>4}  {'clockwise progress/step':>24}  "
+        f"{'variant':<15}{'alpha':>5}  {'seed':>4}  {'clockwise progress/step':>24}  "
         f"{'GT return':>9}  {'labels used':>11}  {'VLM queries':>11}  {'greedy policy':<13}  "
         f"reward's optimum"
     )
@@ -681,14 +885,14 @@ def table(results: Dict[str, Any], config: DemoConfig) -> str:
         r = results[variant]
         for i, seed in enumerate(r["seeds"]):
             lines.append(
-                f"{variant:<9}{r['alpha']:>5.1f}  {seed:>4}  {r['per_seed'][i]:>+24.2f}  "
+                f"{variant:<15}{r['alpha']:>5.1f}  {seed:>4}  {r['per_seed'][i]:>+24.2f}  "
                 f"{r['ground_truth_return_per_seed'][i]:>+9.1f}  "
                 f"{r['labels_used_per_seed'][i]:>11d}  {r['vlm_queries_per_seed'][i]:>11d}  "
                 f"{r['greedy_policy_per_seed'][i]:<13}  {optimum(r, i)}"
             )
         spread = f"{r['clockwise_progress_per_step']:+.2f} [{r['min']:+.2f}, {r['max']:+.2f}]"
         lines.append(
-            f"{variant:<9}{r['alpha']:>5.1f}  {'mean':>4}  {spread:>24}  "
+            f"{variant:<15}{r['alpha']:>5.1f}  {'mean':>4}  {spread:>24}  "
             f"{r['ground_truth_return']:>+9.1f}  {r['labels_used']:>11.0f}  "
             f"{r['vlm_queries']:>11.0f}"
         )
@@ -699,8 +903,13 @@ def table(results: Dict[str, Any], config: DemoConfig) -> str:
         "GT return: the env's reward per evaluation episode.\nGreedy policy: the agent's choice "
         "in positions 0..11 ('>' clockwise, '<' counter-clockwise, '.' stay). Reward's optimum"
         ":\nthe best policy under the session's final rewards (k = 1, value iteration, gamma "
-        "0.95) and its clockwise progress."
+        f"{config.gamma:g}) and its clockwise progress."
     )
+    if any(VARIANTS[v].potential for v in config.variants):
+        lines.append(
+            "dual_potential: dual with the absolute term potential-shaped, (gamma * abs(x_t) - "
+            f"abs(x_prev)) / 2 with gamma = {config.gamma:g}\n(the agent's discount)."
+        )
     return "\n".join(lines)
 
 
@@ -710,8 +919,9 @@ def plot(results: Dict[str, Any], config: DemoConfig, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    colors = {"absolute": "tab:red", "relative": "tab:blue", "dual": "tab:purple"}
-    styles = {"absolute": "--", "relative": "-", "dual": ":"}
+    colors = {"absolute": "tab:red", "relative": "tab:blue", "dual": "tab:purple",
+              "dual_potential": "tab:green"}  # fmt: skip
+    styles = {"absolute": "--", "relative": "-", "dual": ":", "dual_potential": "-."}
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for variant in config.variants:
         curve = results[variant]["curve"]
@@ -720,7 +930,8 @@ def plot(results: Dict[str, Any], config: DemoConfig, path: Path) -> None:
         steps = np.asarray(curve["env_steps"][:length], dtype=float)
         ys = np.stack([c[:length] for c in runs])
         finals = ", ".join(f"{p:.2f}" for p in results[variant]["per_seed"])
-        label = f"{variant} (alpha={VARIANTS[variant]:g}); final per seed: {finals}"
+        shaped = ", potential" if VARIANTS[variant].potential else ""
+        label = f"{variant} (alpha={VARIANTS[variant].alpha:g}{shaped}); final: {finals}"
         ax.plot(steps, ys.mean(axis=0), color=colors.get(variant), ls=styles.get(variant, "-"),
                 marker="o", ms=3, label=label, lw=2)  # fmt: skip
         ax.fill_between(steps, ys.min(axis=0), ys.max(axis=0), color=colors.get(variant),
@@ -759,9 +970,17 @@ def run_experiment(
     for variant in config.variants:
         if variant not in VARIANTS:
             raise DemoError(f"unknown variant {variant!r} (known: {', '.join(VARIANTS)})")
+    for variant in config.variants:  # a clear message before anything starts
+        if VARIANTS[variant].potential:
+            absolute_term_number(variant)
     started = time.monotonic()
     stop = threading.Event()
-    runs = [Run(v, s, VARIANTS[v]) for v in config.variants for s in config.seeds]
+    runs = [
+        Run(v, s, VARIANTS[v].alpha, VARIANTS[v].absolute_term,
+            config.gamma if VARIANTS[v].potential else None)  # shaping keeps the optima
+        for v in config.variants
+        for s in config.seeds
+    ]  # fmt: skip
     with running_services(config, build, log=log) as services:
         client = ar3l.RewardClient(services["server"].address, timeout=60.0)
         threads = [

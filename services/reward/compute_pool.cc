@@ -12,6 +12,7 @@ struct ComputePool::Job {
   int next = 0;      // first unclaimed task
   int finished = 0;  // tasks that have returned
   std::exception_ptr error;
+  bool background = false;
 };
 
 ComputePool::ComputePool(int threads) {
@@ -97,11 +98,13 @@ void ComputePool::Started::Wait() {
   if (state_->job.error) std::rethrow_exception(state_->job.error);
 }
 
-std::unique_ptr<ComputePool::Started> ComputePool::Start(int count, std::function<void(int)> task) {
+std::unique_ptr<ComputePool::Started> ComputePool::Start(int count, std::function<void(int)> task,
+                                                         Priority priority) {
   auto state = std::make_unique<Started::State>();
   state->pool = this;
   state->task = std::move(task);
-  state->job = Job{&state->task, std::max(0, count), 0, 0, nullptr};
+  state->job = Job{&state->task, std::max(0, count), 0, 0, nullptr,
+                   priority == Priority::kBackground};
   if (state->job.count > 0) {
     std::lock_guard<std::mutex> lock(mutex_);
     jobs_.push_back(&state->job);
@@ -115,8 +118,15 @@ void ComputePool::HelperLoop() {
   for (;;) {
     work_.wait(lock, [&] { return stop_ || !jobs_.empty(); });
     if (jobs_.empty()) return;  // stop, and nothing left to claim
-    RunNext(jobs_.front(), lock);
+    RunNext(NextJob(), lock);
   }
+}
+
+ComputePool::Job* ComputePool::NextJob() const {
+  for (Job* job : jobs_) {
+    if (!job->background) return job;
+  }
+  return jobs_.front();
 }
 
 }  // namespace ar3l::reward

@@ -52,7 +52,12 @@ class ComputePool {
     explicit Started(std::unique_ptr<State> state);
     std::unique_ptr<State> state_;
   };
-  std::unique_ptr<Started> Start(int count, std::function<void(int)> task);
+  // kBackground jobs (a relabel's encoder passes) are claimed by the helpers only while no
+  // other job has unclaimed tasks, so a live inference pass waits for at most the background
+  // tasks already running, not for the ones queued before it.
+  enum class Priority { kNormal, kBackground };
+  std::unique_ptr<Started> Start(int count, std::function<void(int)> task,
+                                 Priority priority = Priority::kNormal);
 
  private:
   struct Job;
@@ -64,6 +69,8 @@ class ComputePool {
   std::condition_variable work_;  // helpers: a job has unclaimed tasks, or stop
   std::condition_variable done_;  // callers: a task of theirs finished
   std::deque<Job*> jobs_;         // jobs with unclaimed tasks, oldest first
+  // The job a helper claims from next: the oldest normal one, else the oldest background one.
+  Job* NextJob() const;
   bool stop_ = false;
   std::vector<std::thread> helpers_;
 };

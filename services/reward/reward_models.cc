@@ -264,11 +264,16 @@ StatusOr<EncodedFrames> EncoderPass::Finish() {
     torch::Tensor absolute = st.outputs[0].clone();
     for (int m = 1; m < st.members; ++m) absolute += st.outputs[m];
     absolute = (absolute / static_cast<double>(st.members)).contiguous();  // [N]
+    const torch::Tensor spread =
+        torch::stack(std::vector<torch::Tensor>(st.outputs.begin(), st.outputs.begin() + st.members))
+            .std({0}, /*unbiased=*/false)
+            .contiguous();  // [N]
     const torch::Tensor embeddings =
         torch::stack(std::vector<torch::Tensor>(st.outputs.begin() + st.members, st.outputs.end()),
                      1)
             .contiguous();  // [N, M, E]
     out.absolute.assign(absolute.data_ptr<float>(), absolute.data_ptr<float>() + st.count);
+    out.absolute_std.assign(spread.data_ptr<float>(), spread.data_ptr<float>() + st.count);
     out.embeddings.assign(embeddings.data_ptr<float>(),
                           embeddings.data_ptr<float>() + embeddings.numel());
   } catch (const std::exception& e) {
@@ -277,8 +282,8 @@ StatusOr<EncodedFrames> EncoderPass::Finish() {
   return out;
 }
 
-StatusOr<std::unique_ptr<EncoderPass>> RewardModels::StartEncode(const float* frames, int count,
-                                                                 ComputePool* pool) const {
+StatusOr<std::unique_ptr<EncoderPass>> RewardModels::StartEncode(
+    const float* frames, int count, ComputePool* pool, ComputePool::Priority priority) const {
   if (count < 0 || (count > 0 && frames == nullptr)) {
     return InvalidArgumentError("encode: no frames given");
   }
@@ -312,7 +317,7 @@ StatusOr<std::unique_ptr<EncoderPass>> RewardModels::StartEncode(const float* fr
     }
   };
   if (pool != nullptr && pool->threads() > 1)
-    state->started = pool->Start(2 * members, state->task);
+    state->started = pool->Start(2 * members, state->task, priority);
   return std::unique_ptr<EncoderPass>(new EncoderPass(std::move(state)));
 }
 
@@ -328,13 +333,29 @@ StatusOr<std::vector<Comparison>> RewardModels::Compare(const float* earlier, co
     const torch::Tensor a = MemberMajor(earlier, count, config());
     const torch::Tensor b = MemberMajor(later, count, config());
     // Both orders in one pass: rows [0, N) are f(earlier, later), rows [N, 2N) f(later, earlier).
+    // The member logits are averaged exactly as RelativeEnsemble::compare does (summed in
+    // member order, then divided), and each member's own softmax gives the spread.
+    const torch::Tensor first = torch::cat({a, b}, 1), second = torch::cat({b, a}, 1);
+    const auto& ensemble = *nets_->relative;
+    torch::Tensor sum;
+    std::vector<torch::Tensor> member_probs;  // M x [2N, 2]
+    for (size_t m = 0; m < ensemble.size(); ++m) {
+      torch::Tensor logits = ensemble.member(m)->compare(first[m], second[m]);
+      member_probs.push_back(torch::softmax(logits, 1));
+      sum = sum.defined() ? sum + logits : logits;
+    }
     const torch::Tensor probs =
-        torch::softmax(nets_->relative->compare(torch::cat({a, b}, 1), torch::cat({b, a}, 1)), 1)
-            .contiguous();
+        torch::softmax(sum / static_cast<double>(ensemble.size()), 1).contiguous();
+    // P(class 1) in both orders; class 0 has the same spread (it is 1 - class 1).
+    const torch::Tensor spread =
+        torch::stack(member_probs).select(2, 1).std({0}, /*unbiased=*/false).contiguous();
     const float* p = probs.data_ptr<float>();
+    const float* sp = spread.data_ptr<float>();
     for (int i = 0; i < count; ++i) {
       out[i].forward = {p[2 * i], p[2 * i + 1]};
       out[i].backward = {p[2 * (count + i)], p[2 * (count + i) + 1]};
+      out[i].spread_forward = sp[i];
+      out[i].spread_backward = sp[count + i];
     }
   } catch (const std::exception& e) {
     return InternalError(std::string("compare: ") + e.what());

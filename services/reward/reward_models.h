@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "services/common/status.h"
+#include "services/reward/compute_pool.h"
 #include "services/reward/dual_rule.h"
 #include "services/reward/model_config.h"
 
@@ -18,7 +19,6 @@ namespace nn {
 struct ModelSet;
 struct PackedEncoders;
 }  // namespace nn
-class ComputePool;
 class PreferenceTrainer;
 
 struct TrainingMetrics {
@@ -34,14 +34,19 @@ struct EncodedFrames {
   int count = 0;
   int embedding_width = 0;        // ensemble_size * embedding_dim
   std::vector<float> absolute;    // [count] mean of the members' tanh scores
+  std::vector<float> absolute_std;  // [count] their population standard deviation
   std::vector<float> embeddings;  // [count, embedding_width] relative embeddings, frame-major
   const float* embedding(int i) const { return embeddings.data() + size_t(i) * embedding_width; }
 };
 
 // Forward = softmax(f(earlier, later)), backward = softmax(f(later, earlier)).
+// Both from the member-averaged logits; the spreads are the population standard deviations
+// over members of each member's own softmax P(later is better) in that order.
 struct Comparison {
   PairProbabilities forward;
   PairProbabilities backward;
+  float spread_forward = 0;
+  float spread_backward = 0;
 };
 
 struct PairAccuracy {
@@ -97,8 +102,9 @@ class RewardModels {
   // Encode in steps, so that the caller can work on something else while the pool's helpers
   // run the members: Start, then Help (the caller's share) and Finish. Without a pool the
   // members all run in Help.
-  StatusOr<std::unique_ptr<EncoderPass>> StartEncode(const float* frames, int count,
-                                                     ComputePool* pool) const;
+  StatusOr<std::unique_ptr<EncoderPass>> StartEncode(
+      const float* frames, int count, ComputePool* pool,
+      ComputePool::Priority priority = ComputePool::Priority::kNormal) const;
   // earlier/later: [count, embedding_width] embeddings from Encode (any order of frames).
   StatusOr<std::vector<Comparison>> Compare(const float* earlier, const float* later,
                                             int count) const;

@@ -11,8 +11,8 @@ std::optional<float> Step(EnvStreams& streams, const std::string& env, const std
                           uint64_t step, float frame) {
   auto result = streams.Advance(env, episode, step, &frame);
   EXPECT_TRUE(result.ok()) << result.status().ToString();
-  if (!result.ok() || !result->has_value()) return std::nullopt;
-  return (**result)[0];
+  if (!result.ok() || !result->reference.has_value()) return std::nullopt;
+  return (*result->reference)[0];
 }
 
 TEST(EnvStreamsTest, ComparesWithTheFrameKStepsBack) {
@@ -97,6 +97,36 @@ TEST(EnvStreamsTest, LeastRecentlyUsedEnvIsForgottenPastTheCap) {
   EXPECT_EQ(streams.env_count(), 2u);
   EXPECT_EQ(Step(streams, "b", "ep", 1, 5), std::nullopt);  // b starts afresh
   EXPECT_EQ(Step(streams, "b", "ep", 2, 6), 5.0f);
+}
+
+}  // namespace
+}  // namespace ar3l::reward
+
+namespace ar3l::reward {
+namespace {
+
+// The previous frame's absolute score, for the potential-shaped term.
+std::optional<float> Previous(EnvStreams& streams, const std::string& episode, uint64_t step,
+                              float absolute) {
+  float frame = absolute;
+  auto result = streams.Advance("e", episode, step, &frame, absolute);
+  EXPECT_TRUE(result.ok()) << result.status().ToString();
+  return result.ok() ? result->previous_absolute : std::nullopt;
+}
+
+TEST(EnvStreamsTest, KeepsThePreviousFramesAbsoluteScore) {
+  EnvStreams streams(/*k=*/3, 1);
+  EXPECT_EQ(Previous(streams, "ep", 0, 0.1f), std::nullopt);  // first frame: none
+  EXPECT_EQ(Previous(streams, "ep", 0, 0.2f), std::nullopt);  // retry of the first frame
+  EXPECT_EQ(Previous(streams, "ep", 1, 0.3f), 0.2f);          // the retried score counts
+  EXPECT_EQ(Previous(streams, "ep", 2, 0.4f), 0.3f);
+  EXPECT_EQ(Previous(streams, "ep", 2, 0.5f), 0.3f);  // a repeat: the same x_prev
+  EXPECT_EQ(Previous(streams, "ep", 5, 0.6f), 0.5f);  // a gap: the newest received frame
+  EXPECT_EQ(Previous(streams, "other", 6, 0.7f), std::nullopt);  // joined mid-way
+  EXPECT_EQ(Previous(streams, "other", 7, 0.8f), 0.7f);
+  float frame = 0;
+  EXPECT_FALSE(streams.Advance("e", "other", 6, &frame, 0.9f).ok());  // back: changes nothing
+  EXPECT_EQ(Previous(streams, "other", 8, 1.0f), 0.8f);
 }
 
 }  // namespace

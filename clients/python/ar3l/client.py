@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import threading
 from typing import (
     Any,
     Callable,
@@ -27,7 +28,7 @@ import numpy as np
 
 from ._proto import common_pb2, reward_service_pb2, reward_service_pb2_grpc
 from .errors import AR3LError, ItemError, invalid_argument, status_code
-from .frames import FramesLike, build_request
+from .frames import FramesLike, _as_id, _as_step, _per_item, build_request, split_frames, to_image
 from .stream import RewardStream
 from .types import (
     FailOutcome,
@@ -36,7 +37,10 @@ from .types import (
     PairLabel,
     QueryFailure,
     QueryLabel,
+    RelabelBatch,
     RewardBatch,
+    _fill_items,
+    _nan_arrays,
     outcome_name,
     query_status_name,
 )
@@ -57,6 +61,7 @@ _ENCODINGS = {
     "raw_rgb8": common_pb2.Image.RAW_RGB8,
     "unspecified": common_pb2.Image.ENCODING_UNSPECIFIED,
 }
+_ABSOLUTE_TERMS = ("level", "potential", "unspecified")  # SessionConfig.AbsoluteTerm names
 
 
 def _read_pem(value: Union[bytes, str, "os.PathLike[str]", None], what: str) -> Optional[bytes]:
@@ -82,9 +87,13 @@ def session_config(goal: Optional[str] = None, base: Any = None, **fields: Any) 
         goal: The natural-language goal (required by the server).
         base: An optional ``SessionConfig`` to start from.
         **fields: Any other ``SessionConfig`` field, e.g. ``alpha=0.5, k=16, frozen=True,
-            input_width=64, query_image_encoding="jpeg"``. ``None`` leaves a field unset
-            (server default); for the ``optional`` fields (alpha, tau, seed, ...) an explicit
-            0 is sent as 0. ``query_image_encoding`` also takes "png" or "jpeg".
+            input_width=64, query_image_encoding="jpeg", absolute_term="potential",
+            potential_gamma=0.99``. ``None`` leaves a field unset (server default); for the
+            ``optional`` fields (alpha, tau, seed, potential_gamma, ...) an explicit 0 is sent
+            as 0. ``query_image_encoding`` also takes "png" or "jpeg"; ``absolute_term`` also
+            takes "level" (the default: dual uses absolute(x_t)) or "potential" (dual uses the
+            potential-shaped (potential_gamma * absolute(x_t) - absolute(x_prev)) / 2; set
+            ``potential_gamma`` to the learner's discount, unset = 0.99).
 
     Raises:
         AR3LError: INVALID_ARGUMENT for an unknown field or a value of the wrong type. Ranges
@@ -114,6 +123,15 @@ def session_config(goal: Optional[str] = None, base: Any = None, **fields: Any) 
                     f"config.query_image_encoding: {value!r} is not one of png, jpeg"
                 )
             value = _ENCODINGS[key]
+        if name == "absolute_term" and isinstance(value, str):
+            key = value.lower()
+            if key.startswith("absolute_term_"):
+                key = key[len("absolute_term_") :]
+            if key not in _ABSOLUTE_TERMS:
+                raise invalid_argument(
+                    f"config.absolute_term: {value!r} is not one of level, potential"
+                )
+            value = pb.SessionConfig.AbsoluteTerm.Value(f"ABSOLUTE_TERM_{key.upper()}")
         try:
             setattr(config, name, value)
         except (TypeError, ValueError) as error:
@@ -140,6 +158,61 @@ def _label_chunks(
         chunk.append(record)
         size += record_bytes
     yield start, chunk
+
+
+# The server takes at most this many observations per reward request or relabel message.
+_MAX_OBSERVATIONS_PER_MESSAGE = 4096
+# Bytes of an Observation besides its frame data and ids (tags, lengths, step, width, height).
+_OBSERVATION_OVERHEAD = 40
+
+
+def _frame_bytes(frame: Any, where: str) -> int:
+    """Checks one frame the way :func:`ar3l.to_image` does, without copying its pixels, and
+    returns the size of its image data on the wire."""
+    if isinstance(frame, np.ndarray):
+        if frame.dtype != np.uint8 or frame.ndim != 3 or frame.shape[2] != 3:
+            to_image(frame, where)  # raises (it checks dtype and shape before copying)
+        return int(frame.size)
+    if isinstance(frame, common_pb2.Image):
+        return int(frame.ByteSize())
+    if isinstance(frame, (bytes, bytearray, memoryview)):
+        data = bytes(frame[:8])
+        if not (data.startswith(b"\x89PNG\r\n\x1a\n") or data.startswith(b"\xff\xd8\xff")):
+            to_image(frame, where)  # raises
+        return len(frame)
+    to_image(frame, where)  # raises for any other type
+    return 0  # pragma: no cover
+
+
+def _steps_array(steps: Any, n: int) -> List[int]:
+    """Steps as a list of ints (fast path for integer numpy arrays)."""
+    if steps is None:
+        raise invalid_argument("steps: required (the index of each frame within its episode)")
+    if isinstance(steps, np.ndarray) and steps.ndim == 1 and steps.dtype.kind in "iu":
+        if len(steps) != n:
+            raise invalid_argument(f"steps: {len(steps)} values for {n} frames")
+        if n and steps.dtype.kind == "i" and int(steps.min()) < 0:
+            bad = int(np.flatnonzero(steps < 0)[0])
+            raise invalid_argument(
+                f"steps[{bad}]: {int(steps[bad])} is not a valid step (0..2^64-1)"
+            )
+        return steps.astype(np.uint64).tolist()
+    return _per_item(steps, n, "steps", lambda i: 0, _as_step)
+
+
+def _message_bounds(sizes: Sequence[int], max_count: int, max_bytes: int) -> List[Tuple[int, int]]:
+    """[start, end) runs of at most `max_count` items and about `max_bytes` (a larger single
+    item goes alone; the server then answers RESOURCE_EXHAUSTED). At least one (maybe
+    empty) run."""
+    bounds: List[Tuple[int, int]] = []
+    start, size = 0, 0
+    for i, item_bytes in enumerate(sizes):
+        if i > start and (i - start == max_count or size + item_bytes > max_bytes):
+            bounds.append((start, i))
+            start, size = i, 0
+        size += item_bytes
+    bounds.append((start, len(sizes)))
+    return bounds
 
 
 class RewardClient:
@@ -463,6 +536,218 @@ class RewardClient:
             self._stub, session_id, metadata=self.metadata(session_id), timeout=timeout
         )
 
+    def relabel(
+        self,
+        session_id: str,
+        frames: FramesLike,
+        env_ids: Any,
+        episode_ids: Any,
+        steps: Any,
+        min_version: Optional[int] = None,
+        *,
+        chunk_frames: int = 1024,
+        chunk_bytes: Optional[int] = None,
+        timeout: Optional[float] = None,
+        raise_on_item_error: bool = False,
+    ) -> RelabelBatch:
+        """Rewards frames again with the session's newest model (``RelabelRewards``), e.g. the
+        frames of an off-policy learner's replay buffer after the models improved.
+
+        The frames go in ONE call (one model snapshot for all of them), as request messages of
+        at most ``chunk_frames`` frames and about ``chunk_bytes`` each, streamed from a
+        generator while the answers come back. The server rewards them exactly as if they had
+        just been sent through ``ComputeRewards``, in the order given, to a session with no
+        env history: give each episode's frames in step order (a step back is an item
+        error); an episode whose first held step is s > 0 starts there (its first frame gets
+        relative 0, and steps s + 1 .. s + k - 1 compare with it). Envs continue across the
+        messages. The session's own state (env histories, replay buffer, query sampler,
+        training schedule, frame counters) is not touched; only ``Counters.relabel_*`` grow.
+
+        Args:
+            session_id: The session whose newest model scores the frames.
+            frames: A uint8 ``(N, H, W, 3)`` RGB array, or a sequence of frames (arrays,
+                PNG/JPEG bytes, ``ar3l.v1.Image``), as for :meth:`compute_rewards`. Raw
+                frames at the session's model size (``input_width`` x ``input_height``) are
+                the cheap path (no decode, no resize on the server).
+            env_ids: Env id per frame (str; ints become strings), or one for all.
+            episode_ids: Episode id per frame, or one for all.
+            steps: 0-based step of each frame within its episode (int array or sequence).
+            min_version: Fail with FAILED_PRECONDITION unless the newest model version is at
+                least this (``min_model_version``); None = any version.
+            chunk_frames: Most frames per request message, 1..4096.
+            chunk_bytes: About the most bytes per request message; None = a quarter of the
+                client's ``max_message_bytes`` (16 MiB by default, ~790 raw 84 x 84 frames).
+            timeout: Deadline of the whole call in seconds; None = the client's
+                ``long_timeout``.
+            raise_on_item_error: Raise an AR3LError (every failure in ``item_errors``) when
+                any frame failed, instead of reporting it in ``RelabelBatch.errors``.
+
+        Returns:
+            A :class:`~ar3l.RelabelBatch`: the float32 arrays of :class:`~ar3l.RewardBatch`
+            (absolute, relative, dual, absolute_std, relative_p_forward/backward,
+            relative_std_forward/backward, absolute_term) in the order of ``frames``, the
+            call's ``model_version`` (int) and per-item ``errors`` (their messages name the
+            index in the whole call).
+
+        Raises:
+            AR3LError: the call's status: NOT_FOUND (unknown session), INVALID_ARGUMENT
+                (empty session id; or, before anything is sent, a frame or value the client
+                cannot send), FAILED_PRECONDITION (newest version below ``min_version``),
+                RESOURCE_EXHAUSTED (a message over the server's size limit, more frames than
+                its per-call limit), UNAVAILABLE, DEADLINE_EXCEEDED; INTERNAL when the
+                answers do not match the requests; a per-item error with
+                ``raise_on_item_error``.
+        """
+        if not 1 <= int(chunk_frames) <= _MAX_OBSERVATIONS_PER_MESSAGE:
+            raise invalid_argument(
+                f"chunk_frames: {chunk_frames} is outside 1..{_MAX_OBSERVATIONS_PER_MESSAGE}"
+            )
+        if chunk_bytes is None:
+            chunk_bytes = self._max_message_bytes // 4
+        if int(chunk_bytes) <= 0:
+            raise invalid_argument("chunk_bytes: must be positive")
+        if min_version is not None:
+            min_version = _as_step(min_version, "min_version")
+
+        # Everything is checked before anything is sent; pixels are copied message by message.
+        if isinstance(frames, np.ndarray) and frames.ndim == 4:
+            if frames.dtype != np.uint8 or frames.shape[3] != 3:
+                raise invalid_argument(
+                    f"frames: expected a uint8 (N, H, W, 3) RGB batch, got dtype {frames.dtype} "
+                    f"shape {frames.shape}"
+                )
+            items: Sequence[Any] = frames
+            n = len(frames)
+            frame_sizes: Sequence[int] = [int(np.prod(frames.shape[1:]))] * n
+        else:
+            items = split_frames(frames)
+            n = len(items)
+            frame_sizes = [_frame_bytes(f, f"frames[{i}]") for i, f in enumerate(items)]
+        envs = _per_item(env_ids, n, "env_ids", str, _as_id)
+        episodes = _per_item(episode_ids, n, "episode_ids", lambda i: "", _as_id)
+        step_list = _steps_array(steps, n)
+        sizes = [
+            frame_sizes[i] + len(envs[i]) + len(episodes[i]) + _OBSERVATION_OVERHEAD
+            for i in range(n)
+        ]
+        bounds = _message_bounds(sizes, int(chunk_frames), int(chunk_bytes))
+
+        raw = common_pb2.Image.RAW_RGB8
+        generator_error: List[BaseException] = []
+        stop = threading.Event()
+
+        def requests() -> Iterator["reward_service_pb2.RelabelRewardsRequest"]:
+            try:
+                for request_id, (start, end) in enumerate(bounds):
+                    if stop.is_set():
+                        return
+                    request = pb.RelabelRewardsRequest(request_id=request_id)
+                    if request_id == 0:
+                        request.session_id = session_id
+                        if min_version is not None:
+                            request.min_model_version = min_version
+                    observations = request.observations
+                    for i in range(start, end):
+                        obs = observations.add(
+                            env_id=envs[i], episode_id=episodes[i], step=step_list[i]
+                        )
+                        frame = items[i]
+                        if isinstance(frame, np.ndarray):
+                            image = obs.frame
+                            image.encoding = raw
+                            image.height = int(frame.shape[0])
+                            image.width = int(frame.shape[1])
+                            image.data = np.ascontiguousarray(frame).tobytes()
+                        else:
+                            obs.frame.CopyFrom(to_image(frame, f"frames[{i}]"))
+                    yield request
+            except BaseException as error:  # reported after the call; ends it half-closed
+                generator_error.append(error)
+
+        timeout = self._long_timeout if timeout is None else timeout
+        arrays = _nan_arrays(n)
+        errors: List[Optional[ItemError]] = [None] * n
+        model_version: Optional[int] = None
+        received = 0
+        call = self._stub.RelabelRewards(
+            requests(), timeout=timeout, metadata=self.metadata(session_id)
+        )
+        try:
+            for response in call:
+                if generator_error:
+                    break
+                if received >= len(bounds):
+                    raise AR3LError(
+                        grpc.StatusCode.INTERNAL,
+                        f"RelabelRewards answered more than the {len(bounds)} message(s) sent",
+                    )
+                start, end = bounds[received]
+                if int(response.request_id) != received:
+                    raise AR3LError(
+                        grpc.StatusCode.INTERNAL,
+                        f"RelabelRewards answered request_id {response.request_id} where "
+                        f"{received} was next: responses out of request order",
+                        request_id=int(response.request_id),
+                    )
+                if len(response.items) != end - start:
+                    raise AR3LError(
+                        grpc.StatusCode.INTERNAL,
+                        f"RelabelRewards answered {len(response.items)} items to message "
+                        f"{received} of {end - start} observations",
+                        request_id=received,
+                    )
+                version = int(response.model_version)
+                if model_version is None:
+                    model_version = version
+                elif version != model_version:
+                    raise AR3LError(
+                        grpc.StatusCode.INTERNAL,
+                        f"RelabelRewards answered message {received} with model version "
+                        f"{version}, message 0 with {model_version}: one call must use one "
+                        "model snapshot",
+                        request_id=received,
+                    )
+                _fill_items(response.items, arrays, None, errors, start)
+                for j, item in enumerate(response.items):
+                    if (
+                        item.WhichOneof("result") == "reward"
+                        and item.reward.model_version != version
+                    ):
+                        raise AR3LError(
+                            grpc.StatusCode.INTERNAL,
+                            f"observations[{start + j}]: rewarded by model version "
+                            f"{item.reward.model_version}, the call by {version}",
+                            request_id=received,
+                        )
+                received += 1
+        except grpc.RpcError as error:
+            stop.set()
+            raise AR3LError.from_rpc_error(error) from None
+        except BaseException:
+            stop.set()
+            call.cancel()
+            raise
+        if generator_error:
+            call.cancel()
+            error = generator_error[0]
+            if isinstance(error, AR3LError):
+                raise error
+            raise AR3LError(
+                grpc.StatusCode.INTERNAL, f"building the relabel requests failed: {error!r}"
+            ) from error
+        if received != len(bounds):
+            raise AR3LError(
+                grpc.StatusCode.INTERNAL,
+                f"RelabelRewards ended OK with {len(bounds) - received} of {len(bounds)} "
+                "message(s) unanswered",
+            )
+        batch = RelabelBatch(
+            model_version=int(model_version or 0), errors=errors, messages=len(bounds), **arrays
+        )
+        if raise_on_item_error:
+            batch.raise_for_errors()
+        return batch
+
     # ---- labelling -------------------------------------------------------------------------
     def lease_queries(
         self,
@@ -767,6 +1052,34 @@ class Session:
     def stream(self, timeout: Optional[float] = None) -> RewardStream:
         """Opens a reward stream for this session; see :class:`~ar3l.RewardStream`."""
         return self._client.stream(self._id, timeout=timeout)
+
+    def relabel(
+        self,
+        frames: FramesLike,
+        env_ids: Any,
+        episode_ids: Any,
+        steps: Any,
+        min_version: Optional[int] = None,
+        *,
+        chunk_frames: int = 1024,
+        chunk_bytes: Optional[int] = None,
+        timeout: Optional[float] = None,
+        raise_on_item_error: bool = False,
+    ) -> RelabelBatch:
+        """Rewards held frames again with this session's newest model, in one call; see
+        :meth:`RewardClient.relabel`."""
+        return self._client.relabel(
+            self._id,
+            frames,
+            env_ids,
+            episode_ids,
+            steps,
+            min_version,
+            chunk_frames=chunk_frames,
+            chunk_bytes=chunk_bytes,
+            timeout=timeout,
+            raise_on_item_error=raise_on_item_error,
+        )
 
     def lease_queries(
         self,

@@ -23,55 +23,107 @@ UNSURE = -1
 _SIGNALS = ("absolute", "relative", "dual")
 
 
-@dataclass(frozen=True)
-class RewardBatch:
-    """The rewards of one ``ComputeRewards`` request (unary, or one message of a stream).
+#: The float32 per-item arrays of :class:`RewardBatch` and :class:`RelabelBatch`, named like the
+#: fields of ``ar3l.v1.Reward`` (NaN where the item failed).
+REWARD_ARRAYS = (
+    "absolute",
+    "relative",
+    "dual",
+    "absolute_std",
+    "relative_p_forward",
+    "relative_p_backward",
+    "relative_std_forward",
+    "relative_std_backward",
+    "absolute_term",
+)
 
-    All arrays have one entry per observation of the request, in request order. An
-    observation the server rejected has ``NaN`` rewards, model version 0, ``ok[i] == False``
-    and its reason in ``errors[i]``.
+# The attribute docs shared by RewardBatch and RelabelBatch (the proto's words for each field).
+_ARRAY_DOCS = """
+        absolute: float32. Absolute reward of the frame: the mean of the absolute ensemble's
+            tanh outputs, in [-1, 1].
+        relative: float32. Relative reward of the frame versus the frame of step t - k (see
+            ``Observation.step``): +1 when both orders of the Siamese comparison say the new
+            frame is better with probability > tau, -1 when both say it is worse, else 0.
+            Exactly -1, 0 or +1; 0 for the first frame of an episode.
+        dual: float32. The dual reward alpha * absolute + (1 - alpha) * relative, in [-1, 1];
+            alpha is the session's ``SessionConfig.alpha``. (Precisely alpha * absolute_term +
+            (1 - alpha) * relative: the same under the default ``absolute_term`` LEVEL.)
+        absolute_std: float32. Population standard deviation (divided by the member count) of
+            the absolute members' tanh scores of this frame; ``absolute`` is their mean. In
+            [0, 1].
+        relative_p_forward: float32. P(this frame is better than its comparison frame) from the
+            member-averaged logits, in the forward order of the Siamese comparison: class
+            "second better" of f(x_ref, x_t). ``relative`` is +1 when both orders are > tau,
+            -1 when both are < 1 - tau. 0.5 for the first frame of an episode (no comparison).
+        relative_p_backward: float32. The same in the backward order: class "first better" of
+            f(x_t, x_ref).
+        relative_std_forward: float32. Population standard deviation over the relative members
+            of each member's own softmax P(this frame is better), in the forward order. In
+            [0, 0.5]; 0 for the first frame of an episode.
+        relative_std_backward: float32. The same in the backward order.
+        absolute_term: float32. The absolute term that entered ``dual`` (dual = alpha *
+            absolute_term + (1 - alpha) * relative): ``absolute`` itself under
+            ``SessionConfig.absolute_term`` LEVEL (the default), the potential-shaped
+            (gamma * absolute(x_t) - absolute(x_prev)) / 2 under POTENTIAL, 0 for the first
+            frame of an episode there. In [-1, 1]."""
 
-    Attributes:
-        absolute: float32 absolute rewards (mean of the absolute ensemble), in [-1, 1].
-        relative: float32 relative rewards versus the frame of step t - k: -1, 0 or +1.
-        dual: float32 ``alpha * absolute + (1 - alpha) * relative``.
-        model_version: uint64 version of the model snapshot that scored each frame.
-        errors: ``None`` for a rewarded observation, else its :class:`~ar3l.ItemError`.
-        request_id: The request's id, as echoed by the server.
-    """
+_UNCERTAINTY_NOTE = """The uncertainty arrays (``absolute_std``, ``relative_p_*``, ``relative_std_*``) are the
+    ensembles' uncertainty, from numbers the rewards are computed from anyway (no extra model
+    pass). All are finite, and 0 when every member agrees (e.g. one member, or members with
+    identical weights)."""
 
-    absolute: np.ndarray
-    relative: np.ndarray
-    dual: np.ndarray
-    model_version: np.ndarray
+
+def _nan_arrays(n: int) -> dict:
+    return {name: np.full(n, np.nan, dtype=np.float32) for name in REWARD_ARRAYS}
+
+
+def _fill_items(
+    items: Sequence["reward_service_pb2.ComputeRewardsResponse.Item"],
+    arrays: dict,
+    versions: Optional[np.ndarray],
+    errors: List[Optional[ItemError]],
+    offset: int = 0,
+) -> None:
+    """Writes the results of `items` (one response) into the arrays at `offset` onwards.
+    Item error messages that name ``observations[j]`` of the response are renamed to the
+    index in the whole batch, ``observations[offset + j]``."""
+    absolute, relative, dual = arrays["absolute"], arrays["relative"], arrays["dual"]
+    absolute_std = arrays["absolute_std"]
+    p_forward, p_backward = arrays["relative_p_forward"], arrays["relative_p_backward"]
+    std_forward, std_backward = arrays["relative_std_forward"], arrays["relative_std_backward"]
+    absolute_term = arrays["absolute_term"]
+    for j, item in enumerate(items):
+        i = offset + j
+        kind = item.WhichOneof("result")
+        if kind == "reward":
+            reward = item.reward
+            absolute[i] = reward.absolute
+            relative[i] = reward.relative
+            dual[i] = reward.dual
+            absolute_std[i] = reward.absolute_std
+            p_forward[i] = reward.relative_p_forward
+            p_backward[i] = reward.relative_p_backward
+            std_forward[i] = reward.relative_std_forward
+            std_backward[i] = reward.relative_std_backward
+            absolute_term[i] = reward.absolute_term
+            if versions is not None:
+                versions[i] = reward.model_version
+        elif kind == "error":
+            message = item.error.message
+            local = f"observations[{j}]"
+            if offset and message.startswith(local):
+                message = f"observations[{i}]" + message[len(local) :]
+            errors[i] = ItemError(status_code(item.error.code), message, i)
+        else:
+            errors[i] = ItemError(
+                grpc.StatusCode.INTERNAL, f"observations[{i}]: the server sent no result", i
+            )
+
+
+class _ItemResults:
+    """What RewardBatch and RelabelBatch share: per-item errors and signal access."""
+
     errors: List[Optional[ItemError]]
-    request_id: int = 0
-
-    @classmethod
-    def from_response(
-        cls, response: "reward_service_pb2.ComputeRewardsResponse"
-    ) -> "RewardBatch":
-        """Converts a ``ComputeRewardsResponse`` whose whole-request ``error`` is not set."""
-        n = len(response.items)
-        absolute = np.full(n, np.nan, dtype=np.float32)
-        relative = np.full(n, np.nan, dtype=np.float32)
-        dual = np.full(n, np.nan, dtype=np.float32)
-        version = np.zeros(n, dtype=np.uint64)
-        errors: List[Optional[ItemError]] = [None] * n
-        for i, item in enumerate(response.items):
-            kind = item.WhichOneof("result")
-            if kind == "reward":
-                absolute[i] = item.reward.absolute
-                relative[i] = item.reward.relative
-                dual[i] = item.reward.dual
-                version[i] = item.reward.model_version
-            elif kind == "error":
-                errors[i] = ItemError(status_code(item.error.code), item.error.message, i)
-            else:
-                errors[i] = ItemError(
-                    grpc.StatusCode.INTERNAL, f"observations[{i}]: the server sent no result", i
-                )
-        return cls(absolute, relative, dual, version, errors, int(response.request_id))
 
     def __len__(self) -> int:
         return len(self.errors)
@@ -104,9 +156,100 @@ class RewardBatch:
         raise AR3LError(
             failed[0].code,
             f"{len(failed)} of {len(self)} observations failed: {shown}{more}",
-            request_id=self.request_id,
+            request_id=getattr(self, "request_id", None),
             item_errors=failed,
         )
+
+
+@dataclass(frozen=True)
+class RewardBatch(_ItemResults):
+    """The rewards of one ``ComputeRewards`` request (unary, or one message of a stream).
+
+    All arrays have one entry per observation of the request, in request order. An
+    observation the server rejected has ``NaN`` in every float array, model version 0,
+    ``ok[i] == False`` and its reason in ``errors[i]``.
+
+    {note}
+
+    Attributes:{arrays}
+        model_version: uint64 version of the model snapshot that scored each frame.
+        errors: ``None`` for a rewarded observation, else its :class:`~ar3l.ItemError`.
+        request_id: The request's id, as echoed by the server.
+    """
+
+    absolute: np.ndarray
+    relative: np.ndarray
+    dual: np.ndarray
+    model_version: np.ndarray
+    errors: List[Optional[ItemError]]
+    request_id: int = 0
+    absolute_std: Optional[np.ndarray] = None
+    relative_p_forward: Optional[np.ndarray] = None
+    relative_p_backward: Optional[np.ndarray] = None
+    relative_std_forward: Optional[np.ndarray] = None
+    relative_std_backward: Optional[np.ndarray] = None
+    absolute_term: Optional[np.ndarray] = None
+
+    def __post_init__(self) -> None:
+        # Built by hand without the uncertainty arrays: NaN (unknown) for every item.
+        for name in REWARD_ARRAYS:
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, np.full(len(self.errors), np.nan, np.float32))
+
+    @classmethod
+    def from_response(
+        cls, response: "reward_service_pb2.ComputeRewardsResponse"
+    ) -> "RewardBatch":
+        """Converts a ``ComputeRewardsResponse`` whose whole-request ``error`` is not set."""
+        n = len(response.items)
+        arrays = _nan_arrays(n)
+        version = np.zeros(n, dtype=np.uint64)
+        errors: List[Optional[ItemError]] = [None] * n
+        _fill_items(response.items, arrays, version, errors)
+        return cls(
+            model_version=version, errors=errors, request_id=int(response.request_id), **arrays
+        )
+
+
+@dataclass(frozen=True)
+class RelabelBatch(_ItemResults):
+    """The rewards of one ``RelabelRewards`` call (:meth:`ar3l.Session.relabel`): frames a
+    trainer already holds, rewarded again by one model snapshot, as if sent through
+    ``ComputeRewards`` in order to a session with no env history.
+
+    All arrays have one entry per frame given, in the order given (however many request
+    messages the call took). A frame the server rejected has ``NaN`` in every float array,
+    ``ok[i] == False`` and its reason in ``errors[i]`` (named ``observations[i]`` with ``i``
+    the index in the whole call).
+
+    {note}
+
+    Attributes:{arrays}
+        model_version: The one model version that scored every frame of the call (an int).
+        errors: ``None`` for a rewarded frame, else its :class:`~ar3l.ItemError`.
+        messages: How many request messages the call sent.
+    """
+
+    absolute: np.ndarray
+    relative: np.ndarray
+    dual: np.ndarray
+    absolute_std: np.ndarray
+    relative_p_forward: np.ndarray
+    relative_p_backward: np.ndarray
+    relative_std_forward: np.ndarray
+    relative_std_backward: np.ndarray
+    absolute_term: np.ndarray
+    model_version: int
+    errors: List[Optional[ItemError]]
+    messages: int = 0
+
+
+for _cls in (RewardBatch, RelabelBatch):
+    if _cls.__doc__:  # None under python -OO
+        _cls.__doc__ = _cls.__doc__.replace("{arrays}", _ARRAY_DOCS).replace(
+            "{note}", _UNCERTAINTY_NOTE
+        )
+del _cls
 
 
 @dataclass(frozen=True)
@@ -334,5 +477,7 @@ __all__: Sequence[str] = [
     "PairLabel",
     "QueryFailure",
     "QueryLabel",
+    "REWARD_ARRAYS",
+    "RelabelBatch",
     "RewardBatch",
 ]

@@ -1,7 +1,10 @@
 # The reward engine: sessions, per-env stream state, replay buffer, sampler, online trainer.
 # Knows nothing of gRPC; the handlers translate to and from it.
 add_library(ar3l_reward_engine
+  batch_input.cc
   env_streams.cc
+  pass_scoring.cc
+  relabeler.cc
   replay_buffer.cc
   session.cc
   session_manager.cc

@@ -48,15 +48,16 @@ const std::vector<float>& EnvStreams::Reference(const Env& env, uint64_t step) c
   return best ? best->embedding : env.first_embedding;
 }
 
-StatusOr<std::optional<std::vector<float>>> EnvStreams::Advance(const std::string& env_id,
-                                                                const std::string& episode_id,
-                                                                uint64_t step,
-                                                                const float* embedding) {
+StatusOr<EnvStreams::StepContext> EnvStreams::Advance(const std::string& env_id,
+                                                      const std::string& episode_id,
+                                                      uint64_t step, const float* embedding,
+                                                      float absolute) {
   Env& env = Touch(env_id);
   const bool new_episode = step == 0 || env.first_embedding.empty() || env.episode_id != episode_id;
   if (new_episode) {
     StartEpisode(env, episode_id, step, embedding);
-    return std::optional<std::vector<float>>();
+    env.newest_absolute = absolute;
+    return StepContext{};
   }
   if (step < env.newest_step) {
     return InvalidArgumentError("step " + std::to_string(step) + " of env '" + env_id +
@@ -67,13 +68,22 @@ StatusOr<std::optional<std::vector<float>>> EnvStreams::Advance(const std::strin
   if (step == env.first_step) {  // a retry of the episode's first frame
     env.first_embedding.assign(embedding, embedding + width_);
     env.ring[step % env.ring.size()] = {true, step, env.first_embedding};
-    return std::optional<std::vector<float>>();
+    env.newest_absolute = absolute;
+    return StepContext{};
   }
-  std::optional<std::vector<float>> reference = Reference(env, step);
+  StepContext context;
+  context.reference = Reference(env, step);
+  if (step == env.newest_step) {  // a repeat: the same x_prev as the first time
+    context.previous_absolute = env.before_newest_absolute;
+  } else {
+    context.previous_absolute = env.newest_absolute;
+    env.before_newest_absolute = env.newest_absolute;
+  }
+  env.newest_absolute = absolute;
   env.newest_step = step;
   env.ring[step % env.ring.size()] = {true, step,
                                       std::vector<float>(embedding, embedding + width_)};
-  return reference;
+  return context;
 }
 
 }  // namespace ar3l::reward

@@ -11,6 +11,9 @@
 // * A repeat of the newest step (a client retry) is answered against the same reference and
 //   replaces the stored embedding. A step below the newest one is an error: episodes only
 //   move forward (start a new episode id instead).
+// * The env also keeps the absolute score of its previous frame, for the potential-shaped
+//   absolute term: x_prev of step t is the newest frame received before t in this episode
+//   (for a repeat, the one before the repeated step); the episode's first frame has none.
 #pragma once
 
 #include <cstdint>
@@ -30,12 +33,17 @@ class EnvStreams {
   // before the least recently used is forgotten (its next frame then starts afresh).
   EnvStreams(uint32_t k, int embedding_width, size_t max_envs = 4096);
 
-  // Where step `step` of (env, episode) finds its reference, and records `embedding` as
-  // that step's. Returns the reference embedding, or nullopt when there is no comparison
-  // (first frame of an episode). INVALID_ARGUMENT when the step goes backwards.
-  StatusOr<std::optional<std::vector<float>>> Advance(const std::string& env_id,
-                                                      const std::string& episode_id, uint64_t step,
-                                                      const float* embedding);
+  struct StepContext {
+    // The reference embedding; nullopt when there is no comparison (an episode's first frame).
+    std::optional<std::vector<float>> reference;
+    // The absolute score of x_prev; nullopt at an episode's first frame.
+    std::optional<float> previous_absolute;
+  };
+  // Where step `step` of (env, episode) finds its reference and previous score, and records
+  // `embedding` and `absolute` as that step's. INVALID_ARGUMENT when the step goes backwards
+  // (then nothing changes).
+  StatusOr<StepContext> Advance(const std::string& env_id, const std::string& episode_id,
+                                uint64_t step, const float* embedding, float absolute = 0.0f);
 
   size_t env_count() const { return envs_.size(); }
   uint32_t k() const { return k_; }
@@ -51,6 +59,8 @@ class EnvStreams {
     uint64_t first_step = 0;
     uint64_t newest_step = 0;
     std::vector<float> first_embedding;
+    float newest_absolute = 0;      // score of the frame of newest_step
+    float before_newest_absolute = 0;  // score of the frame received before it (if any)
     std::vector<Slot> ring;  // k + 1 slots, slot = step % (k + 1)
     std::list<std::string>::iterator lru;
   };

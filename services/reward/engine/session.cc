@@ -97,7 +97,7 @@ std::vector<StatusOr<RewardValues>> Session::ComputeRewards(
 
 std::unique_ptr<Session::Pending> Session::Submit(const std::vector<ObservationView>& batch) {
   auto pending = std::make_unique<Pending>();
-  pending->prepared = Prepare(batch);  // decoding runs on the caller's thread
+  pending->prepared = PrepareBatch(batch, settings_.model, limits_.decode);  // decoding runs on the caller's thread
   if (pending->prepared.valid.empty()) return pending;
   pending->done_future = pending->done.get_future();
   {
@@ -117,57 +117,6 @@ std::vector<StatusOr<RewardValues>> Session::Collect(std::unique_ptr<Pending> pe
   if (pending->done_future.valid()) pending->done_future.wait();
   Finish(pending->prepared);
   return std::move(pending->prepared.results);
-}
-
-PreparedBatch Session::Prepare(const std::vector<ObservationView>& batch) {
-  const ModelConfig& mc = settings_.model;
-  const size_t frame_bytes = 3ull * mc.input_height * mc.input_width;
-  PreparedBatch prepared;
-  prepared.batch = &batch;
-  prepared.results.assign(batch.size(), InternalError("not computed"));
-  prepared.frames.reserve(batch.size());
-  for (size_t i = 0; i < batch.size(); ++i) {
-    const ObservationView& obs = batch[i];
-    if (obs.env_id.empty()) {
-      prepared.results[i] = InvalidArgumentError("env_id: must not be empty");
-      continue;
-    }
-    uint8_t* scratch = nullptr;
-    if (!IsRawAtSize(obs.frame, mc.input_width, mc.input_height)) {
-      // Sized once, before any pointer into it is kept.
-      if (prepared.decoded.empty()) prepared.decoded.resize(batch.size() * frame_bytes);
-      scratch = prepared.decoded.data() + i * frame_bytes;
-    }
-    StatusOr<const uint8_t*> frame =
-        PrepareFrameRgb(obs.frame, limits_.decode, mc.input_width, mc.input_height, scratch);
-    if (!frame.ok()) {
-      prepared.results[i] = Status(frame.status().code(), "frame: " + frame.status().message());
-      continue;
-    }
-    prepared.frames.push_back(*frame);
-    prepared.valid.push_back(i);
-  }
-  return prepared;
-}
-
-std::vector<float> Session::EncoderInput(const std::vector<PreparedBatch*>& batches) const {
-  const ModelConfig& mc = settings_.model;
-  const size_t floats = 3ull * mc.input_height * mc.input_width;
-  std::vector<const uint8_t*> frames;
-  for (const PreparedBatch* b : batches) {
-    frames.insert(frames.end(), b->frames.begin(), b->frames.end());
-  }
-  std::vector<float> input(frames.size() * floats);
-  // A few frames per task: the conversion is memory-bound, and every core takes part.
-  constexpr size_t kFramesPerTask = 8;
-  const int tasks = static_cast<int>((frames.size() + kFramesPerTask - 1) / kFramesPerTask);
-  RunTasks(limits_.compute_pool, tasks, [&](int task) {
-    const size_t end = std::min(frames.size(), (task + 1) * kFramesPerTask);
-    for (size_t i = task * kFramesPerTask; i < end; ++i) {
-      HwcToChwFloat(frames[i], mc.input_width, mc.input_height, input.data() + i * floats);
-    }
-  });
-  return input;
 }
 
 std::vector<Session::Pending*> Session::TakeJobs(bool wait) {
@@ -226,7 +175,7 @@ std::unique_ptr<Session::Pass> Session::StartPass(std::vector<PreparedBatch*> ba
   auto pass = std::make_unique<Pass>();
   pass->batches = std::move(batches);
   for (const PreparedBatch* b : pass->batches) pass->frames += b->valid.size();
-  pass->pixels = EncoderInput(pass->batches);  // the batches' frames in order
+  pass->pixels = EncoderInput(pass->batches, settings_.model, limits_.compute_pool);  // the batches' frames in order
   pass->snapshot = models();
   auto encoding = pass->snapshot->StartEncode(
       pass->pixels.data(), static_cast<int>(pass->frames), limits_.compute_pool);
@@ -251,51 +200,23 @@ void Session::FinishPass(Pass& pass) {
   auto encoded = pass.encoding->Finish();
   if (!encoded.ok()) return fail_all(encoded.status());
 
-  // References under the streams lock, in arrival order (an env may appear several times).
-  struct Item {
-    PreparedBatch* batch;
-    size_t position;  // in the batch's request
-    int row;          // in `encoded`
-  };
-  const int width = encoded->embedding_width;
-  std::vector<float> earlier, later;
-  std::vector<Item> accepted, compared;
+  // References under the streams lock, in arrival order (an env may appear several times);
+  // the comparison heads and rules outside it.
+  std::vector<const ObservationView*> rows;
+  rows.reserve(frames);
+  for (PreparedBatch* b : batches) {
+    for (size_t i : b->valid) rows.push_back(&(*b->batch)[i]);
+  }
+  PassPlan plan;
   {
     std::lock_guard<std::mutex> lock(streams_mutex_);
-    int row = 0;
-    for (PreparedBatch* b : batches) {
-      for (size_t i : b->valid) {
-        const ObservationView& obs = (*b->batch)[i];
-        const float* embedding = encoded->embedding(row);
-        auto reference = streams_.Advance(std::string(obs.env_id), std::string(obs.episode_id),
-                                          obs.step, embedding);
-        const Item item{b, i, row++};
-        if (!reference.ok()) {
-          b->results[i] =
-              Status(reference.status().code(), "step: " + reference.status().message());
-          continue;
-        }
-        accepted.push_back(item);
-        if (!reference->has_value()) continue;
-        earlier.insert(earlier.end(), (*reference)->begin(), (*reference)->end());
-        later.insert(later.end(), embedding, embedding + width);
-        compared.push_back(item);
-      }
-    }
+    plan = AdvanceStreams(streams_, *encoded, rows);
   }
-  auto comparisons =
-      snapshot->Compare(earlier.data(), later.data(), static_cast<int>(compared.size()));
-  if (!comparisons.ok()) return fail_all(comparisons.status());
-  std::vector<float> relative(frames, 0.0f);
-  for (size_t c = 0; c < compared.size(); ++c) {
-    relative[compared[c].row] =
-        RelativeReward((*comparisons)[c].forward, (*comparisons)[c].backward, settings_.rule.tau);
-  }
-  for (const Item& item : accepted) {
-    const float absolute = encoded->absolute[item.row];
-    const float rel = relative[item.row];
-    item.batch->results[item.position] = RewardValues{
-        absolute, rel, DualReward(absolute, rel, settings_.rule.alpha), snapshot->version()};
+  std::vector<StatusOr<RewardValues>> scored =
+      ScoreRows(*snapshot, settings_.rule, *encoded, plan);
+  size_t row = 0;
+  for (PreparedBatch* b : batches) {
+    for (size_t i : b->valid) b->results[i] = std::move(scored[row++]);
   }
 }
 
@@ -357,6 +278,17 @@ void Session::KeepForReplay(const ObservationView& obs, const cv::Mat*) {
   frame.height = size->height;
   std::lock_guard<std::mutex> lock(replay_mutex_);
   replay_.Add(std::move(frame));
+}
+
+StatusOr<std::unique_ptr<Relabeler>> Session::StartRelabel(std::optional<uint64_t> min_version) {
+  std::shared_ptr<const RewardModels> snapshot = models();
+  if (min_version && snapshot->version() < *min_version) {
+    return FailedPreconditionError("min_model_version: " + std::to_string(*min_version) +
+                                   " is above session " + id_ + "'s newest model version " +
+                                   std::to_string(snapshot->version()));
+  }
+  ++relabel_counters_->calls;
+  return std::make_unique<Relabeler>(std::move(snapshot), settings_, limits_, relabel_counters_);
 }
 
 void Session::CountUnusedLabel(bool duplicate) {
@@ -583,6 +515,9 @@ SessionCounters Session::counters() const {
   c.labels_loaded = labels_loaded_.load();
   c.train_updates = train_updates_.load();
   c.train_updates_dropped = train_updates_dropped_.load();
+  c.relabel_calls = relabel_counters_->calls.load();
+  c.relabel_frames = relabel_counters_->frames.load();
+  c.relabel_frame_errors = relabel_counters_->frame_errors.load();
   {
     std::lock_guard<std::mutex> lock(const_cast<std::mutex&>(replay_mutex_));
     c.replay_frames = replay_.frame_count();

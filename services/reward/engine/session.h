@@ -21,7 +21,11 @@
 #include "services/common/image.h"
 #include "services/common/status.h"
 #include "services/reward/compute_pool.h"
+#include "services/reward/engine/batch_input.h"
+#include "services/reward/engine/engine_limits.h"
 #include "services/reward/engine/env_streams.h"
+#include "services/reward/engine/pass_scoring.h"
+#include "services/reward/engine/relabeler.h"
 #include "services/reward/engine/replay_buffer.h"
 #include "services/reward/engine/session_settings.h"
 #include "services/reward/reward_models.h"
@@ -33,23 +37,6 @@ class PreferenceTrainer;
 
 using Clock = std::function<int64_t()>;  // Unix epoch milliseconds
 int64_t SystemNowMs();
-
-// One observation of one env; `frame` points into the caller's request.
-struct ObservationView {
-  std::string_view env_id;
-  std::string_view episode_id;
-  uint64_t step = 0;
-  ImageView frame;
-  std::optional<double> ground_truth;
-  std::optional<double> env_reward;
-};
-
-struct RewardValues {
-  float absolute = 0;
-  float relative = 0;
-  float dual = 0;
-  uint64_t model_version = 0;
-};
 
 struct SessionCounters {
   uint64_t frames = 0;            // observations rewarded
@@ -64,32 +51,9 @@ struct SessionCounters {
   uint64_t replay_frames = 0, replay_episodes = 0, replay_bytes = 0;
   double env_reward_sum = 0;       // of observations that carried one
   uint64_t env_reward_frames = 0;  // observations that carried one
+  uint64_t relabel_calls = 0, relabel_frames = 0, relabel_frame_errors = 0;
 };
 
-struct EngineLimits {
-  DecodeLimits decode;
-  size_t max_envs_per_session = 4096;
-  size_t max_train_updates_per_round = 10;  // keeps the worker responsive to stop
-  size_t max_inference_batch = 256;         // observations merged into one encoder pass
-  uint64_t max_update_backlog = 500;        // scheduled updates not yet run, at most
-  // The cores model compute may use, shared by every session (inference and training); null
-  // runs each encoder pass and update on the calling thread alone. Not owned.
-  ComputePool* compute_pool = nullptr;
-};
-
-// One request on its way: decoded on the caller's thread (Prepare), rewarded on the session's
-// inference thread together with whatever else is queued (Infer), finished on the caller's
-// thread again (Finish: replay compression, counters).
-struct PreparedBatch {
-  const std::vector<ObservationView>* batch = nullptr;
-  std::vector<StatusOr<RewardValues>> results;
-  // HWC RGB8 at the model size, one per valid frame: into the request when a raw frame has
-  // that size already, else into `decoded`. The inference thread converts them to floats
-  // straight into the merged encoder input, on the compute pool.
-  std::vector<const uint8_t*> frames;
-  std::vector<uint8_t> decoded;  // [batch size, H, W, 3] once any frame needs decoding
-  std::vector<size_t> valid;     // request positions of decodable frames, in order
-};
 
 class Session {
  public:
@@ -126,6 +90,10 @@ class Session {
   std::unique_ptr<Pending> Submit(const std::vector<ObservationView>& batch);
   std::vector<StatusOr<RewardValues>> Collect(std::unique_ptr<Pending> pending);
 
+  // A relabel call on the newest snapshot (see relabeler.h), which the relabeler keeps for
+  // its whole life. FAILED_PRECONDITION when that snapshot's version is below `min_version`.
+  StatusOr<std::unique_ptr<Relabeler>> StartRelabel(std::optional<uint64_t> min_version);
+
   // Runs `updates` gradient steps now on the labels in storage (offline use); publishes and
   // checkpoints. FAILED_PRECONDITION when there are no labels.
   StatusOr<TrainingMetrics> TrainNow(int updates);
@@ -156,9 +124,6 @@ class Session {
           Clock clock);
 
   Status Restore();
-  PreparedBatch Prepare(const std::vector<ObservationView>& batch);
-  // [frames of all batches, 3, H, W] floats, converted on the compute pool.
-  std::vector<float> EncoderInput(const std::vector<PreparedBatch*>& batches) const;
   // One encoder pass: started (frames converted and packed, members handed to the pool), then
   // finished (rings, comparison heads, results). Infer does both at once.
   struct Pass {
@@ -211,6 +176,7 @@ class Session {
   std::atomic<uint64_t> labels_duplicate_{0}, labels_rejected_{0};
   std::atomic<uint64_t> train_updates_{0};
   std::atomic<uint64_t> train_updates_dropped_{0};
+  const std::shared_ptr<RelabelCounters> relabel_counters_ = std::make_shared<RelabelCounters>();
   std::mutex env_reward_mutex_;
   double env_reward_sum_ = 0;
   uint64_t env_reward_frames_ = 0;

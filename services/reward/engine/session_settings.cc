@@ -46,6 +46,10 @@ Status SessionSettings::Validate() const {
   if (!(rule.tau >= 0.5f && rule.tau < 1.0f)) {
     return InvalidArgumentError("config.tau: " + Shown(rule.tau) + " is outside [0.5, 1)");
   }
+  if (!(rule.potential_gamma >= 0.0f && rule.potential_gamma <= 1.0f)) {
+    return InvalidArgumentError("config.potential_gamma: " + Shown(rule.potential_gamma) +
+                                " is outside [0, 1]");
+  }
   if (rule.k < 1 || rule.k > 10000) {
     return InvalidArgumentError("config.k: " + std::to_string(rule.k) + " is outside 1..10000");
   }
@@ -83,6 +87,8 @@ std::string SessionSettings::ToText() const {
       << "alpha=" << Number(rule.alpha) << '\n'
       << "tau=" << Number(rule.tau) << '\n'
       << "k=" << rule.k << '\n'
+      << "absolute_term=" << (rule.absolute_term == AbsoluteTerm::kPotential ? 1 : 0) << '\n'
+      << "potential_gamma=" << Number(rule.potential_gamma) << '\n'
       << "model=" << model.ToText() << '\n'
       << "pairs_per_1000_steps=" << pairs_per_1000_steps << '\n'
       << "updates_per_1000_steps=" << updates_per_1000_steps << '\n'
@@ -127,6 +133,10 @@ StatusOr<SessionSettings> SessionSettings::FromText(const std::string& text) {
       s.rule.tau = static_cast<float>(v);
     else if (key == "k")
       s.rule.k = static_cast<uint32_t>(v);
+    else if (key == "absolute_term")  // absent in settings stored before it existed: level
+      s.rule.absolute_term = v != 0 ? AbsoluteTerm::kPotential : AbsoluteTerm::kLevel;
+    else if (key == "potential_gamma")
+      s.rule.potential_gamma = static_cast<float>(v);
     else if (key == "pairs_per_1000_steps")
       s.pairs_per_1000_steps = static_cast<uint32_t>(v);
     else if (key == "updates_per_1000_steps")

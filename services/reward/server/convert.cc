@@ -14,6 +14,17 @@ StatusOr<SessionSettings> SettingsFromProto(const v1::SessionConfig& c) {
   if (c.has_alpha()) s.rule.alpha = c.alpha();
   if (c.has_tau()) s.rule.tau = c.tau();
   if (c.k() != 0) s.rule.k = c.k();
+  switch (c.absolute_term()) {
+    case v1::SessionConfig::ABSOLUTE_TERM_UNSPECIFIED:
+    case v1::SessionConfig::ABSOLUTE_TERM_LEVEL: s.rule.absolute_term = AbsoluteTerm::kLevel; break;
+    case v1::SessionConfig::ABSOLUTE_TERM_POTENTIAL:
+      s.rule.absolute_term = AbsoluteTerm::kPotential;
+      break;
+    default:
+      return InvalidArgumentError("config.absolute_term: " + std::to_string(c.absolute_term()) +
+                                  " is not ABSOLUTE_TERM_LEVEL (1) or ABSOLUTE_TERM_POTENTIAL (2)");
+  }
+  if (c.has_potential_gamma()) s.rule.potential_gamma = c.potential_gamma();
   if (c.ensemble_size() != 0) s.model.ensemble_size = static_cast<int>(c.ensemble_size());
   if (!c.backbone().empty()) {
     auto backbone = ParseBackbone(c.backbone());
@@ -61,6 +72,10 @@ v1::SessionConfig SettingsToProto(const SessionSettings& s) {
   c.set_alpha(s.rule.alpha);
   c.set_tau(s.rule.tau);
   c.set_k(s.rule.k);
+  c.set_absolute_term(s.rule.absolute_term == AbsoluteTerm::kPotential
+                          ? v1::SessionConfig::ABSOLUTE_TERM_POTENTIAL
+                          : v1::SessionConfig::ABSOLUTE_TERM_LEVEL);
+  c.set_potential_gamma(s.rule.potential_gamma);
   c.set_ensemble_size(static_cast<uint32_t>(s.model.ensemble_size));
   c.set_backbone(BackboneName(s.model.backbone));
   c.set_input_width(static_cast<uint32_t>(s.model.input_width));
@@ -82,6 +97,19 @@ v1::SessionConfig SettingsToProto(const SessionSettings& s) {
   c.set_keep_checkpoints(s.keep_checkpoints);
   c.set_frozen(s.frozen);
   return c;
+}
+
+void RewardToProto(const RewardValues& r, v1::Reward* out) {
+  out->set_absolute(r.absolute);
+  out->set_relative(r.relative);
+  out->set_dual(r.dual);
+  out->set_model_version(r.model_version);
+  out->set_absolute_std(r.absolute_std);
+  out->set_relative_p_forward(r.relative_p_forward);
+  out->set_relative_p_backward(r.relative_p_backward);
+  out->set_relative_std_forward(r.relative_std_forward);
+  out->set_relative_std_backward(r.relative_std_backward);
+  out->set_absolute_term(r.absolute_term);
 }
 
 StatusOr<storage::Frame> FrameFromProto(const v1::Image& image, const std::string& where) {

@@ -9,6 +9,7 @@
 #include "ar3l/v1/reward_service.pb.h"
 #include "services/common/image.h"
 #include "services/common/status.h"
+#include "services/reward/engine/pass_scoring.h"
 #include "services/reward/engine/session_settings.h"
 #include "services/reward/reward_models.h"
 #include "storage/types.h"
@@ -21,6 +22,8 @@ v1::SessionConfig SettingsToProto(const SessionSettings& settings);
 
 StatusOr<storage::Frame> FrameFromProto(const v1::Image& image, const std::string& where);
 void FrameToProto(const storage::StoredFrame& stored, v1::Image* out);
+
+void RewardToProto(const RewardValues& values, v1::Reward* out);
 
 void MetricsToProto(const TrainingMetrics& metrics, v1::TrainingMetrics* out);
 

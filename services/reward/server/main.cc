@@ -75,6 +75,7 @@ int Run(const ServerOptions& options) {
   MetricsRegistry metrics;
   ServiceOptions service_options;
   service_options.auth_token = *token;
+  service_options.max_relabel_frames = options.max_relabel_frames;
   RewardServiceImpl service(manager->get(), &metrics, service_options);
 
   grpc::EnableDefaultHealthCheckService(true);

@@ -83,6 +83,62 @@ StatusOr<storage::LabelSubmission> SubmissionFromProto(const v1::LabelRecord& re
   }
 }
 
+ObservationViews ViewObservations(
+    const google::protobuf::RepeatedPtrField<v1::Observation>& observations) {
+  ObservationViews out;
+  out.invalid.assign(observations.size(), std::nullopt);
+  out.usable.reserve(observations.size());
+  for (int i = 0; i < observations.size(); ++i) {
+    const v1::Observation& obs = observations.Get(i);
+    const std::string where = "observations[" + std::to_string(i) + "]";
+    if (obs.has_ground_truth() && !std::isfinite(obs.ground_truth())) {
+      out.invalid[i] = InvalidArgumentError(where + ".ground_truth: must be finite");
+      continue;
+    }
+    if (obs.has_env_reward() && !std::isfinite(obs.env_reward())) {
+      out.invalid[i] = InvalidArgumentError(where + ".env_reward: must be finite");
+      continue;
+    }
+    auto view = ViewOfProtoImage(obs.frame(), where + ".frame");
+    if (!view.ok()) {
+      out.invalid[i] = view.status();
+      continue;
+    }
+    out.usable.push_back(
+        {obs.env_id(), obs.episode_id(), obs.step(), *view,
+         obs.has_ground_truth() ? std::optional<double>(obs.ground_truth()) : std::nullopt,
+         obs.has_env_reward() ? std::optional<double>(obs.env_reward()) : std::nullopt});
+    out.position.push_back(i);
+  }
+  return out;
+}
+
+// One response item per request item, in order; returns how many got a reward. Engine errors
+// name the field and get the item's index in front.
+uint64_t FillItems(const ObservationViews& views, const std::vector<StatusOr<RewardValues>>& results,
+                   google::protobuf::RepeatedPtrField<v1::ComputeRewardsResponse::Item>* items) {
+  const size_t count = views.invalid.size();
+  std::vector<const StatusOr<RewardValues>*> by_item(count, nullptr);
+  for (size_t j = 0; j < results.size(); ++j) by_item[views.position[j]] = &results[j];
+  uint64_t ok = 0;
+  items->Reserve(static_cast<int>(count));
+  for (size_t i = 0; i < count; ++i) {
+    v1::ComputeRewardsResponse::Item* item = items->Add();
+    const std::optional<Status>& invalid = views.invalid[i];
+    const Status status = invalid ? *invalid : by_item[i]->status();
+    if (!status.ok()) {
+      item->mutable_error()->set_code(static_cast<int32_t>(status.code()));
+      item->mutable_error()->set_message(invalid ? status.message()
+                                                 : "observations[" + std::to_string(i) + "]." +
+                                                       status.message());
+      continue;
+    }
+    RewardToProto(by_item[i]->value(), item->mutable_reward());
+    ++ok;
+  }
+  return ok;
+}
+
 }  // namespace
 
 RewardServiceImpl::RewardServiceImpl(SessionManager* manager, MetricsRegistry* metrics,
@@ -102,12 +158,15 @@ void RewardServiceImpl::RegisterMetrics() {
                                         *ExponentialBuckets(0.0001, 2, 17), {"rpc"});
   auto frames = metrics_->AddCounter("ar3l_frames_total", "Observations rewarded.");
   auto frame_errors = metrics_->AddCounter("ar3l_frame_errors_total", "Observations rejected.");
+  auto relabel_frames = metrics_->AddCounter("ar3l_relabel_frames_total",
+                                             "Observations rewarded by RelabelRewards.");
   auto labels =
       metrics_->AddCounter("ar3l_labels_total", "Labels ingested by outcome.", {"outcome"});
   if (requests.ok()) requests_ = *requests;
   if (latency.ok()) latency_ = *latency;
   if (frames.ok()) frames_ = &(*frames)->WithLabels({});
   if (frame_errors.ok()) frame_errors_ = &(*frame_errors)->WithLabels({});
+  if (relabel_frames.ok()) relabel_frames_ = &(*relabel_frames)->WithLabels({});
   if (labels.ok()) labels_ = *labels;
   storage::Database* db = manager_->db();
   (void)metrics_->AddCallbackFamily(MetricType::kGauge, "ar3l_queries", "Queries by status.",
@@ -206,6 +265,9 @@ Status RewardServiceImpl::FillSession(const Session& session, v1::Session* out) 
   counters->set_labels(c.labels_loaded);
   counters->set_labels_duplicate(c.labels_duplicate);
   counters->set_labels_rejected(c.labels_rejected);
+  counters->set_relabel_calls(c.relabel_calls);
+  counters->set_relabel_frames(c.relabel_frames);
+  counters->set_relabel_frame_errors(c.relabel_frame_errors);
   auto queries = manager_->db()->queries().CountByStatus(session.id());
   if (queries.ok()) {
     counters->set_queries_pending(queries->pending);
@@ -294,33 +356,10 @@ Status RewardServiceImpl::StartCompute(ComputeCall* call) {
   auto session = manager_->Get(request.session_id());
   if (!session.ok()) return session.status();
   call->session = std::move(*session);
-  call->invalid.assign(request.observations_size(), std::nullopt);
-  for (int i = 0; i < request.observations_size(); ++i) {
-    const v1::Observation& obs = request.observations(i);
-    const std::string where = "observations[" + std::to_string(i) + "]";
-    if (obs.has_ground_truth() && !std::isfinite(obs.ground_truth())) {
-      call->invalid[i] = InvalidArgumentError(where + ".ground_truth: must be finite");
-      continue;
-    }
-    if (obs.has_env_reward() && !std::isfinite(obs.env_reward())) {
-      call->invalid[i] = InvalidArgumentError(where + ".env_reward: must be finite");
-      continue;
-    }
-    auto view = ViewOfProtoImage(obs.frame(), where + ".frame");
-    if (!view.ok()) {
-      call->invalid[i] = view.status();
-      continue;
-    }
-    // Items whose encoding is unusable skip the engine but keep their place in the response.
-    call->usable.push_back(
-        {obs.env_id(), obs.episode_id(), obs.step(), *view,
-         obs.has_ground_truth() ? std::optional<double>(obs.ground_truth()) : std::nullopt,
-         obs.has_env_reward() ? std::optional<double>(obs.env_reward()) : std::nullopt});
-    call->position.push_back(i);
-  }
-  const size_t rejected = request.observations_size() - call->usable.size();
+  call->views = ViewObservations(request.observations());
+  const size_t rejected = request.observations_size() - call->views.usable.size();
   if (rejected != 0) call->session->CountFrameErrors(rejected);
-  call->pending = call->session->Submit(call->usable);
+  call->pending = call->session->Submit(call->views.usable);
   return Status::Ok();
 }
 
@@ -332,29 +371,8 @@ void RewardServiceImpl::FinishCompute(ComputeCall* call, v1::ComputeRewardsRespo
     return;
   }
   const auto results = call->session->Collect(std::move(call->pending));
-  const size_t count = call->invalid.size();
-  std::vector<const StatusOr<RewardValues>*> by_item(count, nullptr);
-  for (size_t j = 0; j < results.size(); ++j) by_item[call->position[j]] = &results[j];
-  uint64_t ok = 0;
-  for (size_t i = 0; i < count; ++i) {
-    v1::ComputeRewardsResponse::Item* item = response->add_items();
-    const std::optional<Status>& invalid = call->invalid[i];
-    const Status status = invalid ? *invalid : by_item[i]->status();
-    if (!status.ok()) {
-      item->mutable_error()->set_code(static_cast<int32_t>(status.code()));
-      item->mutable_error()->set_message(invalid ? status.message()
-                                                 : "observations[" + std::to_string(i) + "]." +
-                                                       status.message());
-      continue;
-    }
-    const RewardValues& r = by_item[i]->value();
-    v1::Reward* reward = item->mutable_reward();
-    reward->set_absolute(r.absolute);
-    reward->set_relative(r.relative);
-    reward->set_dual(r.dual);
-    reward->set_model_version(r.model_version);
-    ++ok;
-  }
+  const uint64_t ok = FillItems(call->views, results, response->mutable_items());
+  const size_t count = call->views.invalid.size();
   if (frames_) frames_->Increment(double(ok));
   if (frame_errors_) frame_errors_->Increment(double(count - ok));
 }
@@ -450,6 +468,80 @@ Status RewardServiceImpl::AnswerStream(
     throw;
   }
   finish_reading();
+  return Status::Ok();
+}
+
+grpc::Status RewardServiceImpl::RelabelRewards(
+    grpc::ServerContext* context,
+    grpc::ServerReaderWriter<v1::RelabelRewardsResponse, v1::RelabelRewardsRequest>* stream) {
+  return Serve(
+      "RelabelRewards", context, [&] { return AnswerRelabel(stream); },
+      /*counts_work_per_message=*/true);
+}
+
+Status RewardServiceImpl::AnswerRelabel(
+    grpc::ServerReaderWriter<v1::RelabelRewardsResponse, v1::RelabelRewardsRequest>* stream) {
+  std::shared_ptr<Session> session;
+  std::unique_ptr<Relabeler> relabeler;
+  uint64_t call_frames = 0;
+  v1::RelabelRewardsRequest request;
+  for (uint64_t index = 0; stream->Read(&request); ++index) {
+    WorkScope work(this);
+    const auto start = Clock::now();
+    const std::string where = "requests[" + std::to_string(index) + "]";
+    if (draining()) return UnavailableError("server is shutting down");
+    if (relabeler == nullptr) {
+      if (request.session_id().empty()) {
+        return InvalidArgumentError(where + ".session_id: must not be empty");
+      }
+      auto found = manager_->Get(request.session_id());
+      if (!found.ok()) return found.status();
+      session = std::move(*found);
+      auto started = session->StartRelabel(
+          request.has_min_model_version() ? std::optional<uint64_t>(request.min_model_version())
+                                          : std::nullopt);
+      if (!started.ok()) return started.status();
+      relabeler = std::move(*started);
+    } else {
+      if (!request.session_id().empty() && request.session_id() != session->id()) {
+        return InvalidArgumentError(where + ".session_id: '" + request.session_id() +
+                                    "' differs from the call's session '" + session->id() +
+                                    "' (one call relabels one session)");
+      }
+      if (request.has_min_model_version()) {
+        return InvalidArgumentError(where +
+                                    ".min_model_version: only the first message may set it");
+      }
+    }
+    const auto observations = static_cast<uint64_t>(request.observations_size());
+    if (observations > options_.max_observations) {
+      return ResourceExhaustedError(where + ".observations: " + std::to_string(observations) +
+                                    " in one message, at most " +
+                                    std::to_string(options_.max_observations));
+    }
+    call_frames += observations;
+    if (call_frames > options_.max_relabel_frames) {
+      return ResourceExhaustedError(where + ".observations: the call reached " +
+                                    std::to_string(call_frames) + " frames, at most " +
+                                    std::to_string(options_.max_relabel_frames) +
+                                    " per RelabelRewards call (start another call)");
+    }
+    const ObservationViews views = ViewObservations(request.observations());
+    const std::vector<StatusOr<RewardValues>> results = relabeler->Rewards(views.usable);
+    if (views.usable.size() != views.invalid.size()) {
+      relabeler->CountRejected(views.invalid.size() - views.usable.size());
+    }
+    v1::RelabelRewardsResponse response;
+    response.set_request_id(request.request_id());
+    response.set_model_version(relabeler->model_version());
+    const uint64_t ok = FillItems(views, results, response.mutable_items());
+    if (relabel_frames_) relabel_frames_->Increment(double(ok));
+    if (latency_) {
+      latency_->WithLabels({"RelabelRewards.message"})
+          .Observe(std::chrono::duration<double>(Clock::now() - start).count());
+    }
+    if (!stream->Write(response)) return Status::Ok();  // the client is gone
+  }
   return Status::Ok();
 }
 
@@ -645,6 +737,9 @@ void AddCounters(const v1::Counters& from, v1::Counters* to) {
   to->set_train_updates_dropped(to->train_updates_dropped() + from.train_updates_dropped());
   to->set_env_reward_sum(to->env_reward_sum() + from.env_reward_sum());
   to->set_env_reward_frames(to->env_reward_frames() + from.env_reward_frames());
+  to->set_relabel_calls(to->relabel_calls() + from.relabel_calls());
+  to->set_relabel_frames(to->relabel_frames() + from.relabel_frames());
+  to->set_relabel_frame_errors(to->relabel_frame_errors() + from.relabel_frame_errors());
 }
 
 void AddReplay(const Session& session, v1::ReplayUsage* replay) {

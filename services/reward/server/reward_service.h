@@ -23,7 +23,17 @@ struct ServiceOptions {
   std::string auth_token;            // empty: no authentication
   uint32_t max_observations = 4096;  // per ComputeRewards request or stream message
   uint32_t max_labels = 1000;        // per IngestLabels / FailQueries call
+  uint64_t max_relabel_frames = 1ull << 24;  // observations per RelabelRewards call
   std::string server_version = "0.1.0";
+};
+
+// The observations of a request as the engine takes them: `usable` (with their request
+// positions) and, per request item, the problem that kept it from the engine (non-finite
+// numbers, an unusable encoding), which keeps its place in the response.
+struct ObservationViews {
+  std::vector<ObservationView> usable;
+  std::vector<size_t> position;
+  std::vector<std::optional<Status>> invalid;
 };
 
 class RewardServiceImpl final : public v1::RewardService::Service {
@@ -44,6 +54,9 @@ class RewardServiceImpl final : public v1::RewardService::Service {
   grpc::Status StreamRewards(
       grpc::ServerContext*,
       grpc::ServerReaderWriter<v1::ComputeRewardsResponse, v1::ComputeRewardsRequest>*) override;
+  grpc::Status RelabelRewards(
+      grpc::ServerContext*,
+      grpc::ServerReaderWriter<v1::RelabelRewardsResponse, v1::RelabelRewardsRequest>*) override;
   grpc::Status LeaseQueries(grpc::ServerContext*, const v1::LeaseQueriesRequest*,
                             v1::LeaseQueriesResponse*) override;
   grpc::Status IngestLabels(grpc::ServerContext*, const v1::IngestLabelsRequest*,
@@ -96,15 +109,17 @@ class RewardServiceImpl final : public v1::RewardService::Service {
     std::chrono::steady_clock::time_point start;
     Status status;  // a refusal of the whole request (then nothing was submitted)
     std::shared_ptr<Session> session;
-    std::vector<ObservationView> usable;         // observations given to the engine
-    std::vector<size_t> position;                // their indices in the request
-    std::vector<std::optional<Status>> invalid;  // per request item: refused before the engine
+    ObservationViews views;  // what the engine takes, and what was refused before it
     std::unique_ptr<Session::Pending> pending;
     std::optional<WorkScope> work;  // from read to answer: shutdown waits for it
   };
   // The body of StreamRewards: answers every request of `stream` in order.
   Status AnswerStream(
       grpc::ServerReaderWriter<v1::ComputeRewardsResponse, v1::ComputeRewardsRequest>* stream);
+  // The body of RelabelRewards: answers every request of `stream` in order with one
+  // relabeler; a whole-call problem ends the call with its status.
+  Status AnswerRelabel(
+      grpc::ServerReaderWriter<v1::RelabelRewardsResponse, v1::RelabelRewardsRequest>* stream);
   // Whole-request problems come back as a Status, and then nothing is submitted.
   Status StartCompute(ComputeCall* call);
   void FinishCompute(ComputeCall* call, v1::ComputeRewardsResponse* response);
@@ -125,6 +140,7 @@ class RewardServiceImpl final : public v1::RewardService::Service {
   HistogramFamily* latency_ = nullptr;
   Counter* frames_ = nullptr;
   Counter* frame_errors_ = nullptr;
+  Counter* relabel_frames_ = nullptr;
   CounterFamily* labels_ = nullptr;
 };
 

@@ -48,6 +48,7 @@ const std::map<std::string, Setter>& Setters() {
       {"auth-token-file", Text(&ServerOptions::auth_token_file)},
       {"auth-token-env", Text(&ServerOptions::auth_token_env)},
       {"shutdown-grace-seconds", Number(&ServerOptions::shutdown_grace_seconds)},
+      {"max-relabel-frames", Number(&ServerOptions::max_relabel_frames)},
       {"reflection", Text(&ServerOptions::reflection)},
   };
   return setters;
@@ -120,6 +121,9 @@ StatusOr<ServerOptions> ServerOptions::Parse(const std::vector<std::string>& arg
   if (options.max_message_bytes < (1 << 16) || options.max_message_bytes > (1ll << 31) - 1) {
     return InvalidArgumentError("--max-message-bytes: must be in 65536..2147483647");
   }
+  if (options.max_relabel_frames < 1) {
+    return InvalidArgumentError("--max-relabel-frames: must be at least 1");
+  }
   if (options.reflection != "on" && options.reflection != "off") {
     return InvalidArgumentError("--reflection: expected on or off");
   }
@@ -138,6 +142,7 @@ std::string ServerOptions::Usage() {
   --compute-threads N           model compute threads, shared by all sessions (default: cores)
   --max-pixels N                per decoded frame (default 16777216)
   --max-side N                  per frame side (default 16384)
+  --max-relabel-frames N        observations per RelabelRewards call (default 16777216)
   --tls-cert PEM --tls-key PEM  serve TLS
   --tls-client-ca PEM           require client certificates signed by this CA (mutual TLS)
   --auth-token-file PATH        require "authorization: Bearer <token>" on every RPC but health

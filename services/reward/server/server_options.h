@@ -24,6 +24,7 @@ struct ServerOptions {
   std::string auth_token_file;              // bearer token file (first line)
   std::string auth_token_env = "AR3L_AUTH_TOKEN";  // or this environment variable
   int shutdown_grace_seconds = 10;                 // in-flight RPCs get this long on SIGTERM
+  uint64_t max_relabel_frames = 1ull << 24;        // observations per RelabelRewards call
   // Server reflection "on" | "off"; behind the bearer token when one is set.
   std::string reflection = "on";
 

@@ -16,13 +16,45 @@ from ..types import RewardBatch
 REWARD_SIGNALS = ("dual", "absolute", "relative")
 
 #: Keys the wrappers put into ``info`` dicts.
+#: The environment's own reward of the step.
 INFO_ORIGINAL_REWARD = "original_env_rew"
+#: The three rewards of the frame (``Reward.absolute``, ``relative``, ``dual``).
 INFO_ABSOLUTE = "ar3l_absolute"
 INFO_RELATIVE = "ar3l_relative"
 INFO_DUAL = "ar3l_dual"
+#: The model version that scored the frame (0 when the frame got no reward).
 INFO_MODEL_VERSION = "ar3l_model_version"
+#: The episode id and step index the frame was sent with.
 INFO_EPISODE_ID = "ar3l_episode_id"
 INFO_STEP = "ar3l_step"
+#: The ensembles' uncertainty about the frame (``Reward.absolute_std``: population std of the
+#: absolute members' tanh scores, in [0, 1]; ``relative_std_forward`` / ``_backward``: std over
+#: the relative members of their P(this frame is better), per order of the comparison, in
+#: [0, 0.5], 0 for an episode's first frame; ``relative_p_forward`` / ``_backward``: the
+#: member-averaged P(this frame is better), 0.5 for an episode's first frame). 0 when every
+#: member agrees (e.g. ``ensemble_size=1``).
+INFO_ABSOLUTE_STD = "ar3l_absolute_std"
+INFO_RELATIVE_STD_FORWARD = "ar3l_relative_std_forward"
+INFO_RELATIVE_STD_BACKWARD = "ar3l_relative_std_backward"
+INFO_RELATIVE_P_FORWARD = "ar3l_relative_p_forward"
+INFO_RELATIVE_P_BACKWARD = "ar3l_relative_p_backward"
+#: The absolute term that entered ``dual`` (``Reward.absolute_term``): ``absolute`` itself
+#: under the session's ``absolute_term`` LEVEL (default), the potential-shaped
+#: (gamma * absolute(x_t) - absolute(x_prev)) / 2 under POTENTIAL.
+INFO_ABSOLUTE_TERM = "ar3l_absolute_term"
+
+#: info key -> the RewardBatch array it is read from (float values, NaN when the item failed).
+_FLOAT_INFO = (
+    (INFO_ABSOLUTE, "absolute"),
+    (INFO_RELATIVE, "relative"),
+    (INFO_DUAL, "dual"),
+    (INFO_ABSOLUTE_STD, "absolute_std"),
+    (INFO_RELATIVE_STD_FORWARD, "relative_std_forward"),
+    (INFO_RELATIVE_STD_BACKWARD, "relative_std_backward"),
+    (INFO_RELATIVE_P_FORWARD, "relative_p_forward"),
+    (INFO_RELATIVE_P_BACKWARD, "relative_p_backward"),
+    (INFO_ABSOLUTE_TERM, "absolute_term"),
+)
 
 
 def check_signal(reward: str) -> str:
@@ -40,17 +72,16 @@ def new_token() -> str:
 def annotate(
     info: dict, batch: Optional[RewardBatch], index: int, episode_id: str, step: int
 ) -> None:
-    """Puts the three rewards (NaN when `batch` is None), the model version, the episode id
-    and the step index of observation `index` of `batch` into `info`."""
+    """Puts the three rewards, the uncertainty values and the absolute term (all NaN when
+    `batch` is None), the model version, the episode id and the step index of observation
+    `index` of `batch` into `info`."""
     if batch is None:
-        info[INFO_ABSOLUTE] = math.nan
-        info[INFO_RELATIVE] = math.nan
-        info[INFO_DUAL] = math.nan
+        for key, _ in _FLOAT_INFO:
+            info[key] = math.nan
         info[INFO_MODEL_VERSION] = 0
     else:
-        info[INFO_ABSOLUTE] = float(batch.absolute[index])
-        info[INFO_RELATIVE] = float(batch.relative[index])
-        info[INFO_DUAL] = float(batch.dual[index])
+        for key, name in _FLOAT_INFO:
+            info[key] = float(getattr(batch, name)[index])
         info[INFO_MODEL_VERSION] = int(batch.model_version[index])
     info[INFO_EPISODE_ID] = episode_id
     info[INFO_STEP] = step

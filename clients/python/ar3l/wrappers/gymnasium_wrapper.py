@@ -85,10 +85,14 @@ class AR3LRewardWrapper(_WrapperBase):
       counted since the reset. The chosen signal of that frame is the reward returned.
 
     ``info`` of every step (and of the reset) gets ``"ar3l_absolute"``, ``"ar3l_relative"``,
-    ``"ar3l_dual"``, ``"ar3l_model_version"``, ``"ar3l_episode_id"`` and ``"ar3l_step"``; the
-    step's ``info`` also keeps the environment's own reward in ``"original_env_rew"`` (which
-    is also sent to the server as ``env_reward``, for its statistics). The info dict is a
-    copy: the environment's own dict is not modified.
+    ``"ar3l_dual"``, ``"ar3l_model_version"``, ``"ar3l_episode_id"`` and ``"ar3l_step"``, the
+    ensembles' uncertainty ``"ar3l_absolute_std"``, ``"ar3l_relative_std_forward"``,
+    ``"ar3l_relative_std_backward"``, ``"ar3l_relative_p_forward"``,
+    ``"ar3l_relative_p_backward"``, and ``"ar3l_absolute_term"`` (the absolute part of
+    ``dual``; see ``ar3l.wrappers.INFO_*``); the step's ``info`` also keeps the environment's
+    own reward in ``"original_env_rew"`` (which is also sent to the server as
+    ``env_reward``, for its statistics). The info dict is a copy: the environment's own dict
+    is not modified.
 
     Errors: any failure (server unreachable, unknown session, a rejected frame) raises
     :class:`~ar3l.AR3LError`; a reward is never made up.

@@ -126,9 +126,12 @@ class AR3LVecEnvWrapper(_VecEnvWrapperBase):
 
     ``infos[i]`` (the vec env's list, updated in place as SB3 wrappers do) gets
     ``"original_env_rew"`` (the env's own reward, also sent as ``env_reward``),
-    ``"ar3l_absolute"``, ``"ar3l_relative"``, ``"ar3l_dual"``, ``"ar3l_model_version"``, and
-    ``"ar3l_episode_id"``/``"ar3l_step"`` of the step rewarded (the finished episode on a done
-    step). ``rewards`` is a float32 array.
+    ``"ar3l_absolute"``, ``"ar3l_relative"``, ``"ar3l_dual"``, ``"ar3l_model_version"``, the
+    uncertainty ``"ar3l_absolute_std"``, ``"ar3l_relative_std_forward"``,
+    ``"ar3l_relative_std_backward"``, ``"ar3l_relative_p_forward"``,
+    ``"ar3l_relative_p_backward"``, ``"ar3l_absolute_term"`` (NaN with the rewards on a
+    skipped terminal step), and ``"ar3l_episode_id"``/``"ar3l_step"`` of the step rewarded
+    (the finished episode on a done step). ``rewards`` is a float32 array.
 
     Errors: any failure raises :class:`~ar3l.AR3LError`; a reward is never made up.
     """

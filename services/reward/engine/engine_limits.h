@@ -1,0 +1,27 @@
+// Limits and shared resources of the reward engine, set once by the server for every session.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+
+#include "services/common/image.h"
+#include "services/reward/compute_pool.h"
+
+namespace ar3l::reward {
+
+struct EngineLimits {
+  DecodeLimits decode;
+  size_t max_envs_per_session = 4096;
+  size_t max_train_updates_per_round = 10;  // keeps the worker responsive to stop
+  size_t max_inference_batch = 256;         // observations merged into one encoder pass
+  uint64_t max_update_backlog = 500;        // scheduled updates not yet run, at most
+  // Frames of one relabel encoder pass. Per frame a 256-frame pass costs about what a 64-frame
+  // one does (engine bench), and live passes never wait for more than the member tasks of one
+  // such pass that are already running (they run at background priority).
+  size_t relabel_pass_frames = 256;
+  // The cores model compute may use, shared by every session (inference and training); null
+  // runs each encoder pass and update on the calling thread alone. Not owned.
+  ComputePool* compute_pool = nullptr;
+};
+
+}  // namespace ar3l::reward
