@@ -707,13 +707,21 @@ def probe_reward_model(session: Any, run: Run, config: DemoConfig) -> Dict[str, 
                 np.abs(reported[1::2].reshape(POSITIONS, 3) - term).max()
             )
             probe["first_frames_max_abs_absolute_term"] = float(np.abs(reported[0::2]).max())
-        if config.k == 1:
-            best, _ = optimal_policy(relative, nxt, config.gamma)
-            probe["optimal_policy_of_relative"] = policy_letters(moves[best])
     if config.k == 1:
-        best, progress = optimal_policy(dual, nxt, config.gamma)
+        best, progress, _ = optimal_policy(dual, nxt, config.gamma)
         probe["optimal_policy"] = policy_letters(moves[best])
         probe["optimal_progress"] = progress
+        if run.potential_gamma is not None:
+            # Shaping keeps the optimal policies: the dual's optimum must be one of the
+            # relative reward's (which may tie, e.g. all 0 before the relative model learns).
+            _, _, q = optimal_policy(relative, nxt, config.gamma)
+            optimal = q >= q.max(axis=1, keepdims=True) - 1e-6
+            probe["optimal_policy_of_relative"] = "".join(
+                "?" if row.sum() > 1 else policy_letters(moves[row]) for row in optimal
+            )  # '?': several choices are optimal
+            probe["dual_optimum_is_a_relative_optimum"] = bool(
+                optimal[np.arange(POSITIONS), best].all()
+            )
     return probe
 
 
@@ -721,17 +729,18 @@ def optimal_policy(reward: np.ndarray, nxt: np.ndarray, gamma: float) -> Any:
     """Value iteration for the deterministic ring MDP `reward[position, choice]` (choices
     cw, ccw, stay; `nxt` the positions they lead to): the optimal choice per position, and
     the clockwise progress per step of following it from position 0 (the cycle it ends in
-    decides)."""
+    decides), and the optimal action values."""
     moves = np.array([1, -1, 0])
     v = np.zeros(POSITIONS)
     for _ in range(2000):
         v = (reward + gamma * v[nxt]).max(axis=1)
-    best = (reward + gamma * v[nxt]).argmax(axis=1)
+    q = reward + gamma * v[nxt]
+    best = q.argmax(axis=1)
     position, total = 0, 0
     for _ in range(POSITIONS * EPISODE_STEPS):
         total += int(moves[best[position]])
         position = int(nxt[position, best[position]])
-    return best, round(total / (POSITIONS * EPISODE_STEPS), 3)
+    return best, round(total / (POSITIONS * EPISODE_STEPS), 3), q
 
 
 def policy_letters(moves: np.ndarray) -> str:

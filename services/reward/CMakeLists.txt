@@ -10,6 +10,7 @@ target_link_libraries(ar3l_reward_rules PUBLIC ar3l_common)
 
 # The only translation units that include LibTorch headers.
 add_library(ar3l_reward_models
+  comparison_heads.cc
   compute_pool.cc
   nn/encoders.cc
   nn/reward_nets.cc

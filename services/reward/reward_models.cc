@@ -40,11 +40,23 @@ torch::Tensor FramesTensor(const float* frames, int count, const ModelConfig& c)
                           torch::kFloat32);
 }
 
-// [N, M*E] frame-major embeddings -> [M, N, E] as the ensembles take them.
-torch::Tensor MemberMajor(const float* embeddings, int count, const ModelConfig& c) {
-  return torch::from_blob(const_cast<float*>(embeddings), {count, c.ensemble_size, c.embedding_dim},
-                          torch::kFloat32)
-      .permute({1, 0, 2});
+// A Linear layer over [N, in] in calls of exactly kRows rows (the last one zero-padded), so a
+// frame's output does not depend on how many frames share its pass: one GEMM shape, one
+// kernel. At the full batch size the embedding GEMM picked other kernels for other N and a
+// relabelled frame's embedding differed from the live one in the last bits (up to 6e-8 in
+// P(better), tests/engine/relabeler_test.cc). The packed convolutions are batch-independent
+// already (same bits at every N measured).
+torch::Tensor BatchInvariantLinear(const torch::nn::Linear& layer, const torch::Tensor& x) {
+  constexpr int64_t kRows = 16;
+  const int64_t n = x.size(0);
+  std::vector<torch::Tensor> parts;
+  for (int64_t begin = 0; begin < n; begin += kRows) {
+    const int64_t rows = std::min(kRows, n - begin);
+    torch::Tensor chunk = x.slice(0, begin, begin + rows);
+    if (rows < kRows) chunk = torch::cat({chunk, torch::zeros({kRows - rows, x.size(1)}, x.options())});
+    parts.push_back(torch::linear(chunk, layer->weight, layer->bias).slice(0, 0, rows));
+  }
+  return torch::cat(parts);
 }
 
 using ShapeList = std::vector<std::vector<int64_t>>;
@@ -179,6 +191,17 @@ RewardModels::RewardModels(std::unique_ptr<nn::ModelSet> nets, uint64_t version,
     : nets_(std::move(nets)), version_(version), metrics_(metrics) {
   nets_->SetTraining(false);
   packed_ = nn::PackedEncoders::For(*nets_);
+  std::vector<ComparisonHeads::Member> heads;
+  auto copy = [](const torch::Tensor& t) {
+    const torch::Tensor c = t.detach().contiguous();
+    return std::vector<float>(c.data_ptr<float>(), c.data_ptr<float>() + c.numel());
+  };
+  for (size_t m = 0; m < nets_->relative->size(); ++m) {
+    const auto& net = *nets_->relative->member(m);
+    heads.push_back({copy(net.hidden_layer()->weight), copy(net.hidden_layer()->bias),
+                     copy(net.logits_layer()->weight), copy(net.logits_layer()->bias)});
+  }
+  heads_ = ComparisonHeads(nets_->config.embedding_dim, nets_->config.head_hidden, heads);
 }
 
 RewardModels::~RewardModels() = default;
@@ -309,11 +332,16 @@ StatusOr<std::unique_ptr<EncoderPass>> RewardModels::StartEncode(
     if (task < members) {
       auto net = nets_->absolute->member(m);
       (*outputs)[task] =
-          packed_ ? net->score(packed_->absolute[m].forward(packed_images)) : net->forward(images);
+          packed_ ? torch::tanh(BatchInvariantLinear(net->head_layer(),
+                                                     packed_->absolute[m].forward(packed_images)))
+                        .squeeze(1)
+                  : net->forward(images);
     } else {
       auto net = nets_->relative->member(m);
-      (*outputs)[task] = packed_ ? net->embed_features(packed_->relative[m].forward(packed_images))
-                                 : net->embed(images);
+      (*outputs)[task] =
+          packed_ ? torch::tanh(BatchInvariantLinear(net->embedding_layer(),
+                                                     packed_->relative[m].forward(packed_images)))
+                  : net->embed(images);
     }
   };
   if (pool != nullptr && pool->threads() > 1)
@@ -329,34 +357,7 @@ StatusOr<std::vector<Comparison>> RewardModels::Compare(const float* earlier, co
   std::vector<Comparison> out(count);
   if (count == 0) return out;
   try {
-    c10::InferenceMode inference;
-    const torch::Tensor a = MemberMajor(earlier, count, config());
-    const torch::Tensor b = MemberMajor(later, count, config());
-    // Both orders in one pass: rows [0, N) are f(earlier, later), rows [N, 2N) f(later, earlier).
-    // The member logits are averaged exactly as RelativeEnsemble::compare does (summed in
-    // member order, then divided), and each member's own softmax gives the spread.
-    const torch::Tensor first = torch::cat({a, b}, 1), second = torch::cat({b, a}, 1);
-    const auto& ensemble = *nets_->relative;
-    torch::Tensor sum;
-    std::vector<torch::Tensor> member_probs;  // M x [2N, 2]
-    for (size_t m = 0; m < ensemble.size(); ++m) {
-      torch::Tensor logits = ensemble.member(m)->compare(first[m], second[m]);
-      member_probs.push_back(torch::softmax(logits, 1));
-      sum = sum.defined() ? sum + logits : logits;
-    }
-    const torch::Tensor probs =
-        torch::softmax(sum / static_cast<double>(ensemble.size()), 1).contiguous();
-    // P(class 1) in both orders; class 0 has the same spread (it is 1 - class 1).
-    const torch::Tensor spread =
-        torch::stack(member_probs).select(2, 1).std({0}, /*unbiased=*/false).contiguous();
-    const float* p = probs.data_ptr<float>();
-    const float* sp = spread.data_ptr<float>();
-    for (int i = 0; i < count; ++i) {
-      out[i].forward = {p[2 * i], p[2 * i + 1]};
-      out[i].backward = {p[2 * (count + i)], p[2 * (count + i) + 1]};
-      out[i].spread_forward = sp[i];
-      out[i].spread_backward = sp[count + i];
-    }
+    heads_.Compare(earlier, later, count, out.data());
   } catch (const std::exception& e) {
     return InternalError(std::string("compare: ") + e.what());
   }

@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "services/common/status.h"
+#include "services/reward/comparison_heads.h"
 #include "services/reward/compute_pool.h"
 #include "services/reward/dual_rule.h"
 #include "services/reward/model_config.h"
@@ -39,15 +40,10 @@ struct EncodedFrames {
   const float* embedding(int i) const { return embeddings.data() + size_t(i) * embedding_width; }
 };
 
-// Forward = softmax(f(earlier, later)), backward = softmax(f(later, earlier)).
-// Both from the member-averaged logits; the spreads are the population standard deviations
-// over members of each member's own softmax P(later is better) in that order.
-struct Comparison {
-  PairProbabilities forward;
-  PairProbabilities backward;
-  float spread_forward = 0;
-  float spread_backward = 0;
-};
+// Forward = softmax(f(earlier, later)), backward = softmax(f(later, earlier)), both from the
+// member-averaged logits; the spreads are the population standard deviations over members of
+// each member's own softmax P(later is better) in that order.
+using Comparison = PairComparison;
 
 struct PairAccuracy {
   double absolute = 0;  // over pairs labelled 0 or 1
@@ -122,6 +118,7 @@ class RewardModels {
 
   std::unique_ptr<nn::ModelSet> nets_;
   std::unique_ptr<nn::PackedEncoders> packed_;  // fast CNN inference path, when available
+  ComparisonHeads heads_;  // the relative heads with batch-independent sums
   uint64_t version_ = 0;
   TrainingMetrics metrics_;
 };

@@ -661,7 +661,7 @@ class RewardClient:
                         else:
                             obs.frame.CopyFrom(to_image(frame, f"frames[{i}]"))
                     yield request
-            except BaseException as error:  # reported after the call; ends it half-closed
+            except Exception as error:  # reported after the call (GeneratorExit passes)
                 generator_error.append(error)
 
         timeout = self._long_timeout if timeout is None else timeout

@@ -12,6 +12,9 @@ Typical use, next to a learner's buffer with the same capacity (slot ``i`` of on
 
     buffer = ar3l.replay.FrameReplayBuffer(1_000_000, (84, 84, 3))
     ...
+    # after a reset: the episode's step-0 frame, a comparison reference only
+    buffer.add(first_frame, env_id, episode, 0, reset_info["ar3l_dual"], 0, sampleable=False)
+    ...
     batch = stream.step(frames, steps=steps, env_ids=env_ids, episode_ids=episodes)
     slots = buffer.add(frames, env_ids, episodes, steps, batch.dual, batch.model_version)
     learner_buffer.store(slots, obs, actions, next_obs, dones)   # the learner's own data
@@ -83,7 +86,10 @@ class FrameReplayBuffer:
 
     Frames of episodes held whole, from step 0, get under the same model version exactly the
     rewards the live ``ComputeRewards`` calls gave them (``relative`` bit for bit, the float
-    fields within 1e-5).
+    fields within 1e-5). So add each episode's step-0 frame too (the reset frame the AR3L
+    wrappers send, relative 0), although no transition uses its reward: pass
+    ``sampleable=False`` and :meth:`sample` never draws it, but :meth:`relabel` sends it as the
+    episode's reference. Without it every episode restarts at step 1.
 
     Attributes:
         capacity: The number of slots.
@@ -92,6 +98,9 @@ class FrameReplayBuffer:
             the first (then :attr:`label_version` is the oldest version held).
         last_relabel_failed: Items of the last relabel call that got a per-item error (their
             reward and version were kept).
+        frames, env_ids, episode_ids, steps, rewards, model_versions, sampleable: The
+            per-slot arrays (slots ``0 .. len(self) - 1`` are held), for reading; change them
+            through :meth:`add` and :meth:`relabel`.
     """
 
     def __init__(self, capacity: int, frame_shape: Sequence[int]) -> None:
@@ -111,6 +120,7 @@ class FrameReplayBuffer:
         self.steps = np.zeros(self.capacity, dtype=np.int64)
         self.rewards = np.zeros(self.capacity, dtype=np.float32)
         self.model_versions = np.zeros(self.capacity, dtype=np.uint64)
+        self.sampleable = np.zeros(self.capacity, dtype=bool)
         self._order = np.zeros(self.capacity, dtype=np.int64)  # insertion counter per slot
         self._added = 0
         self.labelled_version: Optional[int] = None
@@ -134,6 +144,7 @@ class FrameReplayBuffer:
         steps: Any,
         rewards: Any,
         model_versions: Any,
+        sampleable: Any = True,
     ) -> np.ndarray:
         """Adds one item or a batch, overwriting the oldest slots when full.
 
@@ -145,6 +156,9 @@ class FrameReplayBuffer:
             rewards: The reward in use for each frame (e.g. ``RewardBatch.dual``).
             model_versions: The model version that computed each reward (e.g.
                 ``RewardBatch.model_version``), or one for all.
+            sampleable: False for frames held only as comparison references (an episode's
+                step-0 frame): relabelled like the others, never drawn by :meth:`sample`.
+                One bool for all, or one per frame.
 
         Returns:
             int64 slots the items went to, in order.
@@ -170,12 +184,13 @@ class FrameReplayBuffer:
             raise ValueError("steps must be >= 0")
         reward_array = _column(rewards, n, "rewards", np.float32)
         version_array = _column(model_versions, n, "model_versions", np.uint64)
+        sampleable_array = _column(sampleable, n, "sampleable", bool)
         if n > self.capacity:  # only the newest `capacity` items stay
             skip = n - self.capacity
             self._added += skip
             frames, envs, episodes = frames[skip:], envs[skip:], episodes[skip:]
             step_array, reward_array = step_array[skip:], reward_array[skip:]
-            version_array = version_array[skip:]
+            version_array, sampleable_array = version_array[skip:], sampleable_array[skip:]
             n = self.capacity
         order = np.arange(self._added, self._added + n, dtype=np.int64)
         slots = order % self.capacity
@@ -185,6 +200,7 @@ class FrameReplayBuffer:
         self.steps[slots] = step_array
         self.rewards[slots] = reward_array
         self.model_versions[slots] = version_array
+        self.sampleable[slots] = sampleable_array
         self._order[slots] = order
         self._added += n
         return slots
@@ -277,21 +293,29 @@ class FrameReplayBuffer:
 
     # ---- sampling --------------------------------------------------------------------------
     def sample(self, batch_size: int, rng: Optional[np.random.Generator] = None) -> ReplaySample:
-        """Draws ``batch_size`` held items uniformly, with replacement.
+        """Draws ``batch_size`` held sampleable items uniformly, with replacement.
 
         Args:
             batch_size: Items drawn, at least 1.
             rng: A ``numpy.random.Generator``; None = a fresh ``default_rng()``.
 
         Raises:
-            ValueError: when the buffer is empty or batch_size < 1.
+            ValueError: when no sampleable item is held or batch_size < 1.
         """
-        if not len(self):
-            raise ValueError("sample() from an empty FrameReplayBuffer")
         if int(batch_size) < 1:
             raise ValueError(f"batch_size must be at least 1, got {batch_size}")
+        held = len(self)
+        if self.sampleable[:held].all():
+            pool = None
+        else:
+            pool = np.flatnonzero(self.sampleable[:held])
+        if held == 0 or (pool is not None and pool.size == 0):
+            raise ValueError("sample(): the FrameReplayBuffer holds no sampleable item")
         rng = np.random.default_rng() if rng is None else rng
-        indices = rng.integers(0, len(self), size=int(batch_size)).astype(np.int64)
+        if pool is None:
+            indices = rng.integers(0, held, size=int(batch_size)).astype(np.int64)
+        else:
+            indices = pool[rng.integers(0, pool.size, size=int(batch_size))].astype(np.int64)
         return ReplaySample(
             indices=indices,
             frames=self.frames[indices],

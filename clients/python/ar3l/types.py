@@ -67,10 +67,10 @@ _ARRAY_DOCS = """
             (gamma * absolute(x_t) - absolute(x_prev)) / 2 under POTENTIAL, 0 for the first
             frame of an episode there. In [-1, 1]."""
 
-_UNCERTAINTY_NOTE = """The uncertainty arrays (``absolute_std``, ``relative_p_*``, ``relative_std_*``) are the
-    ensembles' uncertainty, from numbers the rewards are computed from anyway (no extra model
-    pass). All are finite, and 0 when every member agrees (e.g. one member, or members with
-    identical weights)."""
+_UNCERTAINTY_NOTE = """The uncertainty arrays (``absolute_std``, ``relative_p_*``,
+    ``relative_std_*``) are the ensembles' uncertainty, from numbers the rewards are computed
+    from anyway (no extra model pass). All are finite, and 0 when every member agrees (e.g.
+    one member, or members with identical weights)."""
 
 
 def _nan_arrays(n: int) -> dict:

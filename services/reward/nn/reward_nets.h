@@ -19,6 +19,7 @@ class AbsoluteNetImpl : public torch::nn::Module {
   torch::Tensor forward(torch::Tensor images);  // [N,3,H,W] -> [N]
   torch::Tensor score(torch::Tensor features);  // encoder output [N,flat] -> [N]
   const EncoderImpl& encoder() const { return *encoder_; }
+  const torch::nn::Linear& head_layer() const { return head_; }
 
  private:
   std::shared_ptr<EncoderImpl> encoder_;
@@ -36,6 +37,10 @@ class SiameseNetImpl : public torch::nn::Module {
   const EncoderImpl& encoder() const { return *encoder_; }
   torch::Tensor compare(torch::Tensor first, torch::Tensor second);  // [N,E] x2 -> [N,2] logits
   torch::Tensor forward(torch::Tensor first_images, torch::Tensor second_images);
+  // The comparison head's layers (read by ComparisonHeads for batch-independent inference).
+  const torch::nn::Linear& embedding_layer() const { return embedding_; }
+  const torch::nn::Linear& hidden_layer() const { return hidden_; }
+  const torch::nn::Linear& logits_layer() const { return logits_; }
 
  private:
   std::shared_ptr<EncoderImpl> encoder_;
