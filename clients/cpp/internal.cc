@@ -29,6 +29,12 @@ RewardItem ToRewardItem(const v1::ComputeRewardsResponse::Item& item, int index)
       out.relative = item.reward().relative();
       out.dual = item.reward().dual();
       out.model_version = item.reward().model_version();
+      out.absolute_std = item.reward().absolute_std();
+      out.relative_p_forward = item.reward().relative_p_forward();
+      out.relative_p_backward = item.reward().relative_p_backward();
+      out.relative_std_forward = item.reward().relative_std_forward();
+      out.relative_std_backward = item.reward().relative_std_backward();
+      out.absolute_term = item.reward().absolute_term();
       break;
     case v1::ComputeRewardsResponse::Item::kError:
       out.error = Error::FromCode(item.error().code(), item.error().message());
@@ -41,6 +47,10 @@ RewardItem ToRewardItem(const v1::ComputeRewardsResponse::Item& item, int index)
 }
 
 }  // namespace
+
+RewardItem ToRewardItemAt(const v1::ComputeRewardsResponse::Item& item, int index) {
+  return ToRewardItem(item, index);
+}
 
 RewardBatch ToRewardBatch(const v1::ComputeRewardsResponse& response) {
   RewardBatch batch;

@@ -27,6 +27,7 @@ void PrepareContext(grpc::ClientContext* context, const std::string& bearer_toke
 
 // The wire answer as plain structs; items that carry neither result become INTERNAL errors.
 RewardBatch ToRewardBatch(const v1::ComputeRewardsResponse& response);
+RewardItem ToRewardItemAt(const v1::ComputeRewardsResponse::Item& item, int index);
 
 // An error when the server answered a different number of items than it was sent.
 std::optional<Error> CheckItemCount(int answered, int sent, const char* what);

@@ -1,5 +1,7 @@
 #include "clients/cpp/reward_client.h"
 
+#include <thread>
+
 #include <grpcpp/create_channel.h>
 #include <grpcpp/security/credentials.h>
 #include <grpcpp/support/channel_arguments.h>
@@ -226,6 +228,53 @@ Result<RewardBatch> RewardClient::ComputeRewards(const v1::ComputeRewardsRequest
     return *error;
   }
   return internal::ToRewardBatch(*response);
+}
+
+Result<RelabelResult> RewardClient::Relabel(const std::string& session_id,
+                                            const std::vector<v1::Observation>& observations,
+                                            std::optional<uint64_t> min_model_version,
+                                            size_t per_message) const {
+  per_message = std::max<size_t>(1, std::min<size_t>(per_message, 4096));
+  grpc::ClientContext context;
+  internal::PrepareContext(&context, options_.bearer_token, milliseconds(0), session_id);
+  auto call = stub_->RelabelRewards(&context);
+  // Requests go out on their own thread while this one reads the answers, so that neither
+  // side waits for the other's flow-control window.
+  std::thread writer([&] {
+    for (size_t begin = 0, index = 0; begin < observations.size() || index == 0;
+         begin += per_message, ++index) {
+      v1::RelabelRewardsRequest request;
+      if (index == 0) {
+        request.set_session_id(session_id);
+        if (min_model_version) request.set_min_model_version(*min_model_version);
+      }
+      request.set_request_id(index);
+      const size_t end = std::min(observations.size(), begin + per_message);
+      for (size_t i = begin; i < end; ++i) *request.add_observations() = observations[i];
+      if (!call->Write(request)) break;  // the call ended: Finish says why
+      if (end == observations.size()) break;
+    }
+    call->WritesDone();
+  });
+  RelabelResult result;
+  result.items.reserve(observations.size());
+  v1::RelabelRewardsResponse response;
+  while (call->Read(&response)) {
+    result.model_version = response.model_version();
+    for (int i = 0; i < response.items_size(); ++i) {
+      result.items.push_back(
+          internal::ToRewardItemAt(response.items(i), static_cast<int>(result.items.size())));
+    }
+  }
+  writer.join();
+  const grpc::Status status = call->Finish();
+  if (!status.ok()) return Error::FromStatus(status);
+  if (auto error = internal::CheckItemCount(static_cast<int>(result.items.size()),
+                                            static_cast<int>(observations.size()),
+                                            "observations")) {
+    return *error;
+  }
+  return result;
 }
 
 RewardStream RewardClient::OpenStream(const std::string& session_id,

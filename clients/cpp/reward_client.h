@@ -92,6 +92,16 @@ class RewardClient {
                                      std::vector<v1::Observation> observations,
                                      uint64_t request_id = 0) const;
   Result<RewardBatch> ComputeRewards(const v1::ComputeRewardsRequest& request) const;
+
+  // Rewards frames again with the session's newest model, in one RelabelRewards call (one
+  // model version for all; see the proto for the rules): `observations` are sent in messages
+  // of at most `per_message` (<= 4096; keep messages under the message-size limit: 1024 raw
+  // 84 x 84 frames are 21 MiB) while the answers come back. Fails with FAILED_PRECONDITION
+  // when the newest version is below `min_model_version`.
+  Result<RelabelResult> Relabel(const std::string& session_id,
+                                const std::vector<v1::Observation>& observations,
+                                std::optional<uint64_t> min_model_version = std::nullopt,
+                                size_t per_message = 1024) const;
   // Opens a StreamRewards call; `session_id` is the session of Send(observations) and
   // Step(observations) (and routing metadata), "" = name it per request. `deadline` bounds the
   // whole stream; 0 = none.

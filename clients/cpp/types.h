@@ -16,8 +16,13 @@ namespace ar3l::client {
 struct RewardItem {
   float absolute = 0;  // mean of the absolute ensemble, in [-1, 1]
   float relative = 0;  // -1, 0 or +1 versus the frame of step t - k
-  float dual = 0;      // alpha * absolute + (1 - alpha) * relative
+  float dual = 0;      // alpha * absolute_term + (1 - alpha) * relative
   uint64_t model_version = 0;
+  // The ensembles' uncertainty and the absolute term of `dual` (see ar3l.v1.Reward).
+  float absolute_std = 0;
+  float relative_p_forward = 0.5f, relative_p_backward = 0.5f;
+  float relative_std_forward = 0, relative_std_backward = 0;
+  float absolute_term = 0;
   std::optional<Error> error;  // set: this observation was rejected, the numbers are 0
 
   bool ok() const { return !error.has_value(); }
@@ -33,6 +38,13 @@ struct RewardBatch {
   std::optional<Error> error;
 
   bool ok() const { return !error.has_value(); }
+};
+
+// The answer to one RelabelRewards call: one item per observation sent, in order, all scored
+// by the model snapshot `model_version`.
+struct RelabelResult {
+  uint64_t model_version = 0;
+  std::vector<RewardItem> items;
 };
 
 // A preference query leased to a labeler: "is `second` closer to `goal` than `first`?".

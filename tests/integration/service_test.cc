@@ -3,7 +3,12 @@
 // and a bad-input table over every RPC.
 #include <gtest/gtest.h>
 
+#include <grpcpp/create_channel.h>
+
+#include <algorithm>
 #include <atomic>
+#include <cmath>
+#include <cstring>
 #include <thread>
 
 #include "clients/cpp/observation.h"
@@ -353,6 +358,277 @@ TEST_F(ServiceTest, BadInputTableOverEveryRpc) {
   ASSERT_TRUE(health.ok());
   EXPECT_EQ(*health, grpc::health::v1::HealthCheckResponse::SERVING);
   EXPECT_TRUE(client_->ComputeRewards(id, observations(1)).ok());
+}
+
+}  // namespace
+}  // namespace ar3l::testing
+
+namespace ar3l::testing {
+namespace {
+
+// RelabelRewards through the real server: the rewards ComputeRewards gave at the same version
+// (episode starts, t < k, a gap, a repeat, across messages), the session left alone, a newer
+// version named after training, whole-call and per-item errors, and the uncertainty fields.
+class RelabelTest : public ServiceTest {
+ protected:
+  // Three envs: two episodes, a gap, a repeated step, one joined mid-way.
+  static std::vector<v1::Observation> Trajectories() {
+    std::vector<v1::Observation> out;
+    for (uint64_t t = 0; t < 9; ++t) out.push_back(RingObservation("a", "a1", t, int(t % 12)));
+    for (uint64_t t = 0; t < 5; ++t) out.push_back(RingObservation("a", "a2", t, int(11 - t)));
+    for (uint64_t t : {0, 1, 2, 6, 7, 7, 8}) out.push_back(RingObservation("b", "b1", t, int(t)));
+    for (uint64_t t = 3; t < 9; ++t) out.push_back(RingObservation("c", "c1", t, int(2 * t % 12)));
+    return out;
+  }
+  static bool Near(const client::RewardItem& a, const client::RewardItem& b, float tau) {
+    constexpr float kTolerance = 1e-6f;  // the proto's
+    const bool near_tau = std::fabs(a.relative_p_forward - tau) < kTolerance ||
+                          std::fabs(a.relative_p_backward - tau) < kTolerance;
+    return (near_tau || a.relative == b.relative) && a.model_version == b.model_version &&
+           std::fabs(a.absolute - b.absolute) <= kTolerance &&
+           std::fabs(a.dual - b.dual) <= kTolerance &&
+           std::fabs(a.absolute_std - b.absolute_std) <= kTolerance &&
+           std::fabs(a.relative_p_forward - b.relative_p_forward) <= kTolerance &&
+           std::fabs(a.relative_p_backward - b.relative_p_backward) <= kTolerance &&
+           std::fabs(a.relative_std_forward - b.relative_std_forward) <= kTolerance &&
+           std::fabs(a.relative_std_backward - b.relative_std_backward) <= kTolerance &&
+           std::fabs(a.absolute_term - b.absolute_term) <= kTolerance;
+  }
+  std::string Create(const std::string& id, uint32_t ensemble_size = 0,
+                     v1::SessionConfig::AbsoluteTerm term = v1::SessionConfig::ABSOLUTE_TERM_LEVEL) {
+    v1::SessionConfig config;
+    config.set_goal(kRingGoal);
+    config.set_k(3);
+    config.set_tau(0.5f);
+    config.set_seed(11);
+    config.set_ensemble_size(ensemble_size);
+    config.set_pairs_per_1000_steps(0);
+    config.set_updates_per_1000_steps(0);
+    config.set_absolute_term(term);
+    config.set_potential_gamma(0.9f);
+    auto session = client_->CreateSession(id, config);
+    EXPECT_TRUE(session.ok()) << session.error().ToString();
+    return id;
+  }
+};
+
+TEST_F(RelabelTest, EqualsComputeRewardsAtTheSameVersionAndLeavesTheSessionAlone) {
+  const std::string id = Create("relabel", 0, v1::SessionConfig::ABSOLUTE_TERM_POTENTIAL);
+  const std::string twin = Create("twin", 0, v1::SessionConfig::ABSOLUTE_TERM_POTENTIAL);
+  const std::vector<v1::Observation> all = Trajectories();
+  // Live: in requests of 1..4 observations, the envs interleaved.
+  std::vector<client::RewardItem> live;
+  for (size_t begin = 0, n = 1; begin < all.size(); begin += n, n = n % 4 + 1) {
+    std::vector<v1::Observation> request(all.begin() + begin,
+                                         all.begin() + std::min(all.size(), begin + n));
+    for (const std::string& session : {id, twin}) {
+      auto batch = client_->ComputeRewards(session, request);
+      ASSERT_TRUE(batch.ok()) << batch.error().ToString();
+      for (const auto& item : batch->items) {
+        ASSERT_TRUE(item.ok()) << item.error->ToString();
+        if (session == id) live.push_back(item);
+      }
+    }
+  }
+  auto before = client_->GetStats(id);
+  ASSERT_TRUE(before.ok());
+  for (size_t per_message : {size_t{5}, size_t{1024}}) {
+    auto relabelled = client_->Relabel(id, all, std::nullopt, per_message);
+    ASSERT_TRUE(relabelled.ok()) << relabelled.error().ToString();
+    EXPECT_EQ(relabelled->model_version, 0u);
+    ASSERT_EQ(relabelled->items.size(), all.size());
+    int same_bits = 0;
+    for (size_t i = 0; i < all.size(); ++i) {
+      const auto& got = relabelled->items[i];
+      ASSERT_TRUE(got.ok()) << i << ": " << got.error->ToString();
+      EXPECT_TRUE(Near(live[i], got, 0.5f))
+          << "observation " << i << " (env " << all[i].env_id() << " step " << all[i].step()
+          << "): live absolute " << live[i].absolute << " relabelled " << got.absolute;
+      same_bits += std::memcmp(&live[i].dual, &got.dual, sizeof(float)) == 0 ? 1 : 0;
+    }
+    std::printf("relabel, %zu per message: %d of %zu duals bitwise equal to live\n", per_message,
+                same_bits, all.size());
+    EXPECT_EQ(relabelled->items[0].relative, 0.0f);       // an episode's first frame
+    EXPECT_EQ(relabelled->items[0].absolute_term, 0.0f);  // no previous frame to shape with
+  }
+  auto after = client_->GetStats(id);
+  ASSERT_TRUE(after.ok());
+  EXPECT_EQ(after->counters().frames(), before->counters().frames());
+  EXPECT_EQ(after->counters().env_steps(), before->counters().env_steps());
+  EXPECT_EQ(after->replay().frames(), before->replay().frames());
+  EXPECT_EQ(after->counters().queries_sampled(), before->counters().queries_sampled());
+  EXPECT_EQ(after->counters().relabel_calls(), 2u);
+  EXPECT_EQ(after->counters().relabel_frames(), 2 * all.size());
+  // The next live steps continue the live history exactly as in the twin that was never
+  // relabelled.
+  std::vector<v1::Observation> next = {RingObservation("a", "a2", 5, 6),
+                                       RingObservation("b", "b1", 9, 9)};
+  auto a = client_->ComputeRewards(id, next);
+  auto b = client_->ComputeRewards(twin, next);
+  ASSERT_TRUE(a.ok() && b.ok());
+  for (size_t i = 0; i < next.size(); ++i) {
+    EXPECT_EQ(a->items[i].dual, b->items[i].dual) << i;
+    EXPECT_EQ(a->items[i].relative, b->items[i].relative) << i;
+    EXPECT_EQ(a->items[i].absolute_term, b->items[i].absolute_term) << i;
+  }
+
+  // After training, the relabel names the newer version and its rewards differ.
+  std::vector<client::PairLabel> labels;
+  for (int p = 0; p < 24; ++p) {
+    v1::Observation x = RingObservation("x", "x", 0, p % 12), y = RingObservation("x", "x", 0, (p + 1) % 12);
+    client::PairLabel label;
+    label.session_id = id;
+    label.first = x.frame();
+    label.second = y.frame();
+    label.label = RingWorldLabel(p % 12, (p + 1) % 12);
+    labels.push_back(label);
+  }
+  auto outcomes = client_->IngestLabels(labels);
+  ASSERT_TRUE(outcomes.ok());
+  auto trained = client_->Train(id, 20);
+  ASSERT_TRUE(trained.ok()) << trained.error().ToString();
+  ASSERT_GE(trained->model_version(), 1u);
+  auto newer = client_->Relabel(id, all, trained->model_version());
+  ASSERT_TRUE(newer.ok()) << newer.error().ToString();
+  EXPECT_EQ(newer->model_version, trained->model_version());
+  int changed = 0;
+  for (size_t i = 0; i < all.size(); ++i) {
+    EXPECT_EQ(newer->items[i].model_version, trained->model_version());
+    changed += newer->items[i].absolute != live[i].absolute ? 1 : 0;
+  }
+  EXPECT_GT(changed, static_cast<int>(all.size()) / 2);
+}
+
+TEST_F(RelabelTest, BadInputGetsTheDocumentedCodes) {
+  const std::string id = Create("bad");
+  const std::vector<v1::Observation> one = {RingObservation("a", "e", 0, 0)};
+  auto unknown = client_->Relabel("no-such-session", one);
+  ASSERT_FALSE(unknown.ok());
+  EXPECT_EQ(unknown.error().code, grpc::StatusCode::NOT_FOUND);
+  auto empty_id = client_->Relabel("", one);
+  ASSERT_FALSE(empty_id.ok());
+  EXPECT_EQ(empty_id.error().code, grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_NE(empty_id.error().message.find("requests[0].session_id"), std::string::npos)
+      << empty_id.error().message;
+  auto too_new = client_->Relabel(id, one, 5);
+  ASSERT_FALSE(too_new.ok());
+  EXPECT_EQ(too_new.error().code, grpc::StatusCode::FAILED_PRECONDITION);
+  EXPECT_NE(too_new.error().message.find("min_model_version: 5 is above"), std::string::npos)
+      << too_new.error().message;
+  std::vector<v1::Observation> many(4097, RingObservation("a", "e", 0, 0));
+  auto split = client_->Relabel(id, many);  // the client splits it into messages of 1024
+  EXPECT_TRUE(split.ok()) << split.error().ToString();
+  {
+    // A message over the limit, written by hand (as an independent client could).
+    grpc::ClientContext context;
+    auto stub = v1::RewardService::NewStub(
+        grpc::CreateChannel(server_.address(), grpc::InsecureChannelCredentials()));
+    auto call = stub->RelabelRewards(&context);
+    v1::RelabelRewardsRequest request;
+    request.set_session_id(id);
+    v1::Observation tiny;  // 1 x 1 frames keep the message under the size limit
+    tiny.set_env_id("a");
+    tiny.mutable_frame()->set_encoding(v1::Image::RAW_RGB8);
+    tiny.mutable_frame()->set_data(std::string(3, '\x40'));
+    tiny.mutable_frame()->set_width(1);
+    tiny.mutable_frame()->set_height(1);
+    for (int i = 0; i < 4097; ++i) *request.add_observations() = tiny;
+    call->Write(request);
+    call->WritesDone();
+    v1::RelabelRewardsResponse response;
+    EXPECT_FALSE(call->Read(&response));
+    const grpc::Status status = call->Finish();
+    EXPECT_EQ(status.error_code(), grpc::StatusCode::RESOURCE_EXHAUSTED);
+    EXPECT_NE(status.error_message().find("requests[0].observations: 4097 in one message"),
+              std::string::npos)
+        << status.error_message();
+  }
+  {
+    // A later message naming another session, and one setting min_model_version.
+    for (int variant = 0; variant < 2; ++variant) {
+      grpc::ClientContext context;
+      auto stub = v1::RewardService::NewStub(
+          grpc::CreateChannel(server_.address(), grpc::InsecureChannelCredentials()));
+      auto call = stub->RelabelRewards(&context);
+      v1::RelabelRewardsRequest first;
+      first.set_session_id(id);
+      *first.add_observations() = RingObservation("a", "e", 0, 0);
+      v1::RelabelRewardsRequest second;
+      if (variant == 0) second.set_session_id("other");
+      if (variant == 1) second.set_min_model_version(0);
+      call->Write(first);
+      call->Write(second);
+      call->WritesDone();
+      v1::RelabelRewardsResponse response;
+      while (call->Read(&response)) {
+      }
+      const grpc::Status status = call->Finish();
+      EXPECT_EQ(status.error_code(), grpc::StatusCode::INVALID_ARGUMENT) << variant;
+      EXPECT_NE(status.error_message().find(variant == 0 ? "requests[1].session_id"
+                                                         : "requests[1].min_model_version"),
+                std::string::npos)
+          << status.error_message();
+    }
+  }
+  // Per item: a step back, garbage data, a frame of another size (accepted: resized), a PNG.
+  std::vector<v1::Observation> mixed = {RingObservation("a", "e", 0, 0), RingObservation("a", "e", 4, 1),
+                                        RingObservation("a", "e", 2, 2), RingObservation("b", "e", 0, 3),
+                                        RingObservation("c", "e", 0, 4), RingObservation("d", "e", 0, 5)};
+  mixed[3].mutable_frame()->set_data("garbage");
+  mixed[4].mutable_frame()->set_width(42);  // 42 x 168 x 3 bytes: the same byte count, other size
+  mixed[4].mutable_frame()->set_height(168);
+  mixed[5].mutable_frame()->set_encoding(v1::Image::PNG);
+  mixed[5].mutable_frame()->set_data(RingPng(5));
+  mixed[5].mutable_frame()->set_width(0);
+  mixed[5].mutable_frame()->set_height(0);
+  auto result = client_->Relabel(id, mixed);
+  ASSERT_TRUE(result.ok()) << result.error().ToString();
+  ASSERT_EQ(result->items.size(), mixed.size());
+  EXPECT_TRUE(result->items[0].ok() && result->items[1].ok());
+  ASSERT_FALSE(result->items[2].ok());
+  EXPECT_EQ(result->items[2].error->code, grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_NE(result->items[2].error->message.find("observations[2].step: step 2"), std::string::npos)
+      << result->items[2].error->message;
+  ASSERT_FALSE(result->items[3].ok());
+  EXPECT_NE(result->items[3].error->message.find("observations[3].frame"), std::string::npos)
+      << result->items[3].error->message;
+  EXPECT_TRUE(result->items[4].ok()) << result->items[4].error->ToString();
+  EXPECT_TRUE(result->items[5].ok()) << result->items[5].error->ToString();
+  // The server is up, the session untouched by all of it.
+  auto stats = client_->GetStats(id);
+  ASSERT_TRUE(stats.ok());
+  EXPECT_EQ(stats->counters().frames(), 0u);
+  EXPECT_EQ(stats->counters().relabel_frame_errors(), 2u);
+  EXPECT_EQ(stats->counters().relabel_frames(), 4097u + 2u + 4u);  // split, two first messages, mixed
+  auto live = client_->ComputeRewards(id, one);
+  ASSERT_TRUE(live.ok());
+  EXPECT_TRUE(live->items[0].ok());
+}
+
+TEST_F(RelabelTest, UncertaintyIsZeroForOneMemberPositiveForSeveralAndAlwaysFinite) {
+  const std::string single = Create("single", 1);
+  const std::string several = Create("several", 3);
+  const std::vector<v1::Observation> all = Trajectories();
+  for (const std::string& id : {single, several}) {
+    auto batch = client_->ComputeRewards(id, all);
+    ASSERT_TRUE(batch.ok());
+    float largest = 0;
+    for (const auto& item : batch->items) {
+      ASSERT_TRUE(item.ok());
+      for (float v : {item.absolute_std, item.relative_std_forward, item.relative_std_backward,
+                      item.relative_p_forward, item.relative_p_backward}) {
+        EXPECT_TRUE(std::isfinite(v));
+        EXPECT_GE(v, 0.0f);
+      }
+      largest = std::max({largest, item.absolute_std, item.relative_std_forward,
+                          item.relative_std_backward});
+    }
+    if (id == single) {
+      EXPECT_EQ(largest, 0.0f);
+    } else {
+      EXPECT_GT(largest, 0.0f);
+    }
+  }
 }
 
 }  // namespace
