@@ -2,7 +2,8 @@
 // the C++ client's streams. Frames/s for 1 and 4 streams x 16 envs (raw RGB 84x84, PNG
 // 200x200) with one synchronous Step per request, and the raw 84x84 cases again with
 // --pipeline-depth (2) requests in flight per stream (Send/Receive, *_pipelined); single-env
-// step latency (p50/p99); the server's RSS after a 100k-step run.
+// step latency (p50/p99); the server's RSS after a 100k-step run; RelabelRewards of 100k
+// frames and the single-env latency while relabels run.
 // Writes a flat JSON object (name -> number) with --flat_json=FILE; --only=SUBSTRING runs just
 // the figures whose names contain it (e.g. --only=4x16_raw84).
 #include <malloc.h>
@@ -194,6 +195,52 @@ int main(int argc, char** argv) {
     Drive(*client, NewSession(*client), 1, 1, raw84, 3000, seconds, &latencies);
     f["service_p50_ms_single_env"] = Percentile(latencies, 0.50);
     f["service_p99_ms_single_env"] = Percentile(latencies, 0.99);
+  }
+
+  // Relabelling an off-policy learner's buffer: 100k raw 84 x 84 frames in 100-step episodes
+  // (16 envs), as 10 RelabelRewards calls of 10k frames (one call needs all its frames in the
+  // client's memory at once: 10k are 210 MB). Then the single-env step latency while
+  // relabels run without a pause, beside the figure without them measured above.
+  if (wanted("relabel")) {
+    const std::string buffer_session = NewSession(*client);
+    std::vector<ar3l::v1::Observation> buffer;
+    buffer.reserve(10000);
+    for (int i = 0; i < 10000; ++i) {
+      const int episode = i / 100, env = episode % 16;
+      ar3l::v1::Observation obs;
+      obs.set_env_id("env" + std::to_string(env));
+      obs.set_episode_id("ep" + std::to_string(episode));
+      obs.set_step(static_cast<uint64_t>(i % 100));
+      *obs.mutable_frame() = raw84[(i + episode) % raw84.size()];
+      buffer.push_back(std::move(obs));
+    }
+    auto relabel_once = [&] {
+      auto result = client->Relabel(buffer_session, buffer);
+      if (!result.ok()) std::fprintf(stderr, "relabel: %s\n", result.error().ToString().c_str());
+      return result.ok();
+    };
+    relabel_once();  // warm-up
+    const auto start = Clock::now();
+    int calls = 0;
+    for (; calls < 10 && relabel_once(); ++calls) {
+    }
+    const double elapsed = std::chrono::duration<double>(Clock::now() - start).count();
+    f["relabel_frames_per_s_100k"] = calls * 10000.0 / elapsed;
+    if (wanted("service_p99_ms_single_env_during_relabel")) {
+      std::atomic<bool> stop{false};
+      std::atomic<int> background_calls{0};
+      std::thread relabels([&] {
+        while (!stop.load() && relabel_once()) ++background_calls;
+      });
+      std::this_thread::sleep_for(std::chrono::milliseconds(500));  // the relabel under way
+      std::vector<double> latencies;
+      Drive(*client, NewSession(*client), 1, 1, raw84, 3000, seconds, &latencies);
+      stop = true;
+      relabels.join();
+      f["service_p50_ms_single_env_during_relabel"] = Percentile(latencies, 0.50);
+      f["service_p99_ms_single_env_during_relabel"] = Percentile(latencies, 0.99);
+      f["relabel_calls_during_latency_run"] = background_calls.load();
+    }
   }
 
   if (wanted("service_rss_mib_100k_steps")) {
