@@ -1,11 +1,10 @@
 #include "clients/cpp/reward_client.h"
 
-#include <thread>
-
 #include <grpcpp/create_channel.h>
 #include <grpcpp/security/credentials.h>
 #include <grpcpp/support/channel_arguments.h>
 
+#include <thread>
 #include <utility>
 
 #include "clients/cpp/internal.h"
@@ -269,9 +268,9 @@ Result<RelabelResult> RewardClient::Relabel(const std::string& session_id,
   writer.join();
   const grpc::Status status = call->Finish();
   if (!status.ok()) return Error::FromStatus(status);
-  if (auto error = internal::CheckItemCount(static_cast<int>(result.items.size()),
-                                            static_cast<int>(observations.size()),
-                                            "observations")) {
+  if (auto error =
+          internal::CheckItemCount(static_cast<int>(result.items.size()),
+                                   static_cast<int>(observations.size()), "observations")) {
     return *error;
   }
   return result;
@@ -348,8 +347,7 @@ Result<std::vector<LabelOutcome>> RewardClient::IngestLabels(
 }
 
 Result<std::vector<FailOutcome>> RewardClient::FailQueries(
-    const std::vector<QueryFailure>& failures, const std::string& labeler_id,
-    bool release) const {
+    const std::vector<QueryFailure>& failures, const std::string& labeler_id, bool release) const {
   v1::FailQueriesRequest request;
   request.set_labeler_id(labeler_id);
   request.set_release(release);

@@ -24,11 +24,10 @@ float PopulationStd(const std::vector<float>& values) {
   return static_cast<float>(std::sqrt(squares / static_cast<double>(values.size())));
 }
 
-
 // hidden[j] += sum over i of w[i][j] * x[i], i in order: one axpy per input, vectorised over j.
 __attribute__((target_clones("avx2", "default"))) void AccumulateHidden(const float* w,
-                                                                       const float* x, int inputs,
-                                                                       int h, float* hidden) {
+                                                                        const float* x, int inputs,
+                                                                        int h, float* hidden) {
   for (int i = 0; i < inputs; ++i) {
     const float xi = x[i];
     const float* row = w + static_cast<size_t>(i) * h;
@@ -70,7 +69,8 @@ void ComparisonHeads::Logits(int m, const float* first, const float* second, flo
   const float* w2 = logits_weight_[m].data();
   for (int c = 0; c < 2; ++c) {
     float sum = logits_bias_[m][c];
-    for (int j = 0; j < h; ++j) sum += w2[static_cast<size_t>(c) * h + j] * std::max(hidden[j], 0.f);
+    for (int j = 0; j < h; ++j)
+      sum += w2[static_cast<size_t>(c) * h + j] * std::max(hidden[j], 0.f);
     out[c] = sum;
   }
 }

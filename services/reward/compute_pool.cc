@@ -103,8 +103,8 @@ std::unique_ptr<ComputePool::Started> ComputePool::Start(int count, std::functio
   auto state = std::make_unique<Started::State>();
   state->pool = this;
   state->task = std::move(task);
-  state->job = Job{&state->task, std::max(0, count), 0, 0, nullptr,
-                   priority == Priority::kBackground};
+  state->job =
+      Job{&state->task, std::max(0, count), 0, 0, nullptr, priority == Priority::kBackground};
   if (state->job.count > 0) {
     std::lock_guard<std::mutex> lock(mutex_);
     jobs_.push_back(&state->job);

@@ -53,7 +53,8 @@ torch::Tensor BatchInvariantLinear(const torch::nn::Linear& layer, const torch::
   for (int64_t begin = 0; begin < n; begin += kRows) {
     const int64_t rows = std::min(kRows, n - begin);
     torch::Tensor chunk = x.slice(0, begin, begin + rows);
-    if (rows < kRows) chunk = torch::cat({chunk, torch::zeros({kRows - rows, x.size(1)}, x.options())});
+    if (rows < kRows)
+      chunk = torch::cat({chunk, torch::zeros({kRows - rows, x.size(1)}, x.options())});
     parts.push_back(torch::linear(chunk, layer->weight, layer->bias).slice(0, 0, rows));
   }
   return torch::cat(parts);
@@ -288,7 +289,8 @@ StatusOr<EncodedFrames> EncoderPass::Finish() {
     for (int m = 1; m < st.members; ++m) absolute += st.outputs[m];
     absolute = (absolute / static_cast<double>(st.members)).contiguous();  // [N]
     const torch::Tensor spread =
-        torch::stack(std::vector<torch::Tensor>(st.outputs.begin(), st.outputs.begin() + st.members))
+        torch::stack(
+            std::vector<torch::Tensor>(st.outputs.begin(), st.outputs.begin() + st.members))
             .std({0}, /*unbiased=*/false)
             .contiguous();  // [N]
     const torch::Tensor embeddings =

@@ -33,10 +33,10 @@ struct TrainingMetrics {
 // Output of one encoding pass: every frame through every member of both ensembles, once.
 struct EncodedFrames {
   int count = 0;
-  int embedding_width = 0;        // ensemble_size * embedding_dim
-  std::vector<float> absolute;    // [count] mean of the members' tanh scores
+  int embedding_width = 0;          // ensemble_size * embedding_dim
+  std::vector<float> absolute;      // [count] mean of the members' tanh scores
   std::vector<float> absolute_std;  // [count] their population standard deviation
-  std::vector<float> embeddings;  // [count, embedding_width] relative embeddings, frame-major
+  std::vector<float> embeddings;    // [count, embedding_width] relative embeddings, frame-major
   const float* embedding(int i) const { return embeddings.data() + size_t(i) * embedding_width; }
 };
 
@@ -118,7 +118,7 @@ class RewardModels {
 
   std::unique_ptr<nn::ModelSet> nets_;
   std::unique_ptr<nn::PackedEncoders> packed_;  // fast CNN inference path, when available
-  ComparisonHeads heads_;  // the relative heads with batch-independent sums
+  ComparisonHeads heads_;                       // the relative heads with batch-independent sums
   uint64_t version_ = 0;
   TrainingMetrics metrics_;
 };

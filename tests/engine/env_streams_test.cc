@@ -120,8 +120,8 @@ TEST(EnvStreamsTest, KeepsThePreviousFramesAbsoluteScore) {
   EXPECT_EQ(Previous(streams, "ep", 0, 0.2f), std::nullopt);  // retry of the first frame
   EXPECT_EQ(Previous(streams, "ep", 1, 0.3f), 0.2f);          // the retried score counts
   EXPECT_EQ(Previous(streams, "ep", 2, 0.4f), 0.3f);
-  EXPECT_EQ(Previous(streams, "ep", 2, 0.5f), 0.3f);  // a repeat: the same x_prev
-  EXPECT_EQ(Previous(streams, "ep", 5, 0.6f), 0.5f);  // a gap: the newest received frame
+  EXPECT_EQ(Previous(streams, "ep", 2, 0.5f), 0.3f);             // a repeat: the same x_prev
+  EXPECT_EQ(Previous(streams, "ep", 5, 0.6f), 0.5f);             // a gap: the newest received frame
   EXPECT_EQ(Previous(streams, "other", 6, 0.7f), std::nullopt);  // joined mid-way
   EXPECT_EQ(Previous(streams, "other", 7, 0.8f), 0.7f);
   float frame = 0;

@@ -106,7 +106,8 @@ class RelabelerTest : public ::testing::Test {
   void TrainOnRing(Session& session) {
     for (uint64_t t = 0; t < 240; t += 8) {
       std::vector<ObservationView> batch;
-      for (uint64_t u = t; u < t + 8; ++u) batch.push_back(View({"warm", "w", u, int(u % 12), true}));
+      for (uint64_t u = t; u < t + 8; ++u)
+        batch.push_back(View({"warm", "w", u, int(u % 12), true}));
       for (const auto& r : session.ComputeRewards(batch)) ASSERT_TRUE(r.ok());
     }
     for (int i = 0; i < 200 && session.counters().queries_sampled < 100; ++i) {
@@ -167,7 +168,8 @@ TEST_F(RelabelerTest, RelabelGivesTheLiveRewardsAtTheSameVersion) {
     std::vector<Step> steps;
     for (size_t e = 0; e < envs.size(); ++e) {
       const size_t take = 1 + (round + e) % 2;
-      for (size_t i = 0; i < take && next[e] < envs[e].size(); ++i) steps.push_back(envs[e][next[e]++]);
+      for (size_t i = 0; i < take && next[e] < envs[e].size(); ++i)
+        steps.push_back(envs[e][next[e]++]);
     }
     if (steps.empty()) break;
     std::vector<ObservationView> batch;
@@ -196,8 +198,8 @@ TEST_F(RelabelerTest, RelabelGivesTheLiveRewardsAtTheSameVersion) {
       const auto results = relabeler.Rewards(batch);
       for (size_t i = 0; i < message.size(); ++i) {
         ASSERT_TRUE(results[i].ok()) << results[i].status().ToString();
-        const RewardValues& want = live.at({message[i].env, message[i].episode, message[i].step,
-                                            message[i].position});
+        const RewardValues& want =
+            live.at({message[i].env, message[i].episode, message[i].step, message[i].position});
         const RewardValues& got = *results[i];
         const std::string what = "pass " + std::to_string(pass_frames) + " env " + message[i].env +
                                  " episode " + message[i].episode + " step " +
@@ -288,8 +290,9 @@ TEST_F(RelabelerTest, ItemErrorsKeepTheOthers) {
   auto relabeler = session.StartRelabel(std::nullopt);
   ASSERT_TRUE(relabeler.ok());
   std::vector<uint8_t> garbage(10, 0x5a);
-  std::vector<ObservationView> batch = {View({"a", "ep", 0, 0, true}), View({"a", "ep", 3, 1, true}),
-                                        View({"a", "ep", 2, 2, true}), View({"b", "ep", 0, 3, true})};
+  std::vector<ObservationView> batch = {
+      View({"a", "ep", 0, 0, true}), View({"a", "ep", 3, 1, true}), View({"a", "ep", 2, 2, true}),
+      View({"b", "ep", 0, 3, true})};
   batch[3].frame.data = garbage.data();
   batch[3].frame.size = garbage.size();
   const auto results = (*relabeler)->Rewards(batch);
@@ -313,7 +316,8 @@ TEST_F(RelabelerTest, PotentialShapedAbsoluteTermFollowsItsDefinition) {
   Session& session = Open("s1", settings, EngineLimits{});
   std::vector<ObservationView> batch;
   constexpr int kSteps = 30;
-  for (uint64_t t = 0; t < kSteps; ++t) batch.push_back(View({"a", "ep", t, int(t * 5 % 12), true}));
+  for (uint64_t t = 0; t < kSteps; ++t)
+    batch.push_back(View({"a", "ep", t, int(t * 5 % 12), true}));
   const auto results = session.ComputeRewards(batch);
   double discounted = 0, discount = 1;
   for (int t = 0; t < kSteps; ++t) {
@@ -330,8 +334,8 @@ TEST_F(RelabelerTest, PotentialShapedAbsoluteTermFollowsItsDefinition) {
     discount *= 0.9;
   }
   // sum_{t=1..T} gamma^(t-1) term_t = gamma^T Phi(x_T) - Phi(x_0), Phi = absolute / 2.
-  const double telescoped = 0.5 * (std::pow(0.9, kSteps - 1) * results[kSteps - 1]->absolute -
-                                   results[0]->absolute);
+  const double telescoped =
+      0.5 * (std::pow(0.9, kSteps - 1) * results[kSteps - 1]->absolute - results[0]->absolute);
   EXPECT_NEAR(discounted, telescoped, 1e-5);
   // The relabel path honours it: the same terms.
   auto relabeler = session.StartRelabel(std::nullopt);

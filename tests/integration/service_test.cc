@@ -1,9 +1,8 @@
 // The reward service end to end: the real ar3l-reward-server binary on a loopback port, a temp
 // database, the C++ client. Full flow, restart, SIGKILL during ingestion, concurrent streams,
 // and a bad-input table over every RPC.
-#include <gtest/gtest.h>
-
 #include <grpcpp/create_channel.h>
+#include <gtest/gtest.h>
 
 #include <algorithm>
 #include <atomic>
@@ -394,8 +393,9 @@ class RelabelTest : public ServiceTest {
            std::fabs(a.relative_std_backward - b.relative_std_backward) <= kTolerance &&
            std::fabs(a.absolute_term - b.absolute_term) <= kTolerance;
   }
-  std::string Create(const std::string& id, uint32_t ensemble_size = 0,
-                     v1::SessionConfig::AbsoluteTerm term = v1::SessionConfig::ABSOLUTE_TERM_LEVEL) {
+  std::string Create(
+      const std::string& id, uint32_t ensemble_size = 0,
+      v1::SessionConfig::AbsoluteTerm term = v1::SessionConfig::ABSOLUTE_TERM_LEVEL) {
     v1::SessionConfig config;
     config.set_goal(kRingGoal);
     config.set_k(3);
@@ -475,7 +475,8 @@ TEST_F(RelabelTest, EqualsComputeRewardsAtTheSameVersionAndLeavesTheSessionAlone
   // After training, the relabel names the newer version and its rewards differ.
   std::vector<client::PairLabel> labels;
   for (int p = 0; p < 24; ++p) {
-    v1::Observation x = RingObservation("x", "x", 0, p % 12), y = RingObservation("x", "x", 0, (p + 1) % 12);
+    v1::Observation x = RingObservation("x", "x", 0, p % 12),
+                    y = RingObservation("x", "x", 0, (p + 1) % 12);
     client::PairLabel label;
     label.session_id = id;
     label.first = x.frame();
@@ -571,9 +572,10 @@ TEST_F(RelabelTest, BadInputGetsTheDocumentedCodes) {
     }
   }
   // Per item: a step back, garbage data, a frame of another size (accepted: resized), a PNG.
-  std::vector<v1::Observation> mixed = {RingObservation("a", "e", 0, 0), RingObservation("a", "e", 4, 1),
-                                        RingObservation("a", "e", 2, 2), RingObservation("b", "e", 0, 3),
-                                        RingObservation("c", "e", 0, 4), RingObservation("d", "e", 0, 5)};
+  std::vector<v1::Observation> mixed = {
+      RingObservation("a", "e", 0, 0), RingObservation("a", "e", 4, 1),
+      RingObservation("a", "e", 2, 2), RingObservation("b", "e", 0, 3),
+      RingObservation("c", "e", 0, 4), RingObservation("d", "e", 0, 5)};
   mixed[3].mutable_frame()->set_data("garbage");
   mixed[4].mutable_frame()->set_width(42);  // 42 x 168 x 3 bytes: the same byte count, other size
   mixed[4].mutable_frame()->set_height(168);
@@ -599,7 +601,8 @@ TEST_F(RelabelTest, BadInputGetsTheDocumentedCodes) {
   ASSERT_TRUE(stats.ok());
   EXPECT_EQ(stats->counters().frames(), 0u);
   EXPECT_EQ(stats->counters().relabel_frame_errors(), 2u);
-  EXPECT_EQ(stats->counters().relabel_frames(), 4097u + 2u + 4u);  // split, two first messages, mixed
+  EXPECT_EQ(stats->counters().relabel_frames(),
+            4097u + 2u + 4u);  // split, two first messages, mixed
   auto live = client_->ComputeRewards(id, one);
   ASSERT_TRUE(live.ok());
   EXPECT_TRUE(live->items[0].ok());
@@ -620,8 +623,8 @@ TEST_F(RelabelTest, UncertaintyIsZeroForOneMemberPositiveForSeveralAndAlwaysFini
         EXPECT_TRUE(std::isfinite(v));
         EXPECT_GE(v, 0.0f);
       }
-      largest = std::max({largest, item.absolute_std, item.relative_std_forward,
-                          item.relative_std_backward});
+      largest = std::max(
+          {largest, item.absolute_std, item.relative_std_forward, item.relative_std_backward});
     }
     if (id == single) {
       EXPECT_EQ(largest, 0.0f);

@@ -49,9 +49,8 @@ const std::vector<float>& EnvStreams::Reference(const Env& env, uint64_t step) c
 }
 
 StatusOr<EnvStreams::StepContext> EnvStreams::Advance(const std::string& env_id,
-                                                      const std::string& episode_id,
-                                                      uint64_t step, const float* embedding,
-                                                      float absolute) {
+                                                      const std::string& episode_id, uint64_t step,
+                                                      const float* embedding, float absolute) {
   Env& env = Touch(env_id);
   const bool new_episode = step == 0 || env.first_embedding.empty() || env.episode_id != episode_id;
   if (new_episode) {

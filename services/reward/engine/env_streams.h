@@ -59,9 +59,9 @@ class EnvStreams {
     uint64_t first_step = 0;
     uint64_t newest_step = 0;
     std::vector<float> first_embedding;
-    float newest_absolute = 0;      // score of the frame of newest_step
+    float newest_absolute = 0;         // score of the frame of newest_step
     float before_newest_absolute = 0;  // score of the frame received before it (if any)
-    std::vector<Slot> ring;  // k + 1 slots, slot = step % (k + 1)
+    std::vector<Slot> ring;            // k + 1 slots, slot = step % (k + 1)
     std::list<std::string>::iterator lru;
   };
 

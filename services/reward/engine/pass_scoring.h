@@ -33,8 +33,8 @@ struct RewardValues {
   float relative = 0;
   float dual = 0;
   uint64_t model_version = 0;
-  float absolute_std = 0;          // members' population std of their tanh scores
-  float relative_p_forward = 0.5;  // P(x_t better), member-averaged logits, f(x_ref, x_t)
+  float absolute_std = 0;           // members' population std of their tanh scores
+  float relative_p_forward = 0.5;   // P(x_t better), member-averaged logits, f(x_ref, x_t)
   float relative_p_backward = 0.5;  // the same from f(x_t, x_ref)
   float relative_std_forward = 0;   // members' std of their own P(x_t better), each order
   float relative_std_backward = 0;
@@ -48,7 +48,7 @@ struct RewardValues {
 // ("step: ...").
 struct PassPlan {
   struct Row {
-    Status status;  // a step back: the row gets this error
+    Status status;      // a step back: the row gets this error
     int compared = -1;  // index into earlier/later, -1 without a comparison
     std::optional<float> previous_absolute;
   };

@@ -27,8 +27,8 @@ std::vector<StatusOr<RewardValues>> Relabeler::Rewards(const std::vector<Observa
     auto fail_pass = [&](const Status& status) {
       for (size_t j = begin; j < begin + count; ++j) prepared.results[prepared.valid[j]] = status;
     };
-    auto pass = snapshot_->StartEncode(pixels.data(), static_cast<int>(count),
-                                       limits_.compute_pool, kBackground);
+    auto pass = snapshot_->StartEncode(pixels.data(), static_cast<int>(count), limits_.compute_pool,
+                                       kBackground);
     if (!pass.ok()) {
       fail_pass(pass.status());
       continue;

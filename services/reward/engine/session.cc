@@ -97,7 +97,8 @@ std::vector<StatusOr<RewardValues>> Session::ComputeRewards(
 
 std::unique_ptr<Session::Pending> Session::Submit(const std::vector<ObservationView>& batch) {
   auto pending = std::make_unique<Pending>();
-  pending->prepared = PrepareBatch(batch, settings_.model, limits_.decode);  // decoding runs on the caller's thread
+  pending->prepared =
+      PrepareBatch(batch, settings_.model, limits_.decode);  // decoding runs on the caller's thread
   if (pending->prepared.valid.empty()) return pending;
   pending->done_future = pending->done.get_future();
   {
@@ -175,10 +176,11 @@ std::unique_ptr<Session::Pass> Session::StartPass(std::vector<PreparedBatch*> ba
   auto pass = std::make_unique<Pass>();
   pass->batches = std::move(batches);
   for (const PreparedBatch* b : pass->batches) pass->frames += b->valid.size();
-  pass->pixels = EncoderInput(pass->batches, settings_.model, limits_.compute_pool);  // the batches' frames in order
+  pass->pixels = EncoderInput(pass->batches, settings_.model,
+                              limits_.compute_pool);  // the batches' frames in order
   pass->snapshot = models();
-  auto encoding = pass->snapshot->StartEncode(
-      pass->pixels.data(), static_cast<int>(pass->frames), limits_.compute_pool);
+  auto encoding = pass->snapshot->StartEncode(pass->pixels.data(), static_cast<int>(pass->frames),
+                                              limits_.compute_pool);
   if (encoding.ok()) {
     pass->encoding = std::move(*encoding);
   } else {
@@ -212,8 +214,7 @@ void Session::FinishPass(Pass& pass) {
     std::lock_guard<std::mutex> lock(streams_mutex_);
     plan = AdvanceStreams(streams_, *encoded, rows);
   }
-  std::vector<StatusOr<RewardValues>> scored =
-      ScoreRows(*snapshot, settings_.rule, *encoded, plan);
+  std::vector<StatusOr<RewardValues>> scored = ScoreRows(*snapshot, settings_.rule, *encoded, plan);
   size_t row = 0;
   for (PreparedBatch* b : batches) {
     for (size_t i : b->valid) b->results[i] = std::move(scored[row++]);

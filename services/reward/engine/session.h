@@ -54,7 +54,6 @@ struct SessionCounters {
   uint64_t relabel_calls = 0, relabel_frames = 0, relabel_frame_errors = 0;
 };
 
-
 class Session {
  public:
   ~Session();  // stops the worker and checkpoints

@@ -115,7 +115,8 @@ ObservationViews ViewObservations(
 
 // One response item per request item, in order; returns how many got a reward. Engine errors
 // name the field and get the item's index in front.
-uint64_t FillItems(const ObservationViews& views, const std::vector<StatusOr<RewardValues>>& results,
+uint64_t FillItems(const ObservationViews& views,
+                   const std::vector<StatusOr<RewardValues>>& results,
                    google::protobuf::RepeatedPtrField<v1::ComputeRewardsResponse::Item>* items) {
   const size_t count = views.invalid.size();
   std::vector<const StatusOr<RewardValues>*> by_item(count, nullptr);
@@ -158,8 +159,8 @@ void RewardServiceImpl::RegisterMetrics() {
                                         *ExponentialBuckets(0.0001, 2, 17), {"rpc"});
   auto frames = metrics_->AddCounter("ar3l_frames_total", "Observations rewarded.");
   auto frame_errors = metrics_->AddCounter("ar3l_frame_errors_total", "Observations rejected.");
-  auto relabel_frames = metrics_->AddCounter("ar3l_relabel_frames_total",
-                                             "Observations rewarded by RelabelRewards.");
+  auto relabel_frames =
+      metrics_->AddCounter("ar3l_relabel_frames_total", "Observations rewarded by RelabelRewards.");
   auto labels =
       metrics_->AddCounter("ar3l_labels_total", "Labels ingested by outcome.", {"outcome"});
   if (requests.ok()) requests_ = *requests;

@@ -20,9 +20,9 @@
 namespace ar3l::reward::server {
 
 struct ServiceOptions {
-  std::string auth_token;            // empty: no authentication
-  uint32_t max_observations = 4096;  // per ComputeRewards request or stream message
-  uint32_t max_labels = 1000;        // per IngestLabels / FailQueries call
+  std::string auth_token;                    // empty: no authentication
+  uint32_t max_observations = 4096;          // per ComputeRewards request or stream message
+  uint32_t max_labels = 1000;                // per IngestLabels / FailQueries call
   uint64_t max_relabel_frames = 1ull << 24;  // observations per RelabelRewards call
   std::string server_version = "0.1.0";
 };
