@@ -181,6 +181,7 @@ TEST(ProtoTest, ServicesHaveTheContractRpcs) {
                  {"Train", false, false},
                  {"ExportCheckpoint", false, false},
                  {"ImportCheckpoint", false, false},
+                 {"RelabelRewards", true, true},
                  {"GetStats", false, false}});
   ExpectMethods(labeler_file->FindServiceByName("LabelerService"),
                 {{"LabelPair", false, false}, {"GetLabelerStats", false, false}});
