@@ -393,6 +393,20 @@ class RelabelTest : public ServiceTest {
            std::fabs(a.relative_std_backward - b.relative_std_backward) <= kTolerance &&
            std::fabs(a.absolute_term - b.absolute_term) <= kTolerance;
   }
+  // One RelabelRewards call through the raw stub (as an independent client would make it):
+  // `requests` written, the answers read and dropped, the call's status.
+  grpc::Status RawRelabel(const std::vector<v1::RelabelRewardsRequest>& requests) {
+    grpc::ClientContext context;
+    auto stub = v1::RewardService::NewStub(
+        grpc::CreateChannel(server_.address(), grpc::InsecureChannelCredentials()));
+    auto call = stub->RelabelRewards(&context);
+    for (const auto& request : requests) call->Write(request);
+    call->WritesDone();
+    v1::RelabelRewardsResponse response;
+    while (call->Read(&response)) {
+    }
+    return call->Finish();
+  }
   std::string Create(
       const std::string& id, uint32_t ensemble_size = 0,
       v1::SessionConfig::AbsoluteTerm term = v1::SessionConfig::ABSOLUTE_TERM_LEVEL) {
@@ -521,10 +535,6 @@ TEST_F(RelabelTest, BadInputGetsTheDocumentedCodes) {
   EXPECT_TRUE(split.ok()) << split.error().ToString();
   {
     // A message over the limit, written by hand (as an independent client could).
-    grpc::ClientContext context;
-    auto stub = v1::RewardService::NewStub(
-        grpc::CreateChannel(server_.address(), grpc::InsecureChannelCredentials()));
-    auto call = stub->RelabelRewards(&context);
     v1::RelabelRewardsRequest request;
     request.set_session_id(id);
     v1::Observation tiny;  // 1 x 1 frames keep the message under the size limit
@@ -534,42 +544,26 @@ TEST_F(RelabelTest, BadInputGetsTheDocumentedCodes) {
     tiny.mutable_frame()->set_width(1);
     tiny.mutable_frame()->set_height(1);
     for (int i = 0; i < 4097; ++i) *request.add_observations() = tiny;
-    call->Write(request);
-    call->WritesDone();
-    v1::RelabelRewardsResponse response;
-    EXPECT_FALSE(call->Read(&response));
-    const grpc::Status status = call->Finish();
+    const grpc::Status status = RawRelabel({request});
     EXPECT_EQ(status.error_code(), grpc::StatusCode::RESOURCE_EXHAUSTED);
     EXPECT_NE(status.error_message().find("requests[0].observations: 4097 in one message"),
               std::string::npos)
         << status.error_message();
   }
-  {
-    // A later message naming another session, and one setting min_model_version.
-    for (int variant = 0; variant < 2; ++variant) {
-      grpc::ClientContext context;
-      auto stub = v1::RewardService::NewStub(
-          grpc::CreateChannel(server_.address(), grpc::InsecureChannelCredentials()));
-      auto call = stub->RelabelRewards(&context);
-      v1::RelabelRewardsRequest first;
-      first.set_session_id(id);
-      *first.add_observations() = RingObservation("a", "e", 0, 0);
-      v1::RelabelRewardsRequest second;
-      if (variant == 0) second.set_session_id("other");
-      if (variant == 1) second.set_min_model_version(0);
-      call->Write(first);
-      call->Write(second);
-      call->WritesDone();
-      v1::RelabelRewardsResponse response;
-      while (call->Read(&response)) {
-      }
-      const grpc::Status status = call->Finish();
-      EXPECT_EQ(status.error_code(), grpc::StatusCode::INVALID_ARGUMENT) << variant;
-      EXPECT_NE(status.error_message().find(variant == 0 ? "requests[1].session_id"
-                                                         : "requests[1].min_model_version"),
-                std::string::npos)
-          << status.error_message();
-    }
+  // A later message naming another session, and one setting min_model_version.
+  for (int variant = 0; variant < 2; ++variant) {
+    v1::RelabelRewardsRequest first;
+    first.set_session_id(id);
+    *first.add_observations() = RingObservation("a", "e", 0, 0);
+    v1::RelabelRewardsRequest second;
+    if (variant == 0) second.set_session_id("other");
+    if (variant == 1) second.set_min_model_version(0);
+    const grpc::Status status = RawRelabel({first, second});
+    EXPECT_EQ(status.error_code(), grpc::StatusCode::INVALID_ARGUMENT) << variant;
+    EXPECT_NE(status.error_message().find(variant == 0 ? "requests[1].session_id"
+                                                       : "requests[1].min_model_version"),
+              std::string::npos)
+        << status.error_message();
   }
   // Per item: a step back, garbage data, a frame of another size (accepted: resized), a PNG.
   std::vector<v1::Observation> mixed = {

@@ -5,11 +5,9 @@ from __future__ import annotations
 import concurrent.futures
 import pickle
 import shutil
-import struct
 import subprocess
 import threading
 import time
-import zlib
 from pathlib import Path
 from typing import Any, Dict, List, Tuple
 
@@ -20,25 +18,7 @@ import pytest
 import ar3l
 from ar3l_pb.v1 import reward_service_pb2, reward_service_pb2_grpc
 from conftest import AUTH_TOKEN, SMALL_MODELS, ServerProcess, running_server
-from toy_envs import dot_frame
-
-
-def png_bytes(frame: np.ndarray) -> bytes:
-    """A minimal 8-bit RGB PNG of `frame` (lossless)."""
-    height, width, _ = frame.shape
-    raw = b"".join(b"\x00" + frame[y].tobytes() for y in range(height))
-
-    def chunk(tag: bytes, data: bytes) -> bytes:
-        crc = zlib.crc32(tag + data) & 0xFFFFFFFF
-        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", crc)
-
-    header = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
-    return (
-        b"\x89PNG\r\n\x1a\n"
-        + chunk(b"IHDR", header)
-        + chunk(b"IDAT", zlib.compress(raw))
-        + chunk(b"IEND", b"")
-    )
+from toy_envs import dot_frame, png_bytes
 
 
 def random_frames(n: int, seed: int, size: int = 48) -> np.ndarray:

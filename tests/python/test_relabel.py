@@ -5,9 +5,7 @@ ar3l-reward-server (plus an in-process fake server for what a real one never doe
 from __future__ import annotations
 
 import concurrent.futures
-import struct
 import time
-import zlib
 from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple
 
 import grpc
@@ -18,7 +16,7 @@ import ar3l
 import ar3l.wrappers
 from ar3l.wrappers import AR3LRewardWrapper, AR3LVecEnvWrapper, TerminalFrameWrapper
 from ar3l_pb.v1 import common_pb2, reward_service_pb2, reward_service_pb2_grpc
-from toy_envs import POSITIONS, DotEnv, ToyDummyVecEnv, dot_frame
+from toy_envs import POSITIONS, DotEnv, ToyDummyVecEnv, dot_frame, png_bytes
 
 FLOAT_ARRAYS = ar3l.REWARD_ARRAYS  # absolute, relative, dual, absolute_std, ..., absolute_term
 UNCERTAINTY = (
@@ -44,19 +42,6 @@ Obs = Tuple[str, str, int, Any]  # env id, episode id, step, frame
 
 
 # ---- helpers -----------------------------------------------------------------------------------
-def png_bytes(frame: np.ndarray) -> bytes:
-    """A minimal lossless 8-bit RGB PNG of `frame`."""
-    height, width, _ = frame.shape
-    raw = b"".join(b"\x00" + frame[y].tobytes() for y in range(height))
-
-    def chunk(tag: bytes, data: bytes) -> bytes:
-        crc = zlib.crc32(tag + data) & 0xFFFFFFFF
-        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", crc)
-
-    header = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
-    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(raw)) + (
-        chunk(b"IEND", b"")
-    )
 
 
 def expect_error(code: grpc.StatusCode, fn: Any, *args: Any, **kwargs: Any) -> ar3l.AR3LError:

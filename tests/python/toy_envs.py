@@ -16,7 +16,9 @@ wrapper tests (neither package is needed).
 
 from __future__ import annotations
 
+import struct
 import warnings
+import zlib
 from copy import deepcopy
 from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
@@ -25,6 +27,24 @@ import numpy as np
 
 
 POSITIONS = 9
+
+
+def png_bytes(frame: np.ndarray) -> bytes:
+    """A minimal 8-bit RGB PNG of `frame` (lossless)."""
+    height, width, _ = frame.shape
+    raw = b"".join(b"\x00" + frame[y].tobytes() for y in range(height))
+
+    def chunk(tag: bytes, data: bytes) -> bytes:
+        crc = zlib.crc32(tag + data) & 0xFFFFFFFF
+        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", crc)
+
+    header = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", header)
+        + chunk(b"IDAT", zlib.compress(raw))
+        + chunk(b"IEND", b"")
+    )
 
 
 def dot_frame(position: int, size: int = 48) -> np.ndarray:
