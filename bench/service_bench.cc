@@ -148,8 +148,9 @@ int main(int argc, char** argv) {
   std::string flat_json, server_binary = AR3L_REWARD_SERVER_PATH;
   std::string only;  // --only=SUBSTRING: just the figures whose names contain it
   double seconds = 8;
-  int depth = 2;            // requests in flight per stream in the *_pipelined figures
-  int compute_threads = 0;  // the server's --compute-threads (0: every core)
+  int depth = 2;              // requests in flight per stream in the *_pipelined figures
+  int compute_threads = 0;    // the server's --compute-threads (0: every core)
+  size_t per_message = 1024;  // observations per RelabelRewards message
   for (int i = 1; i < argc; ++i) {
     const std::string arg = argv[i];
     if (arg.rfind("--flat_json=", 0) == 0) flat_json = arg.substr(12);
@@ -158,6 +159,7 @@ int main(int argc, char** argv) {
     if (arg.rfind("--pipeline-depth=", 0) == 0) depth = std::stoi(arg.substr(17));
     if (arg.rfind("--only=", 0) == 0) only = arg.substr(7);
     if (arg.rfind("--compute-threads=", 0) == 0) compute_threads = std::stoi(arg.substr(18));
+    if (arg.rfind("--relabel-per-message=", 0) == 0) per_message = std::stoul(arg.substr(22));
   }
   auto wanted = [&](const std::string& name) { return name.find(only) != std::string::npos; };
   // A trainer sending ~340 KB messages at kHz rates should keep them in the heap: with glibc's
@@ -214,8 +216,14 @@ int main(int argc, char** argv) {
       *obs.mutable_frame() = raw84[(i + episode) % raw84.size()];
       buffer.push_back(std::move(obs));
     }
+    // Its own connection, as the clients' relabel does: on a shared one, live requests wait
+    // behind the relabel's megabytes of DATA frames.
+    ar3l::client::ClientOptions relabel_options;
+    relabel_options.max_message_bytes = (64 << 20) - 1;  // other channel args: own connection
+    auto relabel_client = ar3l::client::RewardClient::Connect(server.address(), relabel_options);
+    if (!relabel_client.ok()) return 1;
     auto relabel_once = [&] {
-      auto result = client->Relabel(buffer_session, buffer);
+      auto result = relabel_client->Relabel(buffer_session, buffer, std::nullopt, per_message);
       if (!result.ok()) std::fprintf(stderr, "relabel: %s\n", result.error().ToString().c_str());
       return result.ok();
     };
@@ -238,6 +246,8 @@ int main(int argc, char** argv) {
       stop = true;
       relabels.join();
       f["service_p50_ms_single_env_during_relabel"] = Percentile(latencies, 0.50);
+      f["service_p90_ms_single_env_during_relabel"] = Percentile(latencies, 0.90);
+      f["service_p95_ms_single_env_during_relabel"] = Percentile(latencies, 0.95);
       f["service_p99_ms_single_env_during_relabel"] = Percentile(latencies, 0.99);
       f["relabel_calls_during_latency_run"] = background_calls.load();
     }

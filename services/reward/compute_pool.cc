@@ -1,5 +1,11 @@
 #include "services/reward/compute_pool.h"
 
+#include <pthread.h>
+#include <sched.h>
+#include <sys/resource.h>
+#include <sys/syscall.h>
+#include <unistd.h>
+
 #include <algorithm>
 
 #include "services/common/thread_name.h"
@@ -15,9 +21,30 @@ struct ComputePool::Job {
   bool background = false;
 };
 
-ComputePool::ComputePool(int threads) {
+namespace {
+
+// Lowest CPU priority for the calling thread. Raising one's own nice value (or moving to
+// SCHED_IDLE) needs no privilege; going back would, so only threads that stay in the
+// background call it.
+void LowerOwnPriority() {
+  sched_param param{};
+  if (pthread_setschedparam(pthread_self(), SCHED_IDLE, &param) != 0) {
+    setpriority(PRIO_PROCESS, static_cast<id_t>(syscall(SYS_gettid)), 19);
+  }
+}
+
+}  // namespace
+
+ComputePool::ComputePool(int threads, int background_threads) {
   for (int i = 1; i < std::max(1, threads); ++i) {
-    NameThread(helpers_.emplace_back([this] { HelperLoop(); }), "ar3l-compute");
+    NameThread(helpers_.emplace_back([this] { HelperLoop(false); }), "ar3l-compute");
+  }
+  for (int i = 0; i < background_threads; ++i) {
+    NameThread(background_.emplace_back([this] {
+      LowerOwnPriority();
+      HelperLoop(true);
+    }),
+               "ar3l-compute-bg");
   }
 }
 
@@ -28,6 +55,7 @@ ComputePool::~ComputePool() {
   }
   work_.notify_all();
   for (std::thread& helper : helpers_) helper.join();
+  for (std::thread& helper : background_) helper.join();
 }
 
 void ComputePool::RunNext(Job* job, std::unique_lock<std::mutex>& lock) {
@@ -77,6 +105,9 @@ void ComputePool::Started::Help() {
 
 bool ComputePool::Started::HelpOnce() {
   ComputePool& pool = *state_->pool;
+  // A background job with background threads stays on them: the caller runs at normal
+  // priority.
+  if (state_->job.background && !pool.background_.empty()) return false;
   std::unique_lock<std::mutex> lock(pool.mutex_);
   if (state_->job.next == state_->job.count) return false;
   pool.RunNext(&state_->job, lock);
@@ -113,20 +144,23 @@ std::unique_ptr<ComputePool::Started> ComputePool::Start(int count, std::functio
   return std::unique_ptr<Started>(new Started(std::move(state)));
 }
 
-void ComputePool::HelperLoop() {
+void ComputePool::HelperLoop(bool background) {
   std::unique_lock<std::mutex> lock(mutex_);
   for (;;) {
-    work_.wait(lock, [&] { return stop_ || !jobs_.empty(); });
-    if (jobs_.empty()) return;  // stop, and nothing left to claim
-    RunNext(NextJob(), lock);
+    Job* job = nullptr;
+    work_.wait(lock, [&] { return (job = NextJob(background)) != nullptr || stop_; });
+    if (job == nullptr) return;  // stop, and nothing left to claim
+    RunNext(job, lock);
   }
 }
 
-ComputePool::Job* ComputePool::NextJob() const {
+ComputePool::Job* ComputePool::NextJob(bool background) const {
+  const bool split = !background_.empty();
   for (Job* job : jobs_) {
-    if (!job->background) return job;
+    if (job->background == background) return job;
   }
-  return jobs_.front();
+  if (!background && !split && !jobs_.empty()) return jobs_.front();
+  return nullptr;
 }
 
 }  // namespace ar3l::reward

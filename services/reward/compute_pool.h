@@ -20,12 +20,16 @@ namespace ar3l::reward {
 class ComputePool {
  public:
   // `threads` counts the caller: a pool of 2 starts one helper and the caller does the rest.
-  explicit ComputePool(int threads);
+  // `background_threads` more run only kBackground jobs, under SCHED_IDLE (nice 19 where the
+  // kernel refuses it): they get a core only while no other thread of the machine wants it,
+  // so a live pass preempts them at once instead of sharing the cores with them.
+  explicit ComputePool(int threads, int background_threads = 0);
   ~ComputePool();
   ComputePool(const ComputePool&) = delete;
   ComputePool& operator=(const ComputePool&) = delete;
 
   int threads() const { return static_cast<int>(helpers_.size()) + 1; }
+  int background_threads() const { return static_cast<int>(background_.size()); }
 
   // Calls task(0) .. task(count - 1), each once, spread over the caller and the helpers, and
   // returns when all have finished. Safe from many threads at once (their tasks interleave).
@@ -52,9 +56,10 @@ class ComputePool {
     explicit Started(std::unique_ptr<State> state);
     std::unique_ptr<State> state_;
   };
-  // kBackground jobs (a relabel's encoder passes) are claimed by the helpers only while no
-  // other job has unclaimed tasks, so a live inference pass waits for at most the background
-  // tasks already running, not for the ones queued before it.
+  // kBackground jobs (a relabel's encoder passes). With background threads, only those run
+  // them (the caller's Help and the normal helpers leave them alone); without, the helpers
+  // claim them only while no normal job has unclaimed tasks and the caller helps as usual. A
+  // live pass never waits for background tasks queued before it.
   enum class Priority { kNormal, kBackground };
   std::unique_ptr<Started> Start(int count, std::function<void(int)> task,
                                  Priority priority = Priority::kNormal);
@@ -63,16 +68,19 @@ class ComputePool {
   struct Job;
   // Claims and runs `job`'s next task (the lock is released while it runs).
   void RunNext(Job* job, std::unique_lock<std::mutex>& lock);
-  void HelperLoop();
+  void HelperLoop(bool background);
 
   std::mutex mutex_;
   std::condition_variable work_;  // helpers: a job has unclaimed tasks, or stop
   std::condition_variable done_;  // callers: a task of theirs finished
   std::deque<Job*> jobs_;         // jobs with unclaimed tasks, oldest first
-  // The job a helper claims from next: the oldest normal one, else the oldest background one.
-  Job* NextJob() const;
+  // The job a helper claims from next, or null: a background helper takes the oldest
+  // background job; a normal one the oldest normal job, else (without background helpers)
+  // the oldest background one.
+  Job* NextJob(bool background) const;
   bool stop_ = false;
   std::vector<std::thread> helpers_;
+  std::vector<std::thread> background_;
 };
 
 // Runs `task(0..count-1)` on `pool`, or one after another on this thread when it is null.

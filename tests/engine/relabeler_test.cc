@@ -151,6 +151,7 @@ void ExpectSameBits(float a, float b, const std::string& what, int* differences,
 
 TEST_F(RelabelerTest, RelabelGivesTheLiveRewardsAtTheSameVersion) {
   ComputePool pool(2);
+  ComputePool pool_with_background(2, /*background_threads=*/2);  // as the server runs
   EngineLimits limits;
   limits.compute_pool = &pool;
   limits.relabel_pass_frames = 5;  // passes end inside episodes and inside a message
@@ -182,9 +183,12 @@ TEST_F(RelabelerTest, RelabelGivesTheLiveRewardsAtTheSameVersion) {
   }
   const SessionCounters before = session.counters();
 
-  for (size_t pass_frames : {size_t{5}, size_t{256}}) {
+  for (auto [pass_frames, relabel_pool] :
+       {std::pair{size_t{5}, &pool}, std::pair{size_t{256}, &pool},
+        std::pair{size_t{5}, &pool_with_background}}) {
     EngineLimits relabel_limits = limits;
     relabel_limits.relabel_pass_frames = pass_frames;
+    relabel_limits.compute_pool = relabel_pool;
     Relabeler relabeler(session.models(), session.settings(), relabel_limits, nullptr);
     // Env-major (each env's segment whole, as a replay buffer holds it), in messages of 7.
     std::vector<Step> all;
@@ -209,7 +213,9 @@ TEST_F(RelabelerTest, RelabelGivesTheLiveRewardsAtTheSameVersion) {
         const float tau = session.settings().rule.tau;
         const bool near_tau = std::fabs(want.relative_p_forward - tau) < kTolerance ||
                               std::fabs(want.relative_p_backward - tau) < kTolerance;
-        if (!near_tau) EXPECT_EQ(got.relative, want.relative) << what;
+        if (!near_tau) {
+          EXPECT_EQ(got.relative, want.relative) << what;
+        }
         EXPECT_EQ(got.model_version, want.model_version) << what;
         for (auto [name, a, b] :
              {std::tuple{"absolute", want.absolute, got.absolute},

@@ -4,6 +4,7 @@
 
 #include <gtest/gtest.h>
 #include <pthread.h>
+#include <sched.h>
 
 #include <atomic>
 #include <chrono>
@@ -218,6 +219,49 @@ TEST(ComputePoolTest, TrainingOnThePoolGivesTheSameModels) {
   }
   EXPECT_EQ(metrics[0], metrics[1]);
   EXPECT_EQ(embeddings[0], embeddings[1]);
+}
+
+// Background jobs run on the background threads alone, under SCHED_IDLE, and those threads
+// never take a normal job: a live pass is never run at idle priority, a relabel never at
+// normal priority.
+TEST(ComputePoolTest, BackgroundJobsStayOnTheBackgroundThreads) {
+  ComputePool pool(2, /*background_threads=*/2);
+  EXPECT_EQ(pool.background_threads(), 2);
+  std::mutex mutex;
+  std::set<std::thread::id> background_ids, normal_ids;
+  std::set<int> background_policies;
+  const std::thread::id caller = std::this_thread::get_id();
+  auto started = pool.Start(
+      8,
+      [&](int) {
+        std::this_thread::sleep_for(std::chrono::milliseconds(2));
+        std::lock_guard<std::mutex> lock(mutex);
+        background_ids.insert(std::this_thread::get_id());
+        background_policies.insert(sched_getscheduler(0));
+      },
+      ComputePool::Priority::kBackground);
+  EXPECT_FALSE(started->HelpOnce());  // the caller does not take part
+  pool.Run(8, [&](int) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(2));
+    std::lock_guard<std::mutex> lock(mutex);
+    normal_ids.insert(std::this_thread::get_id());
+  });
+  started->Wait();
+  EXPECT_EQ(background_ids.count(caller), 0u);
+  EXPECT_EQ(background_ids.size(), 2u);
+  for (const auto& id : normal_ids) EXPECT_EQ(background_ids.count(id), 0u);
+  EXPECT_EQ(background_policies, std::set<int>{SCHED_IDLE});
+}
+
+// Without background threads a background job still runs: the caller and the helpers.
+TEST(ComputePoolTest, BackgroundJobsRunWithoutBackgroundThreadsToo) {
+  ComputePool pool(2);
+  std::atomic<int> runs{0};
+  auto started = pool.Start(
+      6, [&](int) { runs.fetch_add(1); }, ComputePool::Priority::kBackground);
+  started->Help();
+  started->Wait();
+  EXPECT_EQ(runs.load(), 6);
 }
 
 }  // namespace

@@ -19,35 +19,55 @@ Relabeler::Relabeler(std::shared_ptr<const RewardModels> snapshot, const Session
 std::vector<StatusOr<RewardValues>> Relabeler::Rewards(const std::vector<ObservationView>& batch) {
   PreparedBatch prepared = PrepareBatch(batch, model_, limits_.decode);
   const size_t pass_frames = std::max<size_t>(1, limits_.relabel_pass_frames);
+  ComputePool* pool = limits_.compute_pool;
   constexpr auto kBackground = ComputePool::Priority::kBackground;
-  for (size_t begin = 0; begin < prepared.valid.size(); begin += pass_frames) {
-    const size_t count = std::min(pass_frames, prepared.valid.size() - begin);
-    const std::vector<float> pixels = EncoderInput(prepared.frames.data() + begin, count, model_,
-                                                   limits_.compute_pool, kBackground);
-    auto fail_pass = [&](const Status& status) {
-      for (size_t j = begin; j < begin + count; ++j) prepared.results[prepared.valid[j]] = status;
+  // With background threads the encoders run there, and this thread converts the next pass
+  // and scores the previous one meanwhile; passes overlap by one, and env histories still
+  // advance in order.
+  const bool background_threads = pool != nullptr && pool->background_threads() > 0;
+  struct Pass {
+    size_t begin = 0, count = 0;
+    std::vector<float> pixels;  // read by `encoding` until it finishes
+    StatusOr<std::unique_ptr<EncoderPass>> encoding = InternalError("not started");
+  };
+  auto start = [&](size_t begin) {
+    auto pass = std::make_unique<Pass>();
+    pass->begin = begin;
+    pass->count = std::min(pass_frames, prepared.valid.size() - begin);
+    pass->pixels = EncoderInput(prepared.frames.data() + begin, pass->count, model_,
+                                background_threads ? nullptr : pool, kBackground);
+    pass->encoding = snapshot_->StartEncode(pass->pixels.data(), static_cast<int>(pass->count),
+                                            pool, kBackground);
+    return pass;
+  };
+  auto finish = [&](Pass& pass) {
+    auto fail = [&](const Status& status) {
+      for (size_t j = pass.begin; j < pass.begin + pass.count; ++j) {
+        prepared.results[prepared.valid[j]] = status;
+      }
     };
-    auto pass = snapshot_->StartEncode(pixels.data(), static_cast<int>(count), limits_.compute_pool,
-                                       kBackground);
-    if (!pass.ok()) {
-      fail_pass(pass.status());
-      continue;
-    }
-    (*pass)->Help();
-    auto encoded = (*pass)->Finish();
-    if (!encoded.ok()) {
-      fail_pass(encoded.status());
-      continue;
-    }
+    if (!pass.encoding.ok()) return fail(pass.encoding.status());
+    (*pass.encoding)->Help();  // runs the members here only without background threads
+    auto encoded = (*pass.encoding)->Finish();
+    if (!encoded.ok()) return fail(encoded.status());
     std::vector<const ObservationView*> rows;
-    rows.reserve(count);
-    for (size_t j = begin; j < begin + count; ++j) rows.push_back(&batch[prepared.valid[j]]);
+    rows.reserve(pass.count);
+    for (size_t j = pass.begin; j < pass.begin + pass.count; ++j) {
+      rows.push_back(&batch[prepared.valid[j]]);
+    }
     const PassPlan plan = AdvanceStreams(streams_, *encoded, rows);
     std::vector<StatusOr<RewardValues>> scored = ScoreRows(*snapshot_, rule_, *encoded, plan);
-    for (size_t j = 0; j < count; ++j) {
-      prepared.results[prepared.valid[begin + j]] = std::move(scored[j]);
+    for (size_t j = 0; j < pass.count; ++j) {
+      prepared.results[prepared.valid[pass.begin + j]] = std::move(scored[j]);
     }
+  };
+  std::unique_ptr<Pass> current;
+  for (size_t begin = 0; begin < prepared.valid.size(); begin += pass_frames) {
+    std::unique_ptr<Pass> next = start(begin);
+    if (current != nullptr) finish(*current);
+    current = std::move(next);
   }
+  if (current != nullptr) finish(*current);
   if (counters_ != nullptr) {
     uint64_t ok = 0;
     for (const auto& result : prepared.results) ok += result.ok() ? 1 : 0;

@@ -45,7 +45,10 @@ int Run(const ServerOptions& options) {
   // LibTorch's own OpenMP pool stays at one thread (see services/reward/compute_pool.h).
   const int cores = std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
   ConfigureComputeThreads(1);
-  ComputePool compute_pool(options.compute_threads > 0 ? options.compute_threads : cores);
+  // As many background threads (SCHED_IDLE) for RelabelRewards' passes: a relabel uses the
+  // cores the live traffic leaves idle and gives them back at once.
+  const int compute_threads = options.compute_threads > 0 ? options.compute_threads : cores;
+  ComputePool compute_pool(compute_threads, /*background_threads=*/compute_threads);
   auto token = ReadBearerToken(options.auth_token_file, options.auth_token_env);
   auto credentials =
       ServerCredentialsFromFiles(options.tls_cert, options.tls_key, options.tls_client_ca);
