@@ -199,10 +199,22 @@ int main(int argc, char** argv) {
     f["service_p99_ms_single_env"] = Percentile(latencies, 0.99);
   }
 
+  if (wanted("service_rss_mib_100k_steps")) {
+    const double rss_before = server.RssMiB("VmRSS:");
+    const std::string long_run = NewSession(*client);  // 4 streams x 16 envs x 1563 steps = 100k
+    f["service_frames_per_s_100k_run"] = Drive(*client, long_run, 4, 16, raw84, 1563, 600);
+    f["service_rss_mib_100k_steps"] = server.RssMiB("VmRSS:");
+    f["service_rss_mib_before_100k"] = rss_before;
+    f["service_peak_rss_mib"] = server.RssMiB("VmHWM:");
+    auto stats = client->GetStats(long_run);
+    if (stats.ok()) f["service_replay_mib_100k_steps"] = stats->replay().bytes() / 1048576.0;
+  }
+
   // Relabelling an off-policy learner's buffer: 100k raw 84 x 84 frames in 100-step episodes
   // (16 envs), as 10 RelabelRewards calls of 10k frames (one call needs all its frames in the
   // client's memory at once: 10k are 210 MB). Then the single-env step latency while
-  // relabels run without a pause, beside the figure without them measured above.
+  // relabels run without a pause, beside the figure without them measured above. After the
+  // 100k-step run, so that its RSS figures do not include the relabel's buffers.
   if (wanted("relabel")) {
     const std::string buffer_session = NewSession(*client);
     std::vector<ar3l::v1::Observation> buffer;
@@ -251,17 +263,7 @@ int main(int argc, char** argv) {
       f["service_p99_ms_single_env_during_relabel"] = Percentile(latencies, 0.99);
       f["relabel_calls_during_latency_run"] = background_calls.load();
     }
-  }
-
-  if (wanted("service_rss_mib_100k_steps")) {
-    const double rss_before = server.RssMiB("VmRSS:");
-    const std::string long_run = NewSession(*client);  // 4 streams x 16 envs x 1563 steps = 100k
-    f["service_frames_per_s_100k_run"] = Drive(*client, long_run, 4, 16, raw84, 1563, 600);
-    f["service_rss_mib_100k_steps"] = server.RssMiB("VmRSS:");
-    f["service_rss_mib_before_100k"] = rss_before;
-    f["service_peak_rss_mib"] = server.RssMiB("VmHWM:");
-    auto stats = client->GetStats(long_run);
-    if (stats.ok()) f["service_replay_mib_100k_steps"] = stats->replay().bytes() / 1048576.0;
+    f["service_rss_mib_after_relabel"] = server.RssMiB("VmRSS:");
   }
 
   for (const auto& [name, value] : f) std::printf("%-36s %12.3f\n", name.c_str(), value);
