@@ -415,6 +415,10 @@ def test_lease_ingest_and_fail(client: ar3l.RewardClient, make_session: Any) -> 
     by_id = {q.id: q for q in again}
     assert queries[1].id in by_id and by_id[queries[1].id].attempts == 1
     assert queries[0].id not in by_id  # labelled: never leased again
+    # `labels` counts what the trainer has loaded, which trails ingestion a little.
+    deadline = time.monotonic() + 10
+    while session.refresh().info.counters.labels < 1 and time.monotonic() < deadline:
+        time.sleep(0.05)
     counters = session.refresh().info.counters
     assert counters.queries_labelled == 1 and counters.labels == 1
 
