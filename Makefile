@@ -6,7 +6,7 @@ JOBS ?= $(shell nproc)
 PYTHON := /usr/bin/python3
 CMAKE_FLAGS ?=
 
-.PHONY: all deps configure build test test-cpp test-python bench demo format clean sanitize
+.PHONY: all deps configure build test test-cpp test-python bench demo cartpole format clean sanitize
 
 all: build
 
@@ -45,6 +45,18 @@ bench: build
 demo: build
 	PYTHONPATH=$(BUILD)/python:clients/python $(PYTHON) examples/ringworld/run_demo.py \
 	  --build $(BUILD) $(if $(VLM),--vlm $(VLM)) $(if $(VLM_MODEL),--model $(VLM_MODEL)) $(DEMO_ARGS)
+
+# The paper's CartPole result (Table 2, Gym column): SAC agents learn to balance the pole from
+# AR3L rewards of the rendered frames only, with the paper's settings (k 16, tau 0.52, 50 pairs
+# and 50 reward-model updates per 1000 env steps). Reward server and labeler on free loopback
+# ports with a temporary database (scripted teacher at the paper's label accuracy 0.91; a real
+# VLM with VLM=... as for `make demo`); variants absolute, relative, dual, dual_potential plus
+# the oracle (ground-truth reward) and random rows, 3 seeds each; the table, then
+# demo-results/cartpole.json and cartpole.png. About 40 minutes on 2 cores.
+# CARTPOLE_ARGS=... passes more flags (run_cartpole.py --help). See examples/cartpole/README.md.
+cartpole: build
+	PYTHONPATH=$(BUILD)/python:clients/python $(PYTHON) examples/cartpole/run_cartpole.py \
+	  --build $(BUILD) $(if $(VLM),--vlm $(VLM)) $(if $(VLM_MODEL),--model $(VLM_MODEL)) $(CARTPOLE_ARGS)
 
 # AddressSanitizer + UBSan build and test run in its own build folder.
 sanitize:
