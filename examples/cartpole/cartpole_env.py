@@ -47,10 +47,12 @@ _POLE_MASS = 0.1
 _HALF_LENGTH = 0.5
 _DT = 0.02
 
-# Picture geometry, in pixels of the 200 x 200 frame (row 0 at the top).
-_TRACK_ROW = 160  # the track line; the cart's top edge is drawn 15 px above its centre
-_CART_HALF_W, _CART_HALF_H = 25.0, 15.0
-_AXLE_ROW = _TRACK_ROW - 7.5  # the hinge sits a quarter of the cart's height above its centre
+# Picture geometry, in pixels of the 200 x 200 frame (row 0 at the top), measured on the
+# dataset's frames: the track is row 159, the cart rows 144-174 and columns 75-125, the axle's
+# centre pixel (152, 100), the pole 120 px long above the axle and 5 px below it.
+_TRACK_ROW = 159
+_CART_ROWS, _CART_COLS = (144, 175), (75, 126)
+_AXLE_ROW, _AXLE_COL = 152.0, 100.0  # pygame's integer axle point (152, 100)
 _POLE_HALF_W = 5.0
 _POLE_LENGTH = 125.0  # 2 * half-length at 125 px per metre (the Gym scale at 600 px)
 _AXLE_RADIUS = 5.0
@@ -73,9 +75,7 @@ def _background() -> np.ndarray:
     """The frame without the pole: white, track line, cart."""
     image = np.full((FRAME_SIDE, FRAME_SIDE, 3), 255, np.uint8)
     image[_TRACK_ROW, :] = 0
-    c = FRAME_SIDE / 2.0
-    top, bottom = int(round(_TRACK_ROW - _CART_HALF_H)), int(round(_TRACK_ROW + _CART_HALF_H))
-    image[top:bottom, int(c - _CART_HALF_W) : int(c + _CART_HALF_W)] = 0
+    image[_CART_ROWS[0] : _CART_ROWS[1], _CART_COLS[0] : _CART_COLS[1]] = 0
     return image
 
 
@@ -90,7 +90,7 @@ _SY = (np.arange(_ROW0, _ROW1)[:, None] + _offsets[None, :]).reshape(-1)
 _SX = (np.arange(_COL0, _COL1)[:, None] + _offsets[None, :]).reshape(-1)
 # Coordinates relative to the axle, y pointing up.
 _DY = (_AXLE_ROW - _SY)[:, None]
-_DX = (_SX - FRAME_SIDE / 2.0)[None, :]
+_DX = (_SX - _AXLE_COL)[None, :]
 _AXLE_COVER = (
     (_DX**2 + _DY**2 <= _AXLE_RADIUS**2)
     .reshape(_ROW1 - _ROW0, _SUPERSAMPLE, _COL1 - _COL0, _SUPERSAMPLE)

@@ -32,7 +32,9 @@ import argparse
 import contextlib
 import json
 import math
+import multiprocessing
 import os
+import queue
 import signal
 import sqlite3
 import sys
@@ -160,6 +162,7 @@ class Run:
     reward_mismatches: int = 0
     waiting_s: float = 0.0
     wall_s: float = 0.0
+    cpu_s: float = 0.0
     error: str = ""
     done: bool = False
 
@@ -699,6 +702,45 @@ def progress_lines(runs: List[Run], config: CartPoleConfig, t: float) -> List[st
     return lines
 
 
+def run_worker(
+    variant: str,
+    seed: int,
+    address: str,
+    config_fields: Dict[str, Any],
+    database: Path,
+    build: Path,
+    updates: Any,
+    stop: Any,
+) -> None:
+    """One run in its own process: trains it and sends ("progress", fields) snapshots of its
+    Run every 2 s and ("final", fields) at the end to the `updates` queue."""
+    if str(build / "python") not in sys.path:
+        sys.path.insert(0, str(build / "python"))
+    config = CartPoleConfig(**config_fields)
+    run = Run(variant, seed)
+    client = None
+    if VARIANTS[variant].reward == "ar3l":
+        import ar3l
+
+        client = ar3l.RewardClient(address, timeout=120.0)
+
+    def report() -> None:
+        while not run.done and not stop.is_set():
+            run.cpu_s = time.process_time()
+            updates.put(("progress", asdict(run)))
+            time.sleep(2.0)
+
+    threading.Thread(target=report, daemon=True).start()
+    try:
+        train(run, client, config, stop, database)
+    finally:
+        run.done = True
+        run.cpu_s = time.process_time()
+        updates.put(("final", asdict(run)))
+        if client is not None:
+            client.close()
+
+
 def run_experiment(
     config: CartPoleConfig,
     build: Path,
@@ -718,29 +760,56 @@ def run_experiment(
         if str(build / "python") not in sys.path:
             sys.path.insert(0, str(build / "python"))
     started = time.monotonic()
-    stop = threading.Event()
+    # One process per run: SAC's small tensor ops hold the GIL, so runs in threads of one
+    # process shared one core (measured: 1.6 env steps/s per run for 15 runs, a third of what
+    # the two cores give in processes).
+    context = multiprocessing.get_context("spawn")  # no fork of a process with gRPC threads
+    stop = context.Event()
+    updates = context.Queue()
     runs = [Run(v, s) for v in config.variants for s in config.seeds]
     scripted = ["--scripted-mistake", str(config.teacher_mistake), "--scripted-seed", "1"]
     with running_services(config, build, log=log, scripted_args=scripted) as services:
-        import ar3l
-
-        client = ar3l.RewardClient(services["server"].address, timeout=120.0)
+        address = services["server"].address
         database = services["dir"] / "ar3l.db"
-        threads = [
-            threading.Thread(target=train, args=(r, client, config, stop, database), daemon=True,
-                             name=f"{r.variant}-s{r.seed}")
+        workers = [
+            context.Process(target=run_worker, name=f"{r.variant}-s{r.seed}", daemon=True,
+                            args=(r.variant, r.seed, address, asdict(config), database, build,
+                                  updates, stop))
             for r in runs
         ]  # fmt: skip
+        index = {(r.variant, r.seed): i for i, r in enumerate(runs)}
+        final = set()
+
+        def drain(wait_s: float) -> None:
+            deadline = time.monotonic() + wait_s
+            while True:
+                try:
+                    kind, fields = updates.get(timeout=max(0.0, deadline - time.monotonic()))
+                except queue.Empty:
+                    return
+                key = (fields["variant"], fields["seed"])
+                if key in final:
+                    continue  # a progress snapshot that overtook the final one
+                runs[index[key]] = Run(**fields)
+                if kind == "final":
+                    final.add(key)
+
         try:
-            for thread in threads:
-                thread.start()
+            for worker in workers:
+                worker.start()
             next_print = time.monotonic() + progress_every_s
-            while any(t.is_alive() for t in threads):
-                time.sleep(0.2)
+            while len(final) < len(runs):
+                drain(0.2)
                 failed = [r for r in runs if r.error]
                 if failed:
                     raise DemoError(f"run {failed[0].variant}/seed {failed[0].seed} failed: "
                                     f"{failed[0].error}")  # fmt: skip
+                ended = [(w, key) for w, key in zip(workers, index) if w.exitcode is not None]
+                if any(key not in final for _, key in ended):
+                    drain(2.0)  # its final snapshot may still be in the queue
+                    for worker, key in ended:
+                        if key not in final:
+                            raise DemoError(f"run {worker.name} died (exit code {worker.exitcode})")
                 if progress_every_s > 0 and time.monotonic() >= next_print:
                     for line in progress_lines(runs, config, time.monotonic() - started):
                         log(line)
@@ -748,22 +817,19 @@ def run_experiment(
                     if line:
                         log(line)
                     next_print = time.monotonic() + progress_every_s
-            failed = [r for r in runs if r.error or not r.done]
-            if failed:
-                raise DemoError(f"run {failed[0].variant}/seed {failed[0].seed} failed: "
-                                f"{failed[0].error}")  # fmt: skip
             lab = labeler_stats(services["labeler"].address)
             cpu = {
                 "reward_server": cpu_seconds(services["server"]),
                 "labeler": cpu_seconds(services["labeler"]),
-                "job_python": round(time.process_time(), 1),
+                "runs": round(sum(r.cpu_s for r in runs), 1),
             }
         finally:
             stop.set()
-            deadline = time.monotonic() + 10
-            for thread in threads:
-                thread.join(timeout=max(0.0, deadline - time.monotonic()))
-            client.close()
+            deadline = time.monotonic() + 20
+            for worker in workers:
+                worker.join(timeout=max(0.0, deadline - time.monotonic()))
+                if worker.is_alive():
+                    worker.kill()
     results = summarize(runs, config, time.monotonic() - started)
     results["cpu_s"] = cpu
     teacher = teacher_accuracy(runs)
