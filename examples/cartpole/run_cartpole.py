@@ -324,6 +324,34 @@ def probe_reward_model(session: Any, config: CartPoleConfig) -> Dict[str, Any]:
     }
 
 
+def probe_episodes(session: Any, agent: Any, config: CartPoleConfig, rng: Any) -> Dict[str, Any]:
+    """The final models' rewards along two whole episodes, relabelled (no side effect): one of
+    the final policy and one of a random policy, from the same start. A reward the agent can
+    learn from gives the better episode (higher ground-truth return) the higher sum."""
+    out = {}
+    for name, policy in (
+        ("policy", lambda o: agent.act(o, deterministic=True)),
+        ("random", lambda o: rng.uniform(-1, 1, (len(o), 1))),
+    ):
+        env = CartPoleEnv()
+        obs, _ = env.reset(seed=2_000_000)
+        frames, truth = [downsample(env.render(), config.input_side)], 0.0
+        info: Dict[str, Any] = {}
+        for _ in range(HORIZON):
+            obs, reward, _, _, info = env.step(policy(obs[None])[0])
+            frames.append(downsample(env.render(), config.input_side))
+            truth += reward
+        batch = session.relabel(frames, "probe", name, range(len(frames)))
+        out[name] = {
+            "ground_truth_return": round(truth, 1),
+            "success": bool(info["success"]),
+            "dual_sum": round(float(np.sum(batch.dual[1:])), 2),
+            "absolute_sum": round(float(np.sum(batch.absolute[1:])), 2),
+            "relative_sum": round(float(np.sum(batch.relative[1:])), 2),
+        }
+    return out
+
+
 # ---- training ------------------------------------------------------------------------------
 
 
@@ -480,6 +508,7 @@ def train_ar3l(
     run.labels = int(c.labels)
     run.model_version = int(stats.model_version)
     run.reward_model = probe_reward_model(session, config)
+    run.reward_model["episodes"] = probe_episodes(session, agent, config, rng)
     run.teacher = label_agreement(database, session.id)  # before the labels go with the session
     session.delete()  # its figures collected; the server stops training it
 
