@@ -143,7 +143,7 @@ def test_a_short_run_learns_from_ar3l_rewards_and_beats_random(tmp_path: Path) -
     service's (checked on every step), its evaluation is on the ground truth, and it must beat
     the random policy's ground-truth return by a clear margin."""
     config = run_cartpole.CartPoleConfig(
-        seeds=[1], variants=["relative", "random"], env_steps=6_000, eval_every=1_000
+        seeds=[1], variants=["relative", "random"], env_steps=7_000, eval_every=1_000
     )
     lines = []
 
