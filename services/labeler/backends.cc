@@ -92,6 +92,10 @@ class VlmBackend final : public Backend {
         if (http.status().code() == StatusCode::kCancelled) return http.status();
         last_error = Status(http.status().code(),
                             wire::RedactSecrets(http.status().message(), config_.api_key));
+        // A body over --max-response-bytes would most likely come back as big: fail the query.
+        if (http.status().code() == StatusCode::kResourceExhausted) {
+          return Status(last_error.code(), "backend " + config_.kind + ": " + last_error.message());
+        }
       } else {
         ChatReply reply = format_->ParseReply(*http);
         const uint32_t tokens = reply.input_tokens + reply.output_tokens;

@@ -81,8 +81,9 @@ class Backend {
   // Runs the conversation for one pair. An answer without a label (unparseable, safety block,
   // scripted skip) is a value, not an error. Errors: FAILED_PRECONDITION (backend paused after
   // a bad key / billing / unknown model; scripted without ground truth), RESOURCE_EXHAUSTED
-  // (quota), UNAVAILABLE (retry cap reached), DEADLINE_EXCEEDED (slower than the timeout),
-  // INVALID_ARGUMENT (the API rejected this request), CANCELLED (shutdown).
+  // (quota, or a reply over --max-response-bytes), UNAVAILABLE (retry cap reached),
+  // DEADLINE_EXCEEDED (slower than the timeout), INVALID_ARGUMENT (the API rejected this request),
+  // CANCELLED (shutdown).
   virtual StatusOr<PairAnswer> Ask(const PairTask& task) = 0;
 
   const BackendConfig& config() const { return config_; }

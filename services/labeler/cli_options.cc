@@ -207,6 +207,8 @@ StatusOr<CommonOptions> ParseCommonOptions(const std::vector<Flag>& flags, std::
     else if (name == "max-retry-hint-ms") status = set_ms(b.retry.max_server_hint, 0, 3'600'000);
     else if (name == "timeout-ms") status = set_ms(b.http.total_timeout, 1, 3'600'000);
     else if (name == "connect-timeout-ms") status = set_ms(b.http.connect_timeout, 1, 600'000);
+    else if (name == "max-response-bytes")
+      status = set_int(b.http.max_response_bytes, 1024, 1 << 30);
     else if (name == "ca-file") b.http.ca_file = flag.value;
     else if (name == "scripted-beta") status = set_double(b.scripted.beta, 0, 1e9);
     else if (name == "scripted-mistake") status = set_double(b.scripted.mistake, 0, 1);
@@ -281,6 +283,8 @@ std::string CommonOptionsHelp() {
   --max-retry-hint-ms MS    longest server retry hint honoured (default 60000)
   --timeout-ms MS           total time per HTTP attempt (default 120000)
   --connect-timeout-ms MS   default 10000
+  --max-response-bytes N    cap on a reply's body once decompressed; longer fails the query
+                            (default 16777216 = 16 MiB; 1024..1073741824)
   --ca-file PEM             extra CA bundle; TLS verification is always on
   --scripted-beta B         Bradley-Terry temperature (default 0 = rational)
   --scripted-mistake P      flip probability (default 0)

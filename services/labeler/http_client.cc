@@ -19,9 +19,23 @@ struct SlistDeleter {
 };
 using Slist = std::unique_ptr<curl_slist, SlistDeleter>;
 
+struct BodySink {
+  std::string* body;
+  size_t limit;
+  bool over_limit = false;
+};
+
+// libcurl hands over decoded bytes (transparent decompression is on), so this bounds what a
+// gzip bomb can cost. Returning less than given aborts the transfer (CURLE_WRITE_ERROR).
 size_t WriteBody(char* data, size_t size, size_t count, void* user) {
-  static_cast<std::string*>(user)->append(data, size * count);
-  return size * count;
+  auto* sink = static_cast<BodySink*>(user);
+  const size_t bytes = size * count;
+  if (bytes > sink->limit - sink->body->size()) {
+    sink->over_limit = true;
+    return 0;
+  }
+  sink->body->append(data, bytes);
+  return bytes;
 }
 
 size_t WriteHeader(char* data, size_t size, size_t count, void* user) {
@@ -134,6 +148,7 @@ StatusOr<HttpReply> HttpClient::Perform(const HttpPost& post, bool is_get,
   }
 
   HttpReply reply;
+  BodySink sink{&reply.body, options_.max_response_bytes};
   char error_buffer[CURL_ERROR_SIZE] = {0};
   curl_easy_setopt(curl, CURLOPT_URL, post.url.c_str());
   if (is_get) {
@@ -158,7 +173,10 @@ StatusOr<HttpReply> HttpClient::Perform(const HttpPost& post, bool is_get,
   curl_easy_setopt(curl, CURLOPT_FOLLOWLOCATION, 0L);
   curl_easy_setopt(curl, CURLOPT_ERRORBUFFER, error_buffer);
   curl_easy_setopt(curl, CURLOPT_WRITEFUNCTION, WriteBody);
-  curl_easy_setopt(curl, CURLOPT_WRITEDATA, &reply.body);
+  curl_easy_setopt(curl, CURLOPT_WRITEDATA, &sink);
+  // Also refuses a too-long Content-Length up front (the write callback covers the rest).
+  curl_easy_setopt(curl, CURLOPT_MAXFILESIZE_LARGE,
+                   static_cast<curl_off_t>(options_.max_response_bytes));
   curl_easy_setopt(curl, CURLOPT_HEADERFUNCTION, WriteHeader);
   curl_easy_setopt(curl, CURLOPT_HEADERDATA, &reply.headers);
   curl_easy_setopt(curl, CURLOPT_NOPROGRESS, 0L);
@@ -175,6 +193,11 @@ StatusOr<HttpReply> HttpClient::Perform(const HttpPost& post, bool is_get,
         std::string(is_get ? "HTTP GET from " : "HTTP POST to ") + HostOf(post.url) + ": ";
     // A failed transfer may leave the connection in any state; a fresh handle is safer.
     if (code == CURLE_ABORTED_BY_CALLBACK) return CancelledError(where + "cancelled");
+    if (sink.over_limit || code == CURLE_FILESIZE_EXCEEDED) {
+      return ResourceExhaustedError(where + "response body over the limit of " +
+                                    std::to_string(options_.max_response_bytes) +
+                                    " bytes (--max-response-bytes)");
+    }
     if (code == CURLE_OPERATION_TIMEDOUT) return DeadlineExceededError(where + detail);
     return UnavailableError(where + detail);
   }

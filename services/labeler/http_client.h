@@ -5,6 +5,7 @@
 
 #include <atomic>
 #include <chrono>
+#include <cstddef>
 #include <memory>
 #include <mutex>
 #include <string>
@@ -22,6 +23,9 @@ struct HttpClientOptions {
   bool verify_tls = true;     // off only for a self-signed local server, never by default
   std::string ca_file;        // extra CA bundle (PEM); empty = the system's
   std::string user_agent = "ar3l-labeler/1";
+  // Cap on a response body once decoded (--max-response-bytes): a gzip bomb must not exhaust
+  // memory. A longer body aborts the transfer with RESOURCE_EXHAUSTED.
+  size_t max_response_bytes = size_t(16) << 20;
 };
 
 struct HttpPost {
@@ -49,7 +53,8 @@ class HttpClient {
 
   // Any HTTP status is a reply (the caller classifies it). Transport failures are errors:
   // DEADLINE_EXCEEDED for a timeout, UNAVAILABLE for connect/DNS/TLS/reset failures,
-  // CANCELLED when `cancel` became true. Messages name the host, never headers or bodies.
+  // CANCELLED when `cancel` became true, RESOURCE_EXHAUSTED for a body over
+  // max_response_bytes. Messages name the host, never headers or bodies.
   StatusOr<HttpReply> Post(const HttpPost& post, const std::atomic<bool>* cancel = nullptr);
   // A GET of `url` (control and health endpoints), same rules.
   StatusOr<HttpReply> Get(const std::string& url);

@@ -4,7 +4,6 @@
 #include <cmath>
 #include <ctime>
 #include <nlohmann/json.hpp>
-#include <regex>
 
 #include "services/common/codec.h"
 #include "services/labeler/prompts.h"
@@ -17,9 +16,58 @@ using std::chrono::milliseconds;
 
 // ---- shared helpers -------------------------------------------------------------------------
 
-// The JSON body, or null when it is not JSON.
-json ParseJsonBody(const std::string& body) {
-  return json::parse(body, /*cb=*/nullptr, /*allow_exceptions=*/false);
+// Real replies nest fewer than 10 levels. nlohmann parses any depth iteratively, but copying
+// a parsed value recurses once per level: a 2 MB body of 1,000,000 '[' overflowed the stack.
+constexpr int kMaxJsonDepth = 64;
+
+// Whether objects and arrays in `text` nest deeper than `limit`, counting brackets outside
+// strings. Linear and allocation-free, so a deep body is refused before any DOM is built.
+bool NestedDeeperThan(std::string_view text, int limit) {
+  int depth = 0;
+  bool in_string = false;
+  for (size_t i = 0; i < text.size(); ++i) {
+    const char c = text[i];
+    if (in_string) {
+      if (c == '\\') {
+        ++i;  // the escaped character cannot end the string
+      } else if (c == '"') {
+        in_string = false;
+      }
+    } else if (c == '"') {
+      in_string = true;
+    } else if (c == '{' || c == '[') {
+      if (++depth > limit) return true;
+    } else if ((c == '}' || c == ']') && depth > 0) {
+      --depth;
+    }
+  }
+  return false;
+}
+
+struct ParsedBody {
+  json value;             // a discarded value when the body is not JSON or too deep
+  bool too_deep = false;  // refused unparsed: nested deeper than kMaxJsonDepth
+};
+
+const char* const kTooDeep = "JSON nested deeper than 64 levels";
+
+ParsedBody ParseJsonBody(const std::string& body) {
+  static_assert(kMaxJsonDepth == 64, "keep kTooDeep in step");
+  ParsedBody parsed;
+  if (NestedDeeperThan(body, kMaxJsonDepth)) {
+    parsed.too_deep = true;
+    return parsed;
+  }
+  parsed.value = json::parse(body, /*cb=*/nullptr, /*allow_exceptions=*/false);
+  return parsed;
+}
+
+// object[key] by reference (null when absent): values are never copied, see kMaxJsonDepth.
+const json& MemberOrNull(const json& object, const char* key) {
+  static const json kNull;
+  if (!object.is_object()) return kNull;
+  auto it = object.find(key);
+  return it != object.end() ? *it : kNull;
 }
 
 std::string StringAt(const json& object, const char* key) {
@@ -44,10 +92,12 @@ void MarkMalformed(ChatReply& reply, const std::string& what) {
   reply.failure_reason = "malformed response from the VLM API (" + what + ")";
 }
 
-void FinishErrorReply(ChatReply& reply, const std::string& provider_message) {
+void FinishErrorReply(ChatReply& reply, const ParsedBody& parsed,
+                      const std::string& provider_message) {
   wire::ClassifyHttpStatus(reply.http_status, reply);
   std::string reason = "HTTP " + std::to_string(reply.http_status);
   if (!provider_message.empty()) reason += ": " + wire::RedactSecrets(provider_message);
+  if (parsed.too_deep) reason += std::string(" (error body ignored: ") + kTooDeep + ")";
   reply.failure_reason = reason;
 }
 
@@ -116,13 +166,14 @@ class GeminiFormat final : public WireFormat {
   ChatReply ParseReply(const HttpReply& http) const override {
     ChatReply reply;
     reply.http_status = http.status;
-    const json body = ParseJsonBody(http.body);
+    const ParsedBody parsed = ParseJsonBody(http.body);
+    const json& body = parsed.value;
     if (http.status / 100 != 2) {
-      ParseError(http, body, reply);
+      ParseError(http, parsed, reply);
       return reply;
     }
     if (!body.is_object()) {
-      MarkMalformed(reply, "not JSON");
+      MarkMalformed(reply, parsed.too_deep ? kTooDeep : "not JSON");
       return reply;
     }
     if (auto usage = body.find("usageMetadata"); usage != body.end()) {
@@ -170,20 +221,20 @@ class GeminiFormat final : public WireFormat {
     return {{"inline_data", {{"mime_type", image.mime_type}, {"data", Base64Encode(image.bytes)}}}};
   }
 
-  static void ParseError(const HttpReply& http, const json& body, ChatReply& reply) {
-    const json error = body.is_object() && body.contains("error") ? body["error"] : json();
-    FinishErrorReply(reply, StringAt(error, "message"));
+  static void ParseError(const HttpReply& http, const ParsedBody& parsed, ChatReply& reply) {
+    const json& error = MemberOrNull(parsed.value, "error");
+    FinishErrorReply(reply, parsed, StringAt(error, "message"));
     const std::string status = StringAt(error, "status");
     if (!status.empty()) reply.failure_reason += " (" + status + ")";
-    if (error.is_object() && error.contains("details") && error["details"].is_array()) {
-      for (const json& detail : error["details"]) {
+    if (const json& details = MemberOrNull(error, "details"); details.is_array()) {
+      for (const json& detail : details) {
         const std::string type = StringAt(detail, "@type");
         if (type.find("RetryInfo") != std::string::npos) {
           reply.retry_after = wire::ParseDurationString(StringAt(detail, "retryDelay"));
         }
-        if (type.find("QuotaFailure") != std::string::npos && detail.contains("violations") &&
-            detail["violations"].is_array()) {
-          for (const json& violation : detail["violations"]) {
+        const json& violations = MemberOrNull(detail, "violations");
+        if (type.find("QuotaFailure") != std::string::npos && violations.is_array()) {
+          for (const json& violation : violations) {
             const std::string quota = StringAt(violation, "quotaId");
             if (quota.find("PerDay") != std::string::npos) {
               reply.failure = Failure::kBackendPaused;
@@ -232,11 +283,12 @@ class OpenAiFormat final : public WireFormat {
   ChatReply ParseReply(const HttpReply& http) const override {
     ChatReply reply;
     reply.http_status = http.status;
-    const json body = ParseJsonBody(http.body);
+    const ParsedBody parsed = ParseJsonBody(http.body);
+    const json& body = parsed.value;
     if (http.status / 100 != 2) {
-      const json error = body.is_object() && body.contains("error") ? body["error"] : json();
+      const json& error = MemberOrNull(body, "error");
       // Some compatible servers send {"error": "text"}.
-      FinishErrorReply(reply,
+      FinishErrorReply(reply, parsed,
                        error.is_string() ? error.get<std::string>() : StringAt(error, "message"));
       const std::string code = StringAt(error, "code");
       const std::string type = StringAt(error, "type");
@@ -252,7 +304,7 @@ class OpenAiFormat final : public WireFormat {
       return reply;
     }
     if (!body.is_object()) {
-      MarkMalformed(reply, "not JSON");
+      MarkMalformed(reply, parsed.too_deep ? kTooDeep : "not JSON");
       return reply;
     }
     if (auto usage = body.find("usage"); usage != body.end()) {
@@ -267,9 +319,9 @@ class OpenAiFormat final : public WireFormat {
     }
     const json& choice = (*choices)[0];
     reply.finish_reason = StringAt(choice, "finish_reason");
-    const json message = choice.value("message", json::object());
+    const json& message = MemberOrNull(choice, "message");
     if (message.is_object()) {
-      const json content = message.value("content", json());
+      const json& content = MemberOrNull(message, "content");
       if (content.is_string()) {
         reply.text = content.get<std::string>();
       } else if (content.is_array()) {  // some servers return content parts
@@ -323,11 +375,12 @@ class AnthropicFormat final : public WireFormat {
   ChatReply ParseReply(const HttpReply& http) const override {
     ChatReply reply;
     reply.http_status = http.status;
-    const json body = ParseJsonBody(http.body);
+    const ParsedBody parsed = ParseJsonBody(http.body);
+    const json& body = parsed.value;
     if (http.status / 100 != 2) {
-      const json error = body.is_object() && body.contains("error") ? body["error"] : json();
+      const json& error = MemberOrNull(body, "error");
       const std::string message = StringAt(error, "message");
-      FinishErrorReply(reply, message);
+      FinishErrorReply(reply, parsed, message);
       const std::string type = StringAt(error, "type");
       if (!type.empty()) reply.failure_reason += " (" + type + ")";
       if (type == "billing_error" || message.find("credit balance") != std::string::npos) {
@@ -338,7 +391,7 @@ class AnthropicFormat final : public WireFormat {
       return reply;
     }
     if (!body.is_object()) {
-      MarkMalformed(reply, "not JSON");
+      MarkMalformed(reply, parsed.too_deep ? kTooDeep : "not JSON");
       return reply;
     }
     if (auto usage = body.find("usage"); usage != body.end()) {
@@ -422,52 +475,107 @@ void ClassifyHttpStatus(long status, ChatReply& reply) {
   }
 }
 
+namespace {
+
+// A whole string that is one finite number >= 0, or nothing ("inf", "nan", "-5", "5x").
+std::optional<double> NonNegativeNumber(std::string_view text) {
+  const std::string number(text);
+  char* end = nullptr;
+  const double value = std::strtod(number.c_str(), &end);
+  if (end == number.c_str() || *end != '\0' || !std::isfinite(value) || value < 0) {
+    return std::nullopt;
+  }
+  return value;
+}
+
+// Rounds up to whole milliseconds, clamped before the conversion: a double beyond int64's
+// range (1e300 s) is undefined behaviour to convert and came out as INT64_MIN, a negative wait
+// that slipped under max_server_hint.
+milliseconds ClampedMilliseconds(double ms) {
+  const double longest = static_cast<double>(kLongestRetryHint.count());
+  return ms >= longest ? kLongestRetryHint : milliseconds(static_cast<int64_t>(std::ceil(ms)));
+}
+
+}  // namespace
+
 std::optional<milliseconds> ParseDurationString(std::string_view text) {
   while (!text.empty() && std::isspace(static_cast<unsigned char>(text.back())))
     text.remove_suffix(1);
   if (text.empty() || text.back() != 's') return std::nullopt;
   text.remove_suffix(1);
-  const std::string number(text);
-  char* end = nullptr;
-  const double seconds = std::strtod(number.c_str(), &end);
-  if (end == number.c_str() || *end != '\0' || !std::isfinite(seconds) || seconds < 0) {
-    return std::nullopt;
-  }
-  return milliseconds(static_cast<int64_t>(std::ceil(seconds * 1000)));
+  const std::optional<double> seconds = NonNegativeNumber(text);
+  if (!seconds) return std::nullopt;
+  return ClampedMilliseconds(*seconds * 1000);
 }
 
 std::optional<milliseconds> RetryAfterFromHeaders(const HttpReply& reply) {
   if (const std::string* ms = reply.Header("retry-after-ms")) {
-    char* end = nullptr;
-    const double value = std::strtod(ms->c_str(), &end);
-    if (end != ms->c_str() && std::isfinite(value) && value >= 0) {
-      return milliseconds(static_cast<int64_t>(std::ceil(value)));
+    if (const std::optional<double> value = NonNegativeNumber(*ms)) {
+      return ClampedMilliseconds(*value);
     }
   }
   if (const std::string* after = reply.Header("retry-after")) {
-    char* end = nullptr;
-    const double seconds = std::strtod(after->c_str(), &end);
-    if (end != after->c_str() && *end == '\0' && std::isfinite(seconds) && seconds >= 0) {
-      return milliseconds(static_cast<int64_t>(std::ceil(seconds * 1000)));
+    if (const std::optional<double> seconds = NonNegativeNumber(*after)) {
+      return ClampedMilliseconds(*seconds * 1000);
     }
     std::tm tm{};
     if (strptime(after->c_str(), "%a, %d %b %Y %H:%M:%S GMT", &tm) != nullptr) {
       const time_t when = timegm(&tm);
       const time_t now = std::time(nullptr);
-      return milliseconds(when > now ? int64_t(when - now) * 1000 : 0);
+      return ClampedMilliseconds(when > now ? (double(when) - double(now)) * 1000 : 0);
     }
   }
   return std::nullopt;
 }
 
 std::string RedactSecrets(std::string text, const std::string& api_key) {
+  static constexpr std::string_view kRedacted = "[redacted]";
+  // One pass each, building a new string: no std::regex (it recursed once per matched
+  // character and overflowed the stack on long key-like messages) and no repeated replace().
   if (api_key.size() >= 4) {
-    for (size_t at = text.find(api_key); at != std::string::npos; at = text.find(api_key, at)) {
-      text.replace(at, api_key.size(), "[redacted]");
+    std::string out;
+    out.reserve(text.size());
+    size_t from = 0;
+    for (size_t at = text.find(api_key); at != std::string::npos; at = text.find(api_key, from)) {
+      out.append(text, from, at - from).append(kRedacted);
+      from = at + api_key.size();
+    }
+    out.append(text, from, std::string::npos);
+    text = std::move(out);
+  }
+  // What the old pattern matched: sk-[A-Za-z0-9_\-*]{6,} or AIza[0-9A-Za-z_\-]{10,}, leftmost
+  // and greedy. A failed candidate only looks at fewer than 10 characters, so this is linear.
+  auto alnum_dash = [](char c) {  // ASCII only, whatever the locale
+    return (c >= 'A' && c <= 'Z') || (c >= 'a' && c <= 'z') || (c >= '0' && c <= '9') || c == '_' ||
+           c == '-';
+  };
+  auto sk_char = [&](char c) { return alnum_dash(c) || c == '*'; };
+  auto run = [&](size_t start, auto in_class) {
+    size_t end = start;
+    while (end < text.size() && in_class(text[end])) ++end;
+    return end;
+  };
+  std::string out;
+  out.reserve(text.size());
+  const std::string_view view(text);
+  size_t i = 0;
+  while (i < text.size()) {
+    size_t end = i;
+    if (view.substr(i, 3) == "sk-") {
+      end = run(i + 3, sk_char);
+      if (end - (i + 3) < 6) end = i;
+    } else if (view.substr(i, 4) == "AIza") {
+      end = run(i + 4, alnum_dash);
+      if (end - (i + 4) < 10) end = i;
+    }
+    if (end > i) {
+      out.append(kRedacted);
+      i = end;
+    } else {
+      out += text[i++];
     }
   }
-  static const std::regex kKeyLike(R"((sk-[A-Za-z0-9_\-\*]{6,})|(AIza[0-9A-Za-z_\-]{10,}))");
-  return std::regex_replace(text, kKeyLike, "[redacted]");
+  return out;
 }
 
 std::string JoinUrl(const std::string& base, std::string_view path) {

@@ -80,8 +80,11 @@ StatusOr<std::unique_ptr<WireFormat>> MakeWireFormat(std::string_view backend);
 namespace wire {
 // HTTP status -> failure kind and gRPC code when the body says nothing more specific.
 void ClassifyHttpStatus(long status, ChatReply& reply);
+// Retry hints are clamped to this: far above any --max-retry-hint-ms (so a huge hint still
+// means "give up"), and small enough that now() + hint cannot overflow.
+inline constexpr std::chrono::milliseconds kLongestRetryHint = std::chrono::hours(24 * 365);
 // Retry hints from headers: retry-after-ms (milliseconds, may be fractional), then retry-after
-// (seconds, or an HTTP date).
+// (seconds, or an HTTP date). Non-numbers, negatives, inf and nan are no hint.
 std::optional<std::chrono::milliseconds> RetryAfterFromHeaders(const HttpReply& reply);
 // A protobuf Duration string as Gemini's RetryInfo.retryDelay spells it: "48s", "45.8s".
 std::optional<std::chrono::milliseconds> ParseDurationString(std::string_view text);

@@ -19,6 +19,12 @@ ar3l_add_test(labeler_http_tests
   SOURCES labeler_http_test.cc
   LIBS ar3l_labeler_core ar3l_fake_vlm ar3l_storage)
 
+# The cap on a VLM response's decoded size (plain, chunked, gzip bomb) against a canned
+# loopback HTTP server.
+ar3l_add_test(labeler_http_limit_tests
+  SOURCES http_limits_test.cc
+  LIBS ar3l_labeler_core)
+
 # ar3l-labeler serve against a real reward server and the fake VLM.
 ar3l_add_test(labeler_serve_tests
   SOURCES serve_e2e_test.cc ${PROJECT_SOURCE_DIR}/tests/client/test_frames.cc

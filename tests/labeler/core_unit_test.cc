@@ -3,9 +3,12 @@
 #include <gtest/gtest.h>
 
 #include <nlohmann/json.hpp>
+#include <random>
+#include <regex>
 #include <thread>
 
 #include "services/common/codec.h"
+#include "services/labeler/cli_options.h"
 #include "services/labeler/limits.h"
 #include "services/labeler/scripted_teacher.h"
 #include "services/labeler/vlm_wire.h"
@@ -230,6 +233,151 @@ TEST(WireFormatTest, RedactsKeysAndParsesHints) {
   EXPECT_EQ(wire::ParseDurationString("48s")->count(), 48000);
   EXPECT_FALSE(wire::ParseDurationString("48").has_value());
   EXPECT_FALSE(wire::ParseDurationString("-1s").has_value());
+}
+
+// The old std::regex implementation recursed once per matched character and overflowed the
+// stack on a ~30,000-character key-like provider message.
+TEST(WireFormatTest, RedactsMegabyteKeyLikeStringsWithoutCrashing) {
+  const std::string sk = "sk-" + std::string(1 << 20, 'a');
+  EXPECT_EQ(wire::RedactSecrets(sk), "[redacted]");
+  EXPECT_EQ(wire::RedactSecrets("error: " + sk + " end"), "error: [redacted] end");
+  const std::string aiza = "AIza" + std::string(1 << 20, 'Z');
+  EXPECT_EQ(wire::RedactSecrets("key " + aiza + "."), "key [redacted].");
+  // Many short key-like pieces and many copies of the exact key stay linear too.
+  std::string pieces;
+  for (int i = 0; i < 100'000; ++i) pieces += "sk-abcdef ";
+  std::string expected;
+  for (int i = 0; i < 100'000; ++i) expected += "[redacted] ";
+  EXPECT_EQ(wire::RedactSecrets(pieces), expected);
+  std::string keys;
+  for (int i = 0; i < 100'000; ++i) keys += "my-key!";
+  EXPECT_EQ(wire::RedactSecrets(keys, "my-key").size(),
+            100'000 * std::string("[redacted]!").size());
+}
+
+TEST(WireFormatTest, RedactionMatchesTheRegexItReplaced) {
+  EXPECT_EQ(wire::RedactSecrets("sk-abcde"), "sk-abcde");  // 5 characters: too short for a key
+  EXPECT_EQ(wire::RedactSecrets("sk-abcdef"), "[redacted]");
+  EXPECT_EQ(wire::RedactSecrets("AIza123456789"), "AIza123456789");  // 9
+  EXPECT_EQ(wire::RedactSecrets("AIza1234567890"), "[redacted]");    // 10
+  EXPECT_EQ(wire::RedactSecrets("sk-ant-api03-Ab_c*d-e!"), "[redacted]!");
+  EXPECT_EQ(wire::RedactSecrets("AIzaSyA12345678*9"), "[redacted]*9");  // no '*' in Google keys
+  EXPECT_EQ(wire::RedactSecrets("xsk-abcdefAIzaQQ"), "x[redacted]");
+  EXPECT_EQ(wire::RedactSecrets("sk-12 ssk-123456"), "sk-12 s[redacted]");
+  EXPECT_EQ(wire::RedactSecrets(""), "");
+  // Differential check against the old pattern on short random strings (the regex is safe there).
+  const std::regex old(R"((sk-[A-Za-z0-9_\-\*]{6,})|(AIza[0-9A-Za-z_\-]{10,}))");
+  const std::string alphabet = "skAIza-_*1 .x";
+  std::mt19937 rng(7);
+  for (int i = 0; i < 20'000; ++i) {
+    std::string text(rng() % 40, ' ');
+    for (char& c : text) c = alphabet[rng() % alphabet.size()];
+    if (i % 3 == 0) text.insert(rng() % (text.size() + 1), "sk-");
+    if (i % 5 == 0) text.insert(rng() % (text.size() + 1), "AIza");
+    ASSERT_EQ(wire::RedactSecrets(text), std::regex_replace(text, old, "[redacted]")) << text;
+  }
+}
+
+// 1,000,000 levels in 2 MB: nlohmann parses it iteratively, but copying a sub-object recursed
+// once per level and overflowed the stack.
+std::string Nested(size_t depth) { return std::string(depth, '[') + std::string(depth, ']'); }
+
+TEST(WireFormatTest, DeeplyNestedRepliesFailCleanly) {
+  const std::string deep = Nested(1'000'000);
+  struct Case {
+    const char* backend;
+    long status;
+    std::string body;
+  };
+  const std::vector<Case> cases = {
+      {"openai", 200, R"({"choices":[{"message":)" + deep + "}]}"},
+      {"openai", 200, R"({"choices":[{"message":{"content":)" + deep + "}}]}"},
+      {"openai", 429, R"({"error":)" + deep + "}"},
+      {"gemini", 200, R"({"candidates":[{"content":{"parts":)" + deep + "}}]}"},
+      {"gemini", 429, R"({"error":{"message":"slow","details":)" + deep + "}}"},
+      {"anthropic", 200, R"({"content":)" + deep + "}"},
+      {"anthropic", 529, R"({"type":"error","error":)" + deep + "}"},
+      // Stray closers first must not hide the depth that follows.
+      {"openai", 200, "]]]]" + deep},
+  };
+  for (const Case& c : cases) {
+    auto format = MakeWireFormat(c.backend).value();
+    const ChatReply reply = format->ParseReply(Reply(c.status, c.body));
+    EXPECT_NE(reply.failure, Failure::kNone) << c.backend << " " << c.status;
+    EXPECT_NE(reply.failure_reason.find("nested deeper than"), std::string::npos)
+        << c.backend << " " << c.status << ": " << reply.failure_reason;
+    if (c.status == 200) {
+      EXPECT_EQ(reply.failure, Failure::kRetryable) << c.backend;
+    } else {
+      EXPECT_EQ(reply.failure_reason.rfind("HTTP " + std::to_string(c.status), 0), 0u)
+          << reply.failure_reason;
+    }
+  }
+  // Real replies are shallow; a bracket-heavy answer string is not nesting.
+  auto openai = MakeWireFormat("openai").value();
+  const ChatReply fine =
+      openai->ParseReply(Reply(200, R"({"choices":[{"message":{"content":")" + Nested(10'000) +
+                                        R"("}}],"x":)" + Nested(40) + "}"));
+  EXPECT_EQ(fine.failure, Failure::kNone) << fine.failure_reason;
+  EXPECT_EQ(fine.text, Nested(10'000));
+  const ChatReply escaped =
+      openai->ParseReply(Reply(200, R"({"choices":[{"message":{"content":"\"[[[\\"}}]})"));
+  EXPECT_EQ(escaped.failure, Failure::kNone) << escaped.failure_reason;
+  EXPECT_EQ(escaped.text, "\"[[[\\");
+}
+
+// Hints are parsed as doubles; converting 1e300 s to int64 ms was undefined (INT64_MIN in
+// practice), which slipped under max_server_hint and retried at once.
+TEST(WireFormatTest, HugeOrInvalidRetryHintsAreSafe) {
+  const milliseconds longest_limit(3'600'000);  // the largest --max-retry-hint-ms
+  const std::string huge_integer = "9" + std::string(40, '0');
+  for (const std::string& value : {std::string("1e300"), huge_integer, std::string("1e16")}) {
+    const auto duration = wire::ParseDurationString(value + "s");
+    ASSERT_TRUE(duration.has_value()) << value;
+    EXPECT_GT(*duration, longest_limit) << value;
+    for (const char* header : {"retry-after-ms", "retry-after"}) {
+      const auto hint = wire::RetryAfterFromHeaders(Reply(429, "", {{header, value}}));
+      ASSERT_TRUE(hint.has_value()) << header << " " << value;
+      EXPECT_GT(*hint, longest_limit) << header << " " << value;
+    }
+  }
+  for (const std::string value : {"inf", "-inf", "nan", "-5", "", "abc", "5x"}) {
+    EXPECT_FALSE(wire::ParseDurationString(value + "s").has_value()) << value;
+    for (const char* header : {"retry-after-ms", "retry-after"}) {
+      EXPECT_FALSE(wire::RetryAfterFromHeaders(Reply(429, "", {{header, value}})).has_value())
+          << header << " " << value;
+    }
+  }
+  // Ordinary hints are unchanged.
+  EXPECT_EQ(wire::ParseDurationString("45.8s")->count(), 45800);
+  EXPECT_EQ(wire::RetryAfterFromHeaders(Reply(429, "", {{"retry-after-ms", "20.5"}}))->count(), 21);
+  EXPECT_EQ(wire::RetryAfterFromHeaders(Reply(429, "", {{"retry-after", "3"}}))->count(), 3000);
+  // Gemini's RetryInfo goes through the same parser.
+  auto gemini = MakeWireFormat("gemini").value();
+  ChatReply limited = gemini->ParseReply(Reply(429, R"({"error":{"code":429,"message":"slow",
+      "details":[{"@type":"type.googleapis.com/google.rpc.RetryInfo","retryDelay":"1e300s"}]}})"));
+  ASSERT_TRUE(limited.retry_after.has_value());
+  EXPECT_GT(*limited.retry_after, longest_limit);
+}
+
+TEST(CliOptionsTest, MaxResponseBytesIsABackendFlag) {
+  std::vector<Flag> rest;
+  auto defaults = ParseCommonOptions({}, &rest);
+  ASSERT_TRUE(defaults.ok()) << defaults.status().ToString();
+  EXPECT_EQ(defaults->backends.at(0).http.max_response_bytes, size_t(16) << 20);
+  auto set = ParseCommonOptions({{"backend", "openai"},
+                                 {"model", "m"},
+                                 {"base-url", "http://127.0.0.1:1"},
+                                 {"max-response-bytes", "1048576"}},
+                                &rest);
+  ASSERT_TRUE(set.ok()) << set.status().ToString();
+  EXPECT_EQ(set->backends.at(0).http.max_response_bytes, size_t(1) << 20);
+  for (const char* bad : {"0", "-1", "lots", "1e9"}) {
+    auto rejected = ParseCommonOptions({{"max-response-bytes", bad}}, &rest);
+    ASSERT_FALSE(rejected.ok()) << bad;
+    EXPECT_NE(rejected.status().message().find("--max-response-bytes"), std::string::npos);
+  }
+  EXPECT_NE(CommonOptionsHelp().find("--max-response-bytes N"), std::string::npos);
 }
 
 TEST(LimitsTest, BackoffIsCappedAndJittered) {

@@ -140,6 +140,22 @@ TEST_F(LabelerHttpTest, ChattyAnswersParseLikePlainOnes) {
   }
 }
 
+// A hint of 1e300 s arrives as a 301-digit integer (Gemini retryDelay, OpenAI retry-after-ms):
+// its conversion to milliseconds used to overflow to a negative wait that passed the
+// --max-retry-hint-ms check, so the labeler retried at once instead of giving up.
+TEST_F(LabelerHttpTest, HugeRetryHintsGiveUpInsteadOfRetryingAtOnce) {
+  for (const std::string kind : {"gemini", "openai"}) {
+    auto labeler = Make({Backend(kind)}, {}, /*cache=*/false);
+    fake_.Reset();
+    fake_.Configure({{"rate_limit", {{"count", 2}, {"retry_after_s", 1e300}}}});
+    auto result = labeler->LabelPair(Pair("S1"));
+    ASSERT_FALSE(result.ok()) << kind << ": answered after retrying at once";
+    EXPECT_NE(result.status().message().find("s retry limit"), std::string::npos)
+        << kind << ": " << result.status().ToString();
+    EXPECT_EQ(fake_.total_requests(), 1) << kind;
+  }
+}
+
 TEST_F(LabelerHttpTest, RateLimitsAreRetriedAfterEachProvidersHint) {
   for (const std::string kind : {"gemini", "openai", "anthropic"}) {
     auto labeler = Make({Backend(kind)}, {}, /*cache=*/false);
