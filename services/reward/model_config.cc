@@ -3,6 +3,8 @@
 #include <map>
 #include <sstream>
 
+#include "services/reward/config_text.h"
+
 namespace ar3l::reward {
 namespace {
 
@@ -29,14 +31,13 @@ std::string Join(const FieldMap& fields) {
   return out;
 }
 
-StatusOr<long long> ParseInt(const std::string& key, const std::string& value) {
-  try {
-    size_t used = 0;
-    long long parsed = std::stoll(value, &used);
-    if (used == value.size()) return parsed;
-  } catch (const std::exception&) {
-  }
-  return InvalidArgumentError("model config: " + key + "='" + value + "' is not an integer");
+// Reads `value` into `*field` in the field's own type (see config_text.h).
+template <typename T>
+Status ParseField(const std::string& key, const std::string& value, T* field) {
+  auto parsed = ParseConfigNumber<T>("model config", key, value);
+  if (!parsed.ok()) return parsed.status();
+  *field = *parsed;
+  return Status::Ok();
 }
 
 }  // namespace
@@ -120,30 +121,23 @@ StatusOr<ModelConfig> ModelConfig::FromText(const std::string& text) {
       if (!backbone.ok()) return backbone.status();
       config.backbone = *backbone;
     } else if (key == "learning_rate") {
-      try {
-        config.learning_rate = std::stod(value);
-      } catch (const std::exception&) {
-        return InvalidArgumentError("model config: learning_rate='" + value + "' is not a number");
-      }
+      AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.learning_rate));
+    } else if (key == "input_width") {
+      AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.input_width));
+    } else if (key == "input_height") {
+      AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.input_height));
+    } else if (key == "ensemble_size") {
+      AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.ensemble_size));
+    } else if (key == "embedding_dim") {
+      AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.embedding_dim));
+    } else if (key == "head_hidden") {
+      AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.head_hidden));
+    } else if (key == "batch_size") {
+      AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.batch_size));
+    } else if (key == "seed") {  // uint64, as in the proto: ToText writes all 64 bits
+      AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.seed));
     } else {
-      auto number = ParseInt(key, value);
-      if (!number.ok()) return number.status();
-      if (key == "input_width")
-        config.input_width = static_cast<int>(*number);
-      else if (key == "input_height")
-        config.input_height = static_cast<int>(*number);
-      else if (key == "ensemble_size")
-        config.ensemble_size = static_cast<int>(*number);
-      else if (key == "embedding_dim")
-        config.embedding_dim = static_cast<int>(*number);
-      else if (key == "head_hidden")
-        config.head_hidden = static_cast<int>(*number);
-      else if (key == "batch_size")
-        config.batch_size = static_cast<int>(*number);
-      else if (key == "seed")
-        config.seed = static_cast<uint64_t>(*number);
-      else
-        return InvalidArgumentError("model config: unknown key '" + key + "'");
+      return InvalidArgumentError("model config: unknown key '" + key + "'");
     }
   }
   AR3L_RETURN_IF_ERROR(config.Validate());

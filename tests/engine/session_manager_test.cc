@@ -1,10 +1,15 @@
 #include "services/reward/engine/session_manager.h"
 
 #include <gtest/gtest.h>
+#include <sqlite3.h>
 
 #include <filesystem>
+#include <string>
 #include <thread>
+#include <utility>
+#include <vector>
 
+#include "services/reward/engine/stored_frames.h"
 #include "tests/support/synthetic_frames.h"
 
 namespace ar3l::reward {
@@ -147,6 +152,124 @@ TEST_F(SessionManagerTest, ExpiredLeasesReturnToPendingWithoutAnotherLease) {
   }
   EXPECT_TRUE(back);
   EXPECT_EQ(db_->queries().Get((*leased)[0].query.id)->attempts, 1);
+}
+
+TEST_F(SessionManagerTest, SeedsAndSizesOfTheWholeUint64RangeSurviveARestart) {
+  // Valid CreateSession values (the proto fields are uint64) that the stored text once could
+  // not be read back from: the restart failed for every session of the database.
+  SessionSettings top = Settings();
+  top.model.seed = ~uint64_t{0};
+  top.replay_bytes = ~uint64_t{0};
+  SessionSettings half = Settings();
+  half.model.seed = uint64_t{1} << 63;
+  ASSERT_TRUE(manager_->Create("top", top).ok());
+  ASSERT_TRUE(manager_->Create("half", half).ok());
+  ASSERT_NO_FATAL_FAILURE(Reopen());
+  ASSERT_TRUE(manager_->Get("top").ok()) << manager_->Get("top").status().ToString();
+  EXPECT_EQ((*manager_->Get("top"))->settings().model.seed, ~uint64_t{0});
+  EXPECT_EQ((*manager_->Get("top"))->settings().replay_bytes, ~uint64_t{0});
+  ASSERT_TRUE(manager_->Get("half").ok()) << manager_->Get("half").status().ToString();
+  EXPECT_EQ((*manager_->Get("half"))->settings().model.seed, uint64_t{1} << 63);
+}
+
+TEST(SessionSettingsTest, FromTextParsesEveryFieldStrictly) {
+  SessionSettings settings;
+  settings.goal = "reach the goal";
+  const std::string text = settings.ToText();
+  ASSERT_TRUE(SessionSettings::FromText(text).ok());
+  // `key=value` replaced in the stored text.
+  auto with = [&](const std::string& key, const std::string& value) {
+    std::string out = text;
+    const size_t start = out.find("\n" + key + "=") + 1;
+    return out.replace(start, out.find('\n', start) - start, key + "=" + value);
+  };
+  for (const auto& [key, value] : std::vector<std::pair<std::string, std::string>>{
+           {"k", "16.5"},                             // truncated to 16 before
+           {"k", "4294967312"},                       // 2^32 + 16: wrapped to 16 before
+           {"replay_episodes", "-1"},                 // wrapped to 2^32 - 1 before
+           {"replay_bytes", "18446744073709551616"},  // 2^64
+           {"replay_bytes", "1e9"},
+           {"alpha", "0.5x"},
+           {"keep_checkpoints", "3 "}}) {
+    const Status status = SessionSettings::FromText(with(key, value)).status();
+    EXPECT_EQ(status.code(), StatusCode::kInvalidArgument) << key << "='" << value << "'";
+    EXPECT_NE(status.message().find(key + "='" + value + "'"), std::string::npos)
+        << status.message();
+  }
+}
+
+// Replaces the stored config text of session `id` in the database file, as a damaged or
+// hand-edited database would have it.
+void SetStoredConfig(const fs::path& db_path, const std::string& id, const std::string& config) {
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open(db_path.c_str(), &db), SQLITE_OK);
+  sqlite3_stmt* stmt = nullptr;
+  ASSERT_EQ(
+      sqlite3_prepare_v2(db, "UPDATE sessions SET config = ?1 WHERE id = ?2", -1, &stmt, nullptr),
+      SQLITE_OK)
+      << sqlite3_errmsg(db);
+  sqlite3_bind_text(stmt, 1, config.c_str(), -1, SQLITE_TRANSIENT);
+  sqlite3_bind_text(stmt, 2, id.c_str(), -1, SQLITE_TRANSIENT);
+  EXPECT_EQ(sqlite3_step(stmt), SQLITE_DONE) << sqlite3_errmsg(db);
+  EXPECT_EQ(sqlite3_changes(db), 1);
+  sqlite3_finalize(stmt);
+  sqlite3_close(db);
+}
+
+TEST_F(SessionManagerTest, AnUnreadableStoredConfigLeavesTheOtherSessionsServing) {
+  ASSERT_TRUE(manager_->Create("good", Settings()).ok());
+  ASSERT_TRUE(manager_->Create("bad", Settings()).ok());
+  manager_.reset();
+  db_.reset();
+  std::string broken = Settings().ToText();
+  const size_t k = broken.find("\nk=") + 1;
+  broken.replace(k, broken.find('\n', k) - k, "k=sixteen");
+  SetStoredConfig(dir_ / "ar3l.db", "bad", broken);
+  ASSERT_NO_FATAL_FAILURE(Reopen());  // the server starts
+
+  // The readable session is served as before.
+  auto good = manager_->Get("good");
+  ASSERT_TRUE(good.ok()) << good.status().ToString();
+  const storage::Frame frame = PngFrame(0);
+  ObservationView obs;
+  obs.env_id = "env";
+  obs.episode_id = "ep";
+  obs.frame = ViewOf(frame);
+  const auto rewards = (*good)->ComputeRewards({obs});
+  ASSERT_EQ(rewards.size(), 1u);
+  EXPECT_TRUE(rewards[0].ok()) << rewards[0].status().ToString();
+  auto ingested = manager_->Ingest({Inline("good", 1), Inline("bad", 1)});
+  ASSERT_TRUE(ingested.ok()) << ingested.status().ToString();
+  EXPECT_EQ((*ingested)[0].kind, storage::LabelOutcome::Kind::kAccepted) << (*ingested)[0].reason;
+  ASSERT_EQ(manager_->List().size(), 1u);
+  EXPECT_EQ(manager_->List()[0]->id(), "good");
+
+  // The unreadable one is reported, with its reason, wherever it is asked for.
+  const auto unavailable = manager_->Unavailable();
+  ASSERT_EQ(unavailable.size(), 1u);
+  ASSERT_EQ(unavailable.count("bad"), 1u);
+  const Status bad = manager_->Get("bad").status();
+  EXPECT_EQ(bad.code(), StatusCode::kDataLoss) << bad.ToString();
+  EXPECT_NE(bad.message().find("session bad: stored config unreadable"), std::string::npos)
+      << bad.message();
+  EXPECT_NE(bad.message().find("k='sixteen'"), std::string::npos) << bad.message();
+  EXPECT_EQ(unavailable.at("bad").ToString(), bad.ToString());
+  EXPECT_EQ((*ingested)[1].kind, storage::LabelOutcome::Kind::kRejected);
+  EXPECT_NE((*ingested)[1].reason.find("stored config unreadable"), std::string::npos)
+      << (*ingested)[1].reason;
+  EXPECT_EQ(manager_->Lease(std::string("bad"), 5, 1000, "l").status().code(),
+            StatusCode::kDataLoss);
+  EXPECT_EQ(manager_->Create("bad", Settings()).status().code(), StatusCode::kAlreadyExists);
+
+  // It stays stored (nothing is lost by restarting) until it is deleted.
+  ASSERT_NO_FATAL_FAILURE(Reopen());
+  EXPECT_EQ(manager_->Get("bad").status().code(), StatusCode::kDataLoss);
+  EXPECT_TRUE(manager_->Get("good").ok());
+  EXPECT_TRUE(manager_->Delete("bad").ok());
+  EXPECT_EQ(manager_->Get("bad").status().code(), StatusCode::kNotFound);
+  EXPECT_EQ(db_->sessions().Get("bad").status().code(), StatusCode::kNotFound);
+  EXPECT_TRUE(manager_->Unavailable().empty());
+  EXPECT_TRUE(manager_->Create("bad", Settings()).ok());
 }
 
 }  // namespace

@@ -2,7 +2,9 @@
 // database, the C++ client. Full flow, restart, SIGKILL during ingestion, concurrent streams,
 // and a bad-input table over every RPC.
 #include <grpcpp/create_channel.h>
+#include <grpcpp/generic/generic_stub.h>
 #include <gtest/gtest.h>
+#include <sqlite3.h>
 
 #include <algorithm>
 #include <atomic>
@@ -357,6 +359,141 @@ TEST_F(ServiceTest, BadInputTableOverEveryRpc) {
   ASSERT_TRUE(health.ok());
   EXPECT_EQ(*health, grpc::health::v1::HealthCheckResponse::SERVING);
   EXPECT_TRUE(client_->ComputeRewards(id, observations(1)).ok());
+}
+
+// A StreamRewards call made through grpc::GenericStub, so that messages can be bytes no
+// ComputeRewardsRequest parses from: the answers (in order) and the call's status.
+struct RawStreamResult {
+  std::vector<v1::ComputeRewardsResponse> answers;
+  grpc::Status status;
+};
+RawStreamResult RawStreamRewards(const std::string& address,
+                                 const std::vector<std::string>& messages) {
+  RawStreamResult result;
+  grpc::GenericStub stub(grpc::CreateChannel(address, grpc::InsecureChannelCredentials()));
+  grpc::CompletionQueue cq;
+  grpc::ClientContext context;
+  context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
+  auto call = stub.PrepareCall(&context, "/ar3l.v1.RewardService/StreamRewards", &cq);
+  // One operation at a time, each waited for: `tag` only tells the steps apart in failures.
+  auto wait = [&cq](intptr_t expected) {
+    void* tag = nullptr;
+    bool ok = false;
+    EXPECT_TRUE(cq.Next(&tag, &ok));
+    EXPECT_EQ(reinterpret_cast<intptr_t>(tag), expected);
+    return ok;
+  };
+  call->StartCall(reinterpret_cast<void*>(1));
+  EXPECT_TRUE(wait(1));
+  for (const std::string& message : messages) {
+    grpc::Slice slice(message);
+    grpc::ByteBuffer buffer(&slice, 1);
+    call->Write(buffer, reinterpret_cast<void*>(2));
+    if (!wait(2)) break;  // the server ended the call
+  }
+  call->WritesDone(reinterpret_cast<void*>(3));
+  (void)wait(3);
+  for (;;) {
+    grpc::ByteBuffer buffer;
+    call->Read(&buffer, reinterpret_cast<void*>(4));
+    if (!wait(4)) break;
+    std::vector<grpc::Slice> slices;
+    EXPECT_TRUE(buffer.Dump(&slices).ok());
+    std::string bytes;
+    for (const grpc::Slice& s : slices) bytes.append(s.begin(), s.end());
+    EXPECT_TRUE(result.answers.emplace_back().ParseFromString(bytes));
+  }
+  call->Finish(&result.status, reinterpret_cast<void*>(5));
+  EXPECT_TRUE(wait(5));
+  cq.Shutdown();
+  void* tag = nullptr;
+  bool ok = false;
+  while (cq.Next(&tag, &ok)) {
+  }
+  return result;
+}
+
+// A message that does not parse must not look like the end of the stream: that ended the call
+// OK with the requests after it never answered.
+TEST_F(ServiceTest, StreamRewardsEndsWithAnErrorAtAnUnparseableMessage) {
+  const std::string id = CreateSession("raw");
+  auto request = [&](uint64_t request_id) {
+    v1::ComputeRewardsRequest r;
+    r.set_session_id(id);
+    r.set_request_id(request_id);
+    *r.add_observations() = RingObservation("e", "0", 0, 0);
+    return r.SerializeAsString();
+  };
+  // Field 1 (session_id) claims 16 bytes and has 5.
+  const std::string unparseable = std::string("\x0a\x10", 2) + "short";
+  v1::ComputeRewardsRequest check;
+  ASSERT_FALSE(check.ParseFromString(unparseable));
+
+  const RawStreamResult fine = RawStreamRewards(server_.address(), {request(1), request(2)});
+  EXPECT_TRUE(fine.status.ok()) << fine.status.error_message();
+  ASSERT_EQ(fine.answers.size(), 2u);
+  EXPECT_EQ(fine.answers[1].request_id(), 2u);
+
+  const RawStreamResult broken =
+      RawStreamRewards(server_.address(), {request(1), unparseable, request(3)});
+  EXPECT_EQ(broken.status.error_code(), grpc::StatusCode::INVALID_ARGUMENT)
+      << broken.status.error_message();
+  EXPECT_NE(broken.status.error_message().find("requests[1]"), std::string::npos)
+      << broken.status.error_message();
+  // What came before the bad message is answered; nothing after it is answered OK.
+  ASSERT_EQ(broken.answers.size(), 1u);
+  EXPECT_EQ(broken.answers[0].request_id(), 1u);
+  EXPECT_FALSE(broken.answers[0].has_error());
+  EXPECT_TRUE(client_->ComputeRewards(id, {RingObservation("e", "0", 1, 1)}).ok());
+}
+
+// A session whose stored config cannot be read (here: hand-edited) is reported and refused on
+// its own; the server starts and serves the others, including one seeded at 2^63 (a valid
+// CreateSession whose stored config once failed every restart).
+TEST_F(ServiceTest, ARestartServesEverySessionWhoseConfigReads) {
+  v1::SessionConfig config;
+  config.set_goal(kRingGoal);
+  config.set_seed(uint64_t{1} << 63);
+  ASSERT_TRUE(client_->CreateSession("big-seed", config).ok());
+  const std::string good = CreateSession("good");
+  const std::string bad = CreateSession("bad");
+  EXPECT_EQ(server_.Stop(), 0) << server_.ReadLog();
+  {
+    sqlite3* db = nullptr;
+    ASSERT_EQ(sqlite3_open(server_.db_path().c_str(), &db), SQLITE_OK);
+    char* error = nullptr;
+    EXPECT_EQ(sqlite3_exec(db,
+                           "UPDATE sessions SET config = replace(config, 'seed=11', "
+                           "'seed=eleven') WHERE id = 'bad'",
+                           nullptr, nullptr, &error),
+              SQLITE_OK)
+        << (error ? error : "");
+    sqlite3_free(error);
+    EXPECT_EQ(sqlite3_changes(db), 1);
+    sqlite3_close(db);
+  }
+  ASSERT_TRUE(server_.Start());
+  Connect();
+
+  auto restored = client_->GetSession("big-seed");
+  ASSERT_TRUE(restored.ok()) << restored.error().ToString();
+  EXPECT_EQ(restored->config().seed(), uint64_t{1} << 63);
+  EXPECT_TRUE(client_->ComputeRewards(good, {RingObservation("e", "0", 0, 0)}).ok());
+  auto listed = client_->ListSessions();
+  ASSERT_TRUE(listed.ok()) << listed.error().ToString();
+  EXPECT_EQ(listed->sessions_size(), 2);
+
+  auto refused = client_->ComputeRewards(bad, {RingObservation("e", "0", 0, 0)});
+  ASSERT_FALSE(refused.ok());
+  EXPECT_EQ(refused.error().code, grpc::StatusCode::DATA_LOSS) << refused.error().ToString();
+  EXPECT_NE(refused.error().message.find("session bad: stored config unreadable"),
+            std::string::npos)
+      << refused.error().message;
+  EXPECT_NE(refused.error().message.find("seed='eleven'"), std::string::npos)
+      << refused.error().message;
+  const std::string log = server_.ReadLog();
+  EXPECT_NE(log.find("\"event\":\"session_unavailable\""), std::string::npos) << log;
+  EXPECT_NE(log.find("\"session\":\"bad\""), std::string::npos) << log;
 }
 
 }  // namespace

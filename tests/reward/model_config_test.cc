@@ -2,6 +2,10 @@
 
 #include <gtest/gtest.h>
 
+#include <string>
+#include <utility>
+#include <vector>
+
 namespace ar3l::reward {
 namespace {
 
@@ -69,6 +73,61 @@ TEST(ModelConfigTest, FromTextRejectsGarbage) {
   EXPECT_EQ(ModelConfig::FromText("input_width=abc").status().code(), StatusCode::kInvalidArgument);
   EXPECT_EQ(ModelConfig::FromText("nonsense").status().code(), StatusCode::kInvalidArgument);
   EXPECT_EQ(ModelConfig::FromText("colour=blue").status().code(), StatusCode::kInvalidArgument);
+}
+
+TEST(ModelConfigTest, SeedsOfTheWholeUint64RangeRoundTrip) {
+  // The proto's seed is uint64: seeds >= 2^63 are valid and must survive ToText/FromText
+  // (stored sessions are read back this way on every restart).
+  for (const uint64_t seed : {uint64_t{1} << 63, ~uint64_t{0}}) {
+    ModelConfig config;
+    config.seed = seed;
+    auto parsed = ModelConfig::FromText(config.ToText());
+    ASSERT_TRUE(parsed.ok()) << seed << ": " << parsed.status().ToString();
+    EXPECT_EQ(parsed->seed, seed);
+    EXPECT_EQ(parsed->ToText(), config.ToText());
+  }
+}
+
+// `field=value` replaced in the default config's text.
+std::string WithField(const std::string& field, const std::string& value) {
+  std::string text = ModelConfig().ToText();
+  const size_t start = text.find(field + "=");
+  const size_t end = text.find(';', start);
+  return text.replace(start, (end == std::string::npos ? text.size() : end) - start,
+                      field + "=" + value);
+}
+
+TEST(ModelConfigTest, FromTextRejectsTrailingGarbageAndBadSigns) {
+  ASSERT_TRUE(ModelConfig::FromText(WithField("learning_rate", "0.001")).ok());
+  for (const auto& [field, value] : std::vector<std::pair<std::string, std::string>>{
+           {"learning_rate", "0.001abc"},
+           {"learning_rate", "0.001 "},
+           {"learning_rate", ""},
+           {"input_width", "84px"},
+           {"input_width", " 84"},
+           {"batch_size", "32.5"},
+           {"seed", "-1"},  // would wrap to 2^64-1 with stoull
+           {"seed", "+1"},
+           {"seed", "12x"},
+           {"seed", "18446744073709551616"}}) {  // 2^64
+    const Status status = ModelConfig::FromText(WithField(field, value)).status();
+    EXPECT_EQ(status.code(), StatusCode::kInvalidArgument) << field << "='" << value << "'";
+    EXPECT_NE(status.message().find(field), std::string::npos) << status.message();
+  }
+}
+
+TEST(ModelConfigTest, FromTextRejectsSizesOutsideInt) {
+  // 2^32 + 84 would narrow to 84 with a plain cast and pass Validate.
+  for (const std::string field : {"input_width", "input_height", "ensemble_size", "embedding_dim",
+                                  "head_hidden", "batch_size"}) {
+    for (const std::string value : {"4294967380", "-4294967212", "9223372036854775808"}) {
+      const Status status = ModelConfig::FromText(WithField(field, value)).status();
+      EXPECT_EQ(status.code(), StatusCode::kInvalidArgument) << field << "=" << value;
+      EXPECT_NE(status.message().find(field + "='" + value + "'"), std::string::npos)
+          << status.message();
+      EXPECT_NE(status.message().find("out of range"), std::string::npos) << status.message();
+    }
+  }
 }
 
 TEST(ModelConfigTest, MismatchNamesTheField) {

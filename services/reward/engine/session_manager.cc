@@ -36,14 +36,27 @@ StatusOr<std::unique_ptr<SessionManager>> SessionManager::Open(storage::Database
   std::unique_ptr<SessionManager> manager(new SessionManager(db, limits, std::move(clock)));
   auto stored = db->sessions().List();
   if (!stored.ok()) return stored.status();
+  // A session that cannot be read is set aside, not fatal: one bad row must not keep every
+  // other session of the database from being served. It stays stored, untouched.
   for (const storage::Session& row : *stored) {
     auto settings = SessionSettings::FromText(row.config);
     if (!settings.ok()) {
-      return DataLossError("session " + row.id +
-                           ": stored config unreadable: " + settings.status().message());
+      manager->unavailable_.emplace(
+          row.id, DataLossError("session " + row.id +
+                                ": stored config unreadable: " + settings.status().message()));
+      continue;
     }
     auto session = Session::Open(row.id, *settings, db, limits, manager->clock_);
-    if (!session.ok()) return session.status();
+    if (!session.ok()) {
+      // DATA_LOSS is this session's own data (its newest checkpoint); anything else, e.g.
+      // the database failing, would fail the others too.
+      if (session.status().code() != StatusCode::kDataLoss) return session.status();
+      const std::string message = session.status().message();
+      const std::string named = "session " + row.id + ": ";
+      manager->unavailable_.emplace(
+          row.id, DataLossError(message.rfind(named, 0) == 0 ? message : named + message));
+      continue;
+    }
     manager->sessions_.emplace(row.id, std::move(*session));
   }
   manager->sweeper_ = std::thread([m = manager.get()] { m->SweepLeases(); });
@@ -63,16 +76,30 @@ std::string SessionManager::NewId() {
 StatusOr<std::shared_ptr<Session>> SessionManager::Create(const std::string& requested_id,
                                                           const SessionSettings& settings) {
   AR3L_RETURN_IF_ERROR(settings.Validate());
+  // What is stored must read back as it is, or the session is lost on the next restart.
+  const std::string config = settings.ToText();
+  auto reread = SessionSettings::FromText(config);
+  if (!reread.ok()) {
+    return InternalError("config: the stored text would not read back: " +
+                         reread.status().message());
+  }
+  if (reread->ToText() != config) {
+    return InternalError("config: the stored text would read back as a different config");
+  }
   std::lock_guard<std::mutex> lock(mutex_);
   const std::string id = requested_id.empty() ? NewId() : requested_id;
   if (!ValidId(id)) {
     return InvalidArgumentError("session_id '" + id + "': use 1-128 of [A-Za-z0-9._-]");
   }
   if (sessions_.count(id)) return AlreadyExistsError("session " + id + " already exists");
+  if (auto it = unavailable_.find(id); it != unavailable_.end()) {
+    return AlreadyExistsError("session " + id + " already exists, unavailable (" +
+                              it->second.message() + "); delete it first");
+  }
   storage::Session row;
   row.id = id;
   row.goal = settings.goal;
-  row.config = settings.ToText();
+  row.config = config;
   auto created = db_->sessions().Create(row, clock_());
   if (!created.ok()) return created.status();
   auto session = Session::Open(id, settings, db_, limits_, clock_);
@@ -88,8 +115,10 @@ StatusOr<std::shared_ptr<Session>> SessionManager::Create(const std::string& req
 StatusOr<std::shared_ptr<Session>> SessionManager::Get(const std::string& id) const {
   std::lock_guard<std::mutex> lock(mutex_);
   auto it = sessions_.find(id);
-  if (it == sessions_.end()) return NotFoundError("session '" + id + "' not found");
-  return it->second;
+  if (it != sessions_.end()) return it->second;
+  auto unavailable = unavailable_.find(id);
+  if (unavailable != unavailable_.end()) return unavailable->second;
+  return NotFoundError("session '" + id + "' not found");
 }
 
 std::vector<std::shared_ptr<Session>> SessionManager::List() const {
@@ -99,16 +128,24 @@ std::vector<std::shared_ptr<Session>> SessionManager::List() const {
   return out;
 }
 
+std::map<std::string, Status> SessionManager::Unavailable() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return unavailable_;
+}
+
 Status SessionManager::Delete(const std::string& id) {
   std::shared_ptr<Session> session;
   {
     std::lock_guard<std::mutex> lock(mutex_);
     auto it = sessions_.find(id);
-    if (it == sessions_.end()) return NotFoundError("session '" + id + "' not found");
-    session = std::move(it->second);
-    sessions_.erase(it);
+    if (it != sessions_.end()) {
+      session = std::move(it->second);
+      sessions_.erase(it);
+    } else if (unavailable_.erase(id) == 0) {
+      return NotFoundError("session '" + id + "' not found");
+    }
   }
-  (void)session->Shutdown();  // in-flight calls keep their reference until they finish
+  if (session) (void)session->Shutdown();  // in-flight calls keep their reference until done
   return db_->sessions().Delete(id);
 }
 

@@ -18,7 +18,9 @@ namespace ar3l::reward {
 
 class SessionManager {
  public:
-  // Opens every session stored in `db` (newest checkpoint, labels, pending queries).
+  // Opens every session stored in `db` (newest checkpoint, labels, pending queries). A session
+  // whose stored config or newest checkpoint cannot be read (DATA_LOSS) stays stored but
+  // unavailable (see Unavailable) rather than keeping the others from being served.
   static StatusOr<std::unique_ptr<SessionManager>> Open(storage::Database* db, EngineLimits limits,
                                                         Clock clock);
   ~SessionManager();
@@ -26,9 +28,13 @@ class SessionManager {
   // `id` empty: one is generated. ALREADY_EXISTS for a taken id, INVALID_ARGUMENT for bad
   // settings or an id outside [A-Za-z0-9._-]{1,128}.
   StatusOr<std::shared_ptr<Session>> Create(const std::string& id, const SessionSettings& settings);
-  StatusOr<std::shared_ptr<Session>> Get(const std::string& id) const;  // NOT_FOUND
-  std::vector<std::shared_ptr<Session>> List() const;
-  // Stops the session and removes it with everything it owns from the database.
+  // NOT_FOUND; for an unavailable session, the DATA_LOSS that keeps it from being opened.
+  StatusOr<std::shared_ptr<Session>> Get(const std::string& id) const;
+  std::vector<std::shared_ptr<Session>> List() const;  // the sessions being served
+  // Stored sessions that Open could not open, by id, with the reason.
+  std::map<std::string, Status> Unavailable() const;
+  // Stops the session and removes it with everything it owns from the database (an
+  // unavailable one too: that is how an operator gives it up).
   Status Delete(const std::string& id);
 
   // Leases up to `max_queries` pending queries (of one session, or any) for `lease_ms`.
@@ -57,6 +63,7 @@ class SessionManager {
   const Clock clock_;
   mutable std::mutex mutex_;
   std::map<std::string, std::shared_ptr<Session>> sessions_;
+  std::map<std::string, Status> unavailable_;  // stored but not opened, and why
   uint64_t id_counter_ = 0;
 
   std::mutex sweeper_mutex_;

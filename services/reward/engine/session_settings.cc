@@ -4,6 +4,8 @@
 #include <map>
 #include <sstream>
 
+#include "services/reward/config_text.h"
+
 namespace ar3l::reward {
 namespace {
 
@@ -22,14 +24,22 @@ std::string Shown(double value) {
   return out.str();
 }
 
-StatusOr<double> ParseNumber(const std::string& key, const std::string& value) {
-  try {
-    size_t used = 0;
-    const double parsed = std::stod(value, &used);
-    if (used == value.size()) return parsed;
-  } catch (const std::exception&) {
+// Reads `value` into `*field` in the field's own type (see config_text.h).
+template <typename T>
+Status ParseField(const std::string& key, const std::string& value, T* field) {
+  auto parsed = ParseConfigNumber<T>("session settings", key, value);
+  if (!parsed.ok()) return parsed.status();
+  *field = *parsed;
+  return Status::Ok();
+}
+
+// Flags are written as 0 or 1.
+Status ParseFlag(const std::string& key, const std::string& value, bool* flag) {
+  if (value != "0" && value != "1") {
+    return InvalidArgumentError("session settings: " + key + "='" + value + "' is not 0 or 1");
   }
-  return InvalidArgumentError("session settings: " + key + "='" + value + "' is not a number");
+  *flag = value == "1";
+  return Status::Ok();
 }
 
 }  // namespace
@@ -124,43 +134,45 @@ StatusOr<SessionSettings> SessionSettings::FromText(const std::string& text) {
       s.model = *model;
       continue;
     }
-    auto number = ParseNumber(key, value);
-    if (!number.ok()) return number.status();
-    const double v = *number;
-    if (key == "alpha")
-      s.rule.alpha = static_cast<float>(v);
-    else if (key == "tau")
-      s.rule.tau = static_cast<float>(v);
-    else if (key == "k")
-      s.rule.k = static_cast<uint32_t>(v);
-    else if (key == "absolute_term")  // absent in settings stored before it existed: level
-      s.rule.absolute_term = v != 0 ? AbsoluteTerm::kPotential : AbsoluteTerm::kLevel;
-    else if (key == "potential_gamma")
-      s.rule.potential_gamma = static_cast<float>(v);
-    else if (key == "pairs_per_1000_steps")
-      s.pairs_per_1000_steps = static_cast<uint32_t>(v);
-    else if (key == "updates_per_1000_steps")
-      s.updates_per_1000_steps = static_cast<uint32_t>(v);
-    else if (key == "replay_episodes")
-      s.replay_episodes = static_cast<uint32_t>(v);
-    else if (key == "replay_bytes")
-      s.replay_bytes = static_cast<uint64_t>(v);
-    else if (key == "replay_keep_fraction")
-      s.replay_keep_fraction = v;
-    else if (key == "query_image_max_side")
-      s.query_image_max_side = static_cast<uint32_t>(v);
-    else if (key == "checkpoint_every_versions")
-      s.checkpoint_every_versions = static_cast<uint32_t>(v);
-    else if (key == "frozen")
-      s.frozen = v != 0;
-    else if (key == "query_image_jpeg")
-      s.query_image_jpeg = v != 0;
-    else if (key == "query_image_jpeg_quality")
-      s.query_image_jpeg_quality = static_cast<uint32_t>(v);
-    else if (key == "keep_checkpoints")
-      s.keep_checkpoints = static_cast<uint32_t>(v);
-    else
+    Status parsed;
+    if (key == "alpha") {
+      parsed = ParseField(key, value, &s.rule.alpha);
+    } else if (key == "tau") {
+      parsed = ParseField(key, value, &s.rule.tau);
+    } else if (key == "k") {
+      parsed = ParseField(key, value, &s.rule.k);
+    } else if (key == "absolute_term") {  // absent in settings stored before it existed: level
+      bool potential = false;
+      parsed = ParseFlag(key, value, &potential);
+      s.rule.absolute_term = potential ? AbsoluteTerm::kPotential : AbsoluteTerm::kLevel;
+    } else if (key == "potential_gamma") {
+      parsed = ParseField(key, value, &s.rule.potential_gamma);
+    } else if (key == "pairs_per_1000_steps") {
+      parsed = ParseField(key, value, &s.pairs_per_1000_steps);
+    } else if (key == "updates_per_1000_steps") {
+      parsed = ParseField(key, value, &s.updates_per_1000_steps);
+    } else if (key == "replay_episodes") {
+      parsed = ParseField(key, value, &s.replay_episodes);
+    } else if (key == "replay_bytes") {  // uint64, as in the proto: a double would round it
+      parsed = ParseField(key, value, &s.replay_bytes);
+    } else if (key == "replay_keep_fraction") {
+      parsed = ParseField(key, value, &s.replay_keep_fraction);
+    } else if (key == "query_image_max_side") {
+      parsed = ParseField(key, value, &s.query_image_max_side);
+    } else if (key == "checkpoint_every_versions") {
+      parsed = ParseField(key, value, &s.checkpoint_every_versions);
+    } else if (key == "frozen") {
+      parsed = ParseFlag(key, value, &s.frozen);
+    } else if (key == "query_image_jpeg") {
+      parsed = ParseFlag(key, value, &s.query_image_jpeg);
+    } else if (key == "query_image_jpeg_quality") {
+      parsed = ParseField(key, value, &s.query_image_jpeg_quality);
+    } else if (key == "keep_checkpoints") {
+      parsed = ParseField(key, value, &s.keep_checkpoints);
+    } else {
       return InvalidArgumentError("session settings: unknown key '" + key + "'");
+    }
+    AR3L_RETURN_IF_ERROR(parsed);
   }
   AR3L_RETURN_IF_ERROR(s.Validate());
   return s;

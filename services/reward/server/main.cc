@@ -71,9 +71,16 @@ int Run(const ServerOptions& options) {
     Log("error", "restore", "\"error\":" + Quoted(manager.status().ToString()));
     return 1;
   }
+  // Sessions that could not be restored are served as errors (DATA_LOSS naming the reason);
+  // the log says which and why, so an operator can repair or delete them.
+  const auto unavailable = (*manager)->Unavailable();
+  for (const auto& [id, reason] : unavailable) {
+    Log("error", "session_unavailable",
+        "\"session\":" + Quoted(id) + ",\"error\":" + Quoted(reason.ToString()));
+  }
   Log("info", "restored",
-      "\"sessions\":" + std::to_string((*manager)->List().size()) +
-          ",\"db\":" + Quoted(options.db));
+      "\"sessions\":" + std::to_string((*manager)->List().size()) + ",\"unavailable\":" +
+          std::to_string(unavailable.size()) + ",\"db\":" + Quoted(options.db));
 
   MetricsRegistry metrics;
   ServiceOptions service_options;

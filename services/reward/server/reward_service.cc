@@ -1,10 +1,15 @@
 #include "services/reward/server/reward_service.h"
 
+#include <google/protobuf/descriptor.h>
+#include <grpcpp/support/method_handler.h>
+
 #include <cmath>
 #include <condition_variable>
 #include <deque>
 #include <mutex>
 #include <optional>
+#include <stdexcept>
+#include <string>
 #include <thread>
 
 #include "services/common/grpc_support.h"
@@ -148,6 +153,20 @@ RewardServiceImpl::RewardServiceImpl(SessionManager* manager, MetricsRegistry* m
       metrics_(metrics),
       options_(std::move(options)),
       start_unix_ms_(SystemNowMs()) {
+  // StreamRewards with raw messages (see StreamRewardsRaw). The generated Service registers
+  // its methods in proto order, which is the descriptor's method index.
+  const google::protobuf::MethodDescriptor* method =
+      google::protobuf::DescriptorPool::generated_pool()->FindMethodByName(
+          "ar3l.v1.RewardService.StreamRewards");
+  if (method == nullptr) throw std::logic_error("ar3l.v1.RewardService.StreamRewards not found");
+  MarkMethodStreamed(
+      method->index(),
+      new grpc::internal::BidiStreamingHandler<RewardServiceImpl, grpc::ByteBuffer,
+                                               v1::ComputeRewardsResponse>(
+          [](RewardServiceImpl* service, grpc::ServerContext* context, RawRewardStream* stream) {
+            return service->StreamRewardsRaw(context, stream);
+          },
+          this));
   RegisterMetrics();
 }
 
@@ -391,16 +410,14 @@ grpc::Status RewardServiceImpl::ComputeRewards(grpc::ServerContext* context,
   });
 }
 
-grpc::Status RewardServiceImpl::StreamRewards(
-    grpc::ServerContext* context,
-    grpc::ServerReaderWriter<v1::ComputeRewardsResponse, v1::ComputeRewardsRequest>* stream) {
+grpc::Status RewardServiceImpl::StreamRewardsRaw(grpc::ServerContext* context,
+                                                 RawRewardStream* stream) {
   return Serve(
       "StreamRewards", context, [&] { return AnswerStream(stream); },
       /*counts_work_per_message=*/true);
 }
 
-Status RewardServiceImpl::AnswerStream(
-    grpc::ServerReaderWriter<v1::ComputeRewardsResponse, v1::ComputeRewardsRequest>* stream) {
+Status RewardServiceImpl::AnswerStream(RawRewardStream* stream) {
   // This thread reads and submits; `answers` collects and writes, in request order. A client
   // with several requests in flight has the next one decoded while this one is in inference;
   // at most kStreamReadAhead wait for their answers (beyond that, gRPC flow control holds
@@ -447,14 +464,27 @@ Status RewardServiceImpl::AnswerStream(
     changed.notify_all();
     answers.join();
   };
+  Status unparseable;
   try {
-    for (;;) {
+    for (uint64_t index = 0;; ++index) {
+      grpc::ByteBuffer message;
+      if (!stream->Read(&message)) break;  // half-closed (or gone): every request was read
       auto call = std::make_unique<ComputeCall>();
-      if (!stream->Read(&call->owned_request)) break;
+      const grpc::Status parsed = grpc::SerializationTraits<v1::ComputeRewardsRequest>::Deserialize(
+          &message, &call->owned_request);
+      if (!parsed.ok()) {
+        // Its request_id is unknown and so is what the client expects for it: the stream
+        // ends here, with an error rather than OK, after the requests before it are answered.
+        unparseable = InvalidArgumentError(
+            "requests[" + std::to_string(index) + "]: not a parseable ComputeRewardsRequest" +
+            (parsed.error_message().empty() ? "" : " (" + parsed.error_message() + ")") +
+            "; it and the messages after it are not answered");
+        break;
+      }
       call->work.emplace(this);
       call->request = &call->owned_request;
       call->start = Clock::now();
-      // A bad request does not end the stream, and neither does shutdown: it answers the
+      // A bad request that parses does not end the stream, nor does shutdown: it answers the
       // requests still arriving UNAVAILABLE until the server ends the call.
       call->status =
           draining() ? UnavailableError("server is shutting down") : StartCompute(call.get());
@@ -469,7 +499,7 @@ Status RewardServiceImpl::AnswerStream(
     throw;
   }
   finish_reading();
-  return Status::Ok();
+  return unparseable;
 }
 
 grpc::Status RewardServiceImpl::RelabelRewards(

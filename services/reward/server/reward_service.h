@@ -51,9 +51,12 @@ class RewardServiceImpl final : public v1::RewardService::Service {
                              v1::DeleteSessionResponse*) override;
   grpc::Status ComputeRewards(grpc::ServerContext*, const v1::ComputeRewardsRequest*,
                               v1::ComputeRewardsResponse*) override;
-  grpc::Status StreamRewards(
-      grpc::ServerContext*,
-      grpc::ServerReaderWriter<v1::ComputeRewardsResponse, v1::ComputeRewardsRequest>*) override;
+  // StreamRewards reads its messages as bytes and parses them itself (the constructor installs
+  // this handler in place of the generated one): a typed Read() returns false both when the
+  // client half-closes and when a message does not parse, and taking the second for the first
+  // ended the call OK with the requests after that message never answered.
+  using RawRewardStream = grpc::ServerReaderWriter<v1::ComputeRewardsResponse, grpc::ByteBuffer>;
+  grpc::Status StreamRewardsRaw(grpc::ServerContext* context, RawRewardStream* stream);
   grpc::Status RelabelRewards(
       grpc::ServerContext*,
       grpc::ServerReaderWriter<v1::RelabelRewardsResponse, v1::RelabelRewardsRequest>*) override;
@@ -113,9 +116,9 @@ class RewardServiceImpl final : public v1::RewardService::Service {
     std::unique_ptr<Session::Pending> pending;
     std::optional<WorkScope> work;  // from read to answer: shutdown waits for it
   };
-  // The body of StreamRewards: answers every request of `stream` in order.
-  Status AnswerStream(
-      grpc::ServerReaderWriter<v1::ComputeRewardsResponse, v1::ComputeRewardsRequest>* stream);
+  // The body of StreamRewards: answers every request of `stream` in order. A message that
+  // does not parse ends the call INVALID_ARGUMENT, once the requests before it are answered.
+  Status AnswerStream(RawRewardStream* stream);
   // The body of RelabelRewards: answers every request of `stream` in order with one
   // relabeler; a whole-call problem ends the call with its status.
   Status AnswerRelabel(
