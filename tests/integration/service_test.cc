@@ -363,18 +363,22 @@ TEST_F(ServiceTest, BadInputTableOverEveryRpc) {
 
 // A StreamRewards call made through grpc::GenericStub, so that messages can be bytes no
 // ComputeRewardsRequest parses from: the answers (in order) and the call's status.
-struct RawStreamResult {
-  std::vector<v1::ComputeRewardsResponse> answers;
+template <typename Response>
+struct RawCallResult {
+  std::vector<Response> answers;
   grpc::Status status;
 };
-RawStreamResult RawStreamRewards(const std::string& address,
-                                 const std::vector<std::string>& messages) {
-  RawStreamResult result;
+// One bidirectional call of `method` with `messages` sent as raw bytes, through the generic
+// stub (as a client with its own serializer would send them).
+template <typename Response>
+RawCallResult<Response> RawBidiCall(const std::string& address, const std::string& method,
+                                    const std::vector<std::string>& messages) {
+  RawCallResult<Response> result;
   grpc::GenericStub stub(grpc::CreateChannel(address, grpc::InsecureChannelCredentials()));
   grpc::CompletionQueue cq;
   grpc::ClientContext context;
   context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
-  auto call = stub.PrepareCall(&context, "/ar3l.v1.RewardService/StreamRewards", &cq);
+  auto call = stub.PrepareCall(&context, method, &cq);
   // One operation at a time, each waited for: `tag` only tells the steps apart in failures.
   auto wait = [&cq](intptr_t expected) {
     void* tag = nullptr;
@@ -411,6 +415,12 @@ RawStreamResult RawStreamRewards(const std::string& address,
   while (cq.Next(&tag, &ok)) {
   }
   return result;
+}
+using RawStreamResult = RawCallResult<v1::ComputeRewardsResponse>;
+RawStreamResult RawStreamRewards(const std::string& address,
+                                 const std::vector<std::string>& messages) {
+  return RawBidiCall<v1::ComputeRewardsResponse>(address, "/ar3l.v1.RewardService/StreamRewards",
+                                                 messages);
 }
 
 // A message that does not parse must not look like the end of the stream: that ended the call
@@ -737,6 +747,37 @@ TEST_F(RelabelTest, BadInputGetsTheDocumentedCodes) {
   auto live = client_->ComputeRewards(id, one);
   ASSERT_TRUE(live.ok());
   EXPECT_TRUE(live->items[0].ok());
+}
+
+// As for StreamRewards: a message that does not parse ends the call INVALID_ARGUMENT (it once
+// looked like the client's half-close: OK, with fewer responses than messages).
+TEST_F(RelabelTest, AnUnparseableMessageEndsTheCallWithAnError) {
+  const std::string id = Create("relabel-raw");
+  auto request = [&](uint64_t request_id, bool first) {
+    v1::RelabelRewardsRequest r;
+    if (first) r.set_session_id(id);
+    r.set_request_id(request_id);
+    *r.add_observations() = RingObservation("e", "0", request_id, request_id);
+    return r.SerializeAsString();
+  };
+  const std::string unparseable = std::string("\x0a\x10", 2) + "short";  // 16 bytes claimed, 5
+  v1::RelabelRewardsRequest check;
+  ASSERT_FALSE(check.ParseFromString(unparseable));
+  const std::string method = "/ar3l.v1.RewardService/RelabelRewards";
+
+  const auto fine = RawBidiCall<v1::RelabelRewardsResponse>(server_.address(), method,
+                                                            {request(0, true), request(1, false)});
+  EXPECT_TRUE(fine.status.ok()) << fine.status.error_message();
+  ASSERT_EQ(fine.answers.size(), 2u);
+
+  const auto broken = RawBidiCall<v1::RelabelRewardsResponse>(
+      server_.address(), method, {request(0, true), unparseable, request(2, false)});
+  EXPECT_EQ(broken.status.error_code(), grpc::StatusCode::INVALID_ARGUMENT)
+      << broken.status.error_message();
+  EXPECT_NE(broken.status.error_message().find("requests[1]"), std::string::npos)
+      << broken.status.error_message();
+  ASSERT_EQ(broken.answers.size(), 1u);
+  EXPECT_EQ(broken.answers[0].request_id(), 0u);
 }
 
 TEST_F(RelabelTest, UncertaintyIsZeroForOneMemberPositiveForSeveralAndAlwaysFinite) {

@@ -153,18 +153,28 @@ RewardServiceImpl::RewardServiceImpl(SessionManager* manager, MetricsRegistry* m
       metrics_(metrics),
       options_(std::move(options)),
       start_unix_ms_(SystemNowMs()) {
-  // StreamRewards with raw messages (see StreamRewardsRaw). The generated Service registers
-  // its methods in proto order, which is the descriptor's method index.
-  const google::protobuf::MethodDescriptor* method =
-      google::protobuf::DescriptorPool::generated_pool()->FindMethodByName(
-          "ar3l.v1.RewardService.StreamRewards");
-  if (method == nullptr) throw std::logic_error("ar3l.v1.RewardService.StreamRewards not found");
+  // StreamRewards and RelabelRewards with raw messages (see StreamRewardsRaw). The generated
+  // Service registers its methods in proto order, which is the descriptor's method index.
+  auto index_of = [](const char* name) {
+    const google::protobuf::MethodDescriptor* method =
+        google::protobuf::DescriptorPool::generated_pool()->FindMethodByName(name);
+    if (method == nullptr) throw std::logic_error(std::string(name) + " not found");
+    return method->index();
+  };
   MarkMethodStreamed(
-      method->index(),
+      index_of("ar3l.v1.RewardService.StreamRewards"),
       new grpc::internal::BidiStreamingHandler<RewardServiceImpl, grpc::ByteBuffer,
                                                v1::ComputeRewardsResponse>(
           [](RewardServiceImpl* service, grpc::ServerContext* context, RawRewardStream* stream) {
             return service->StreamRewardsRaw(context, stream);
+          },
+          this));
+  MarkMethodStreamed(
+      index_of("ar3l.v1.RewardService.RelabelRewards"),
+      new grpc::internal::BidiStreamingHandler<RewardServiceImpl, grpc::ByteBuffer,
+                                               v1::RelabelRewardsResponse>(
+          [](RewardServiceImpl* service, grpc::ServerContext* context, RawRelabelStream* stream) {
+            return service->RelabelRewardsRaw(context, stream);
           },
           this));
   RegisterMetrics();
@@ -502,24 +512,33 @@ Status RewardServiceImpl::AnswerStream(RawRewardStream* stream) {
   return unparseable;
 }
 
-grpc::Status RewardServiceImpl::RelabelRewards(
-    grpc::ServerContext* context,
-    grpc::ServerReaderWriter<v1::RelabelRewardsResponse, v1::RelabelRewardsRequest>* stream) {
+grpc::Status RewardServiceImpl::RelabelRewardsRaw(grpc::ServerContext* context,
+                                                  RawRelabelStream* stream) {
   return Serve(
       "RelabelRewards", context, [&] { return AnswerRelabel(stream); },
       /*counts_work_per_message=*/true);
 }
 
-Status RewardServiceImpl::AnswerRelabel(
-    grpc::ServerReaderWriter<v1::RelabelRewardsResponse, v1::RelabelRewardsRequest>* stream) {
+Status RewardServiceImpl::AnswerRelabel(RawRelabelStream* stream) {
   std::shared_ptr<Session> session;
   std::unique_ptr<Relabeler> relabeler;
   uint64_t call_frames = 0;
   v1::RelabelRewardsRequest request;
-  for (uint64_t index = 0; stream->Read(&request); ++index) {
+  grpc::ByteBuffer message;
+  for (uint64_t index = 0; stream->Read(&message); ++index) {
     WorkScope work(this);
     const auto start = Clock::now();
     const std::string where = "requests[" + std::to_string(index) + "]";
+    // As for StreamRewards: a message that does not parse ends the call with an error, never
+    // OK with fewer responses than messages.
+    const grpc::Status parsed =
+        grpc::SerializationTraits<v1::RelabelRewardsRequest>::Deserialize(&message, &request);
+    if (!parsed.ok()) {
+      return InvalidArgumentError(
+          where + ": not a parseable RelabelRewardsRequest" +
+          (parsed.error_message().empty() ? "" : " (" + parsed.error_message() + ")") +
+          "; it and the messages after it are not answered");
+    }
     if (draining()) return UnavailableError("server is shutting down");
     if (relabeler == nullptr) {
       if (request.session_id().empty()) {

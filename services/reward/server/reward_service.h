@@ -57,9 +57,9 @@ class RewardServiceImpl final : public v1::RewardService::Service {
   // ended the call OK with the requests after that message never answered.
   using RawRewardStream = grpc::ServerReaderWriter<v1::ComputeRewardsResponse, grpc::ByteBuffer>;
   grpc::Status StreamRewardsRaw(grpc::ServerContext* context, RawRewardStream* stream);
-  grpc::Status RelabelRewards(
-      grpc::ServerContext*,
-      grpc::ServerReaderWriter<v1::RelabelRewardsResponse, v1::RelabelRewardsRequest>*) override;
+  // RelabelRewards likewise (the constructor installs this handler): its messages as bytes.
+  using RawRelabelStream = grpc::ServerReaderWriter<v1::RelabelRewardsResponse, grpc::ByteBuffer>;
+  grpc::Status RelabelRewardsRaw(grpc::ServerContext* context, RawRelabelStream* stream);
   grpc::Status LeaseQueries(grpc::ServerContext*, const v1::LeaseQueriesRequest*,
                             v1::LeaseQueriesResponse*) override;
   grpc::Status IngestLabels(grpc::ServerContext*, const v1::IngestLabelsRequest*,
@@ -121,8 +121,7 @@ class RewardServiceImpl final : public v1::RewardService::Service {
   Status AnswerStream(RawRewardStream* stream);
   // The body of RelabelRewards: answers every request of `stream` in order with one
   // relabeler; a whole-call problem ends the call with its status.
-  Status AnswerRelabel(
-      grpc::ServerReaderWriter<v1::RelabelRewardsResponse, v1::RelabelRewardsRequest>* stream);
+  Status AnswerRelabel(RawRelabelStream* stream);
   // Whole-request problems come back as a Status, and then nothing is submitted.
   Status StartCompute(ComputeCall* call);
   void FinishCompute(ComputeCall* call, v1::ComputeRewardsResponse* response);
