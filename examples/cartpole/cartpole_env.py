@@ -29,9 +29,14 @@ README.md, "The task"):
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+import sys
+from pathlib import Path
+from typing import Any, Dict, Optional, Tuple
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "common"))
+from vec_env import DummyVecEnv  # noqa: E402
 
 GOAL = "balance the brown pole on the black cart to be upright"
 HORIZON = 100
@@ -206,62 +211,10 @@ class CartPoleEnv:
         pass
 
 
-class VecCartPole:
-    """N CartPole envs with stable-baselines3 ``DummyVecEnv`` semantics: ``step_wait`` resets a
-    finished env itself and puts its last observation in ``infos[i]["terminal_observation"]``
-    (and the last frame in ``infos[i]["terminal_frame"]`` when the envs are wrapped in
-    ``ar3l.wrappers.TerminalFrameWrapper``); ``reset_infos`` holds each env's reset info."""
-
-    def __init__(self, env_fns: Sequence[Callable[[], Any]], seed: Optional[int] = None) -> None:
-        self.envs = [fn() for fn in env_fns]
-        self.num_envs = len(self.envs)
-        self.observation_space = self.envs[0].observation_space
-        self.action_space = self.envs[0].action_space
-        self.render_mode = "rgb_array"
-        self.metadata = CartPoleEnv.metadata
-        self.reset_infos: List[Dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        self._seeds = [None if seed is None else seed + i for i in range(self.num_envs)]
-        self._actions: Optional[np.ndarray] = None
-        #: The frames the last ``get_images()`` returned (what AR3LVecEnvWrapper sent).
-        self.last_images: List[np.ndarray] = []
-
-    def reset(self) -> np.ndarray:
-        obs = []
-        for i, env in enumerate(self.envs):
-            o, self.reset_infos[i] = env.reset(seed=self._seeds[i])
-            obs.append(o)
-        self._seeds = [None] * self.num_envs
-        return np.stack(obs)
-
-    def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions)
-
-    def step_wait(self) -> Tuple[np.ndarray, np.ndarray, np.ndarray, List[Dict[str, Any]]]:
-        assert self._actions is not None, "step_async() first"
-        obs_list, rewards, dones, infos = [], np.zeros(self.num_envs, np.float32), [], []
-        for i, env in enumerate(self.envs):
-            obs, reward, terminated, truncated, info = env.step(self._actions[i])
-            done = bool(terminated or truncated)
-            info = dict(info)
-            info["TimeLimit.truncated"] = bool(truncated and not terminated)
-            if done:
-                info["terminal_observation"] = obs
-                obs, self.reset_infos[i] = env.reset()
-            obs_list.append(obs)
-            rewards[i] = reward
-            dones.append(done)
-            infos.append(info)
-        self._actions = None
-        return np.stack(obs_list), rewards, np.array(dones), infos
-
-    def step(self, actions: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray, List[Dict]]:
-        self.step_async(actions)
-        return self.step_wait()
-
-    def get_images(self) -> List[np.ndarray]:
-        self.last_images = [env.render() for env in self.envs]
-        return self.last_images
-
-    def close(self) -> None:
-        for env in self.envs:
-            env.close()
+class VecCartPole(DummyVecEnv):
+    """N CartPole envs with stable-baselines3 ``DummyVecEnv`` semantics
+    (``examples/common/vec_env.py``): ``step_wait`` resets a finished env itself and puts its
+    last observation in ``infos[i]["terminal_observation"]`` (and the last frame in
+    ``infos[i]["terminal_frame"]`` when the envs are wrapped in
+    ``ar3l.wrappers.TerminalFrameWrapper``); ``last_images`` holds the frames of the last
+    ``get_images()``."""

@@ -35,7 +35,6 @@ import math
 import multiprocessing
 import os
 import queue
-import signal
 import sqlite3
 import sys
 import threading
@@ -65,14 +64,16 @@ from cartpole_env import (  # noqa: E402
     render,
 )
 from demo_services import (  # noqa: E402
-    VLM_BACKENDS,
     DemoError,
     Interrupted,
+    add_labeler_arguments,
     cpu_seconds,
     find_binaries,
+    labeler_fields,
     labeler_line,
     labeler_stats,
     running_services,
+    stop_on_signals,
 )
 
 
@@ -210,6 +211,7 @@ def absolute_term_fields(variant: Variant, gamma: float) -> Dict[str, Any]:
 
 def create_session(client: Any, run: Run, config: CartPoleConfig) -> Any:
     variant = VARIANTS[run.variant]
+    term = absolute_term_fields(variant, config.gamma)
     session = client.create_session(
         GOAL,
         session_id=f"cartpole-{run.variant}-s{run.seed}",
@@ -225,11 +227,9 @@ def create_session(client: Any, run: Run, config: CartPoleConfig) -> Any:
         learning_rate=config.reward_learning_rate,
         query_image_max_side=0,  # the VLM sees the 200 x 200 frame, as in the paper
         seed=run.seed,
-        **absolute_term_fields(variant, config.gamma),
+        **term,
     )
-    if variant.potential and session.config.absolute_term != absolute_term_fields(
-        variant, config.gamma
-    )["absolute_term"]:
+    if term and session.config.absolute_term != term["absolute_term"]:
         raise DemoError(f"session {session.id} ignored absolute_term: rebuild with `make build`")
     run.session_id = session.id
     return session
@@ -396,6 +396,44 @@ class Transitions:
         self.size = 0
 
 
+def choose_actions(
+    agent: Any, obs: np.ndarray, run: Run, config: CartPoleConfig, rng: np.random.Generator
+) -> np.ndarray:
+    """Uniformly random actions (N, 1) during the warm-up, then the agent's samples."""
+    if run.env_steps < config.warmup_steps:
+        return rng.uniform(-1, 1, (len(obs), 1)).astype(np.float32)
+    return agent.act(obs)
+
+
+def run_updates(
+    agent: Any, data: "Transitions", run: Run, config: CartPoleConfig, owed: float, draw: Any
+) -> float:
+    """The SAC updates the last vec step owes (updates_per_env_step per env step, none during
+    the warm-up); `draw()` gives a batch's slots and rewards. Returns the fraction still owed."""
+    if run.env_steps < config.warmup_steps:
+        return owed
+    owed += config.n_envs * config.updates_per_env_step
+    while owed >= 1:
+        idx, rewards = draw()
+        agent.update(data.obs[idx], data.actions[idx], rewards, data.next_obs[idx],
+                     np.ones(len(idx), np.float32))  # fmt: skip
+        run.sac_updates += 1
+        owed -= 1
+    return owed
+
+
+def replay_draw(frames: Any, config: CartPoleConfig, rng: np.random.Generator) -> Any:
+    """A batch from the frame replay: slots and their (relabelled) AR3L rewards."""
+    sample = frames.sample(config.sac_batch_size, rng)
+    return sample.indices, sample.rewards
+
+
+def oracle_draw(data: "Transitions", config: CartPoleConfig, rng: np.random.Generator) -> Any:
+    """A batch of the oracle's transitions: slots and their ground-truth rewards."""
+    idx = rng.integers(0, data.size, config.sac_batch_size)
+    return idx, data.rewards[idx]
+
+
 def make_agent(run: Run, config: CartPoleConfig) -> Any:
     from sac import SAC, SACConfig
 
@@ -449,10 +487,7 @@ def train_ar3l(
             if run.env_steps >= next_eval:
                 record_eval(run, lambda o: agent.act(o, deterministic=True), config, run.labels)
                 next_eval += config.eval_every
-            if run.env_steps < config.warmup_steps:
-                actions = rng.uniform(-1, 1, (n, 1)).astype(np.float32)
-            else:
-                actions = agent.act(obs)
+            actions = choose_actions(agent, obs, run, config, rng)
             next_obs, rewards, dones, infos = env.step(actions)
             step_frames = [
                 downsample(infos[i]["terminal_frame"] if dones[i] else venv.last_images[i], side)
@@ -475,15 +510,8 @@ def train_ar3l(
             obs = next_obs
             run.env_steps += n
             run.model_version = int(infos[0]["ar3l_model_version"])
-            if run.env_steps >= config.warmup_steps:
-                owed += n * config.updates_per_env_step
-                while owed >= 1:
-                    sample = frames.sample(config.sac_batch_size, rng)
-                    idx = sample.indices
-                    agent.update(data.obs[idx], data.actions[idx], sample.rewards,
-                                 data.next_obs[idx], np.ones(len(idx), np.float32))  # fmt: skip
-                    run.sac_updates += 1
-                    owed -= 1
+            owed = run_updates(agent, data, run, config, owed,
+                               lambda: replay_draw(frames, config, rng))  # fmt: skip
             if run.env_steps >= next_pace:
                 pace(session, run, config, stop)
                 next_pace += config.pace_every
@@ -526,10 +554,7 @@ def train_oracle(
         if run.env_steps >= next_eval:
             record_eval(run, lambda o: agent.act(o, deterministic=True), config, 0)
             next_eval += config.eval_every
-        if run.env_steps < config.warmup_steps:
-            actions = rng.uniform(-1, 1, (n, 1)).astype(np.float32)
-        else:
-            actions = agent.act(obs)
+        actions = choose_actions(agent, obs, run, config, rng)
         next_obs, _, dones, infos = venv.step(actions)
         for i in range(n):
             s = data.size
@@ -539,14 +564,8 @@ def train_oracle(
             data.size += 1
         obs = next_obs
         run.env_steps += n
-        if run.env_steps >= config.warmup_steps:
-            owed += n * config.updates_per_env_step
-            while owed >= 1:
-                idx = rng.integers(0, data.size, config.sac_batch_size)
-                agent.update(data.obs[idx], data.actions[idx], data.rewards[idx],
-                             data.next_obs[idx], np.ones(len(idx), np.float32))  # fmt: skip
-                run.sac_updates += 1
-                owed -= 1
+        owed = run_updates(agent, data, run, config, owed,
+                           lambda: oracle_draw(data, config, rng))  # fmt: skip
     if not stop.is_set():
         record_eval(run, lambda o: agent.act(o, deterministic=True), config, 0)
 
@@ -878,17 +897,7 @@ def run_experiment(
 def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     d = CartPoleConfig()
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--vlm", default=os.environ.get("VLM", "") or "scripted",
-                   choices=["scripted", *VLM_BACKENDS],
-                   help="who labels the pairs: the scripted teacher (default) or a VLM")  # fmt: skip
-    p.add_argument("--model", default=os.environ.get("VLM_MODEL", ""),
-                   help="VLM model (default per backend, e.g. gemini-2.0-flash)")
-    p.add_argument("--prompt", default=os.environ.get("VLM_PROMPT", "S1"))
-    p.add_argument("--api-key-env", default=os.environ.get("API_KEY_ENV", ""),
-                   help="variable holding the VLM's key (default GEMINI_API_KEY, ...)")
-    p.add_argument("--requests-per-minute", type=int, default=0, help="VLM rate limit")
-    p.add_argument("--max-queries", type=int, default=0,
-                   help="VLM query budget of the labeler (0 = none)")
+    add_labeler_arguments(p, d.labeler_in_flight)
     p.add_argument("--seeds", type=int, nargs="+", default=d.seeds)
     p.add_argument("--variants", nargs="+", default=d.variants, choices=list(VARIANTS))
     p.add_argument("--steps", type=int, default=d.env_steps, help="env steps per run")
@@ -917,26 +926,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         sac_batch_size=args.sac_batch,
         relabel_every_versions=args.relabel_every_versions,
         eval_every=args.eval_every,
-        backend=args.vlm,
-        model=args.model,
-        prompt=args.prompt,
-        api_key_env=args.api_key_env,
-        vlm_requests_per_minute=args.requests_per_minute,
-        vlm_max_queries=args.max_queries,
+        **labeler_fields(args),
     )
     out = Path(args.out)
-    interrupted: List[int] = []
-
-    def on_signal(signum: int, _frame: Any) -> None:
-        if interrupted:
-            print("still stopping the reward server and the labeler ...", flush=True)
-            return
-        interrupted.append(signum)
-        print(f"\n{signal.Signals(signum).name}: stopping ...", flush=True)
-        raise Interrupted(signal.Signals(signum).name)
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop_on_signals()
     log = lambda line: print(line, flush=True)  # noqa: E731
     log(
         f"CartPole x AR3L: {', '.join(config.variants)} x seeds {config.seeds}; "

@@ -8,6 +8,7 @@ child processes on free loopback ports with a temporary database, and how to rea
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import ctypes
 import os
@@ -250,3 +251,53 @@ def labeler_line(address: str, config: Any) -> str:
 
 
 # ---- one training run ------------------------------------------------------------------------
+
+
+def add_labeler_arguments(p: argparse.ArgumentParser, in_flight_default: int) -> None:
+    """The labeler's command-line flags both demos take (`config` fields of the same meaning;
+    VLM, VLM_MODEL, VLM_PROMPT and API_KEY_ENV give their defaults)."""
+    p.add_argument("--vlm", default=os.environ.get("VLM", "") or "scripted",
+                   choices=["scripted", *VLM_BACKENDS],
+                   help="who labels the pairs: the scripted teacher (default) or a VLM")  # fmt: skip
+    p.add_argument("--model", default=os.environ.get("VLM_MODEL", ""),
+                   help="VLM model (default per backend, e.g. gemini-2.0-flash)")
+    p.add_argument("--prompt", default=os.environ.get("VLM_PROMPT", "S1"))
+    p.add_argument("--api-key-env", default=os.environ.get("API_KEY_ENV", ""),
+                   help="variable holding the VLM's key (default GEMINI_API_KEY, ...)")
+    p.add_argument("--requests-per-minute", type=int, default=0, help="VLM rate limit")
+    p.add_argument("--max-queries", type=int, default=0,
+                   help="VLM query budget of the labeler (0 = none)")
+    p.add_argument("--in-flight", type=int, default=in_flight_default,
+                   help="pairs the labeler labels at once")
+
+
+def labeler_fields(args: argparse.Namespace) -> Dict[str, Any]:
+    """The config fields of the flags :func:`add_labeler_arguments` added."""
+    return {
+        "backend": args.vlm,
+        "model": args.model,
+        "prompt": args.prompt,
+        "api_key_env": args.api_key_env,
+        "vlm_requests_per_minute": args.requests_per_minute,
+        "vlm_max_queries": args.max_queries,
+        "labeler_in_flight": args.in_flight,
+    }
+
+
+def stop_on_signals() -> None:
+    """SIGINT and SIGTERM raise :class:`Interrupted` in the main thread once (the `with
+    running_services(...)` block then stops the children); a second signal only says that the
+    clean-up is still going."""
+    interrupted: List[int] = []
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        if interrupted:  # already stopping: let the clean-up finish
+            print("still stopping the reward server and the labeler ...", flush=True)
+            return
+        interrupted.append(signum)
+        print(f"\n{signal.Signals(signum).name}: stopping the reward server and the labeler ...",
+              flush=True)  # fmt: skip
+        raise Interrupted(signal.Signals(signum).name)
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)

@@ -25,9 +25,14 @@ that the last frame of an episode reaches the reward server.
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+import sys
+from pathlib import Path
+from typing import Any, Dict, Optional, Sequence, Tuple
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "common"))
+from vec_env import DummyVecEnv  # noqa: E402
 
 POSITIONS = 12
 EPISODE_STEPS = 200
@@ -186,92 +191,6 @@ class RingWorldEnv:
         pass
 
 
-class VecRingWorld:
-    """N envs with stable-baselines3 ``DummyVecEnv`` semantics (see the module docstring)."""
-
-    def __init__(self, env_fns: Sequence[Callable[[], Any]], seed: Optional[int] = None) -> None:
-        self.envs = [fn() for fn in env_fns]
-        self.num_envs = len(self.envs)
-        env = self.envs[0]
-        self.observation_space = env.observation_space
-        self.action_space = env.action_space
-        self.render_mode = getattr(env, "render_mode", None)
-        self.metadata = getattr(env, "metadata", {})
-        self.reset_infos: List[Dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        self._seeds: List[Optional[int]] = (
-            [None] * self.num_envs if seed is None else [seed + i for i in range(self.num_envs)]
-        )
-        self._actions: Optional[np.ndarray] = None
-
-    def reset(self) -> np.ndarray:
-        obs = []
-        for i, env in enumerate(self.envs):
-            o, self.reset_infos[i] = env.reset(seed=self._seeds[i])
-            obs.append(o)
-        self._seeds = [None] * self.num_envs
-        return np.stack(obs)
-
-    def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions)
-
-    def step_wait(self) -> Tuple[np.ndarray, np.ndarray, np.ndarray, List[Dict[str, Any]]]:
-        assert self._actions is not None, "step_async() first"
-        obs_list, rewards, dones, infos = [], np.zeros(self.num_envs, np.float32), [], []
-        for i, env in enumerate(self.envs):
-            obs, reward, terminated, truncated, info = env.step(self._actions[i])
-            done = bool(terminated or truncated)
-            info = dict(info)
-            info["TimeLimit.truncated"] = bool(truncated and not terminated)
-            if done:
-                info["terminal_observation"] = obs
-                obs, self.reset_infos[i] = env.reset()
-            obs_list.append(obs)
-            rewards[i] = reward
-            dones.append(done)
-            infos.append(info)
-        self._actions = None
-        return np.stack(obs_list), rewards, np.array(dones), infos
-
-    def step(self, actions: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray, List[Dict]]:
-        self.step_async(actions)
-        return self.step_wait()
-
-    def get_images(self) -> List[Optional[np.ndarray]]:
-        return [env.render() for env in self.envs]
-
-    def seed(self, seed: Optional[int] = None) -> List[Optional[int]]:
-        if seed is None:
-            seed = int(np.random.default_rng().integers(2**31 - 1))
-        self._seeds = [seed + i for i in range(self.num_envs)]
-        return self._seeds
-
-    def get_attr(self, attr_name: str, indices: Any = None) -> List[Any]:
-        return [getattr(self.envs[i], attr_name) for i in self._indices(indices)]
-
-    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
-        for i in self._indices(indices):
-            setattr(self.envs[i], attr_name, value)
-
-    def env_method(self, method_name: str, *args: Any, indices: Any = None, **kwargs: Any) -> List:
-        return [getattr(self.envs[i], method_name)(*args, **kwargs) for i in self._indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class: Any, indices: Any = None) -> List[bool]:
-        out = []
-        for i in self._indices(indices):
-            env, wrapped = self.envs[i], False
-            while env is not None and not wrapped:
-                wrapped = isinstance(env, wrapper_class)
-                env = getattr(env, "env", None)
-            out.append(wrapped)
-        return out
-
-    def close(self) -> None:
-        for env in self.envs:
-            env.close()
-
-    def _indices(self, indices: Any) -> List[int]:
-        if indices is None:
-            return list(range(self.num_envs))
-        if isinstance(indices, int):
-            return [indices]
-        return list(indices)
+class VecRingWorld(DummyVecEnv):
+    """N RingWorld envs with stable-baselines3 ``DummyVecEnv`` semantics (see the module
+    docstring and ``examples/common/vec_env.py``)."""

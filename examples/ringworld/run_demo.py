@@ -26,7 +26,6 @@ import argparse
 import json
 import math
 import os
-import signal
 import sys
 import threading
 import time
@@ -48,14 +47,16 @@ sys.path.insert(0, str(HERE.parent / "common"))
 
 from agents import TabularQAgent  # noqa: E402
 from demo_services import (  # noqa: E402
-    VLM_BACKENDS,
     DemoError,
     Interrupted,
+    add_labeler_arguments,
     cpu_seconds,
     find_binaries,
+    labeler_fields,
     labeler_line,
     labeler_stats,
     running_services,
+    stop_on_signals,
 )
 from ringworld_env import (  # noqa: E402
     EPISODE_STEPS,
@@ -838,19 +839,7 @@ def run_experiment(
 def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     d = DemoConfig()
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--vlm", default=os.environ.get("VLM", "") or "scripted",
-                   choices=["scripted", *VLM_BACKENDS],
-                   help="who labels the pairs: the scripted teacher (default) or a VLM")  # fmt: skip
-    p.add_argument("--model", default=os.environ.get("VLM_MODEL", ""),
-                   help="VLM model (default per backend, e.g. gemini-2.0-flash)")
-    p.add_argument("--prompt", default=os.environ.get("VLM_PROMPT", "S1"))
-    p.add_argument("--api-key-env", default=os.environ.get("API_KEY_ENV", ""),
-                   help="variable holding the VLM's key (default GEMINI_API_KEY, ...)")
-    p.add_argument("--requests-per-minute", type=int, default=0, help="VLM rate limit")
-    p.add_argument("--max-queries", type=int, default=0,
-                   help="VLM query budget of the labeler (0 = none)")
-    p.add_argument("--in-flight", type=int, default=d.labeler_in_flight,
-                   help="pairs the labeler labels at once")
+    add_labeler_arguments(p, d.labeler_in_flight)
     p.add_argument("--seeds", type=int, nargs="+", default=d.seeds)
     p.add_argument("--variants", nargs="+", default=d.variants, choices=list(VARIANTS))
     p.add_argument("--steps", type=int, default=d.env_steps, help="env steps per run")
@@ -879,29 +868,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         input_side=args.input_side,
         reward_learning_rate=args.reward_lr,
         eval_every=args.eval_every,
-        backend=args.vlm,
-        model=args.model,
-        prompt=args.prompt,
-        api_key_env=args.api_key_env,
-        vlm_requests_per_minute=args.requests_per_minute,
-        vlm_max_queries=args.max_queries,
-        labeler_in_flight=args.in_flight,
+        **labeler_fields(args),
     )
     out = Path(args.out)
 
-    interrupted = []
-
-    def on_signal(signum: int, _frame: Any) -> None:
-        if interrupted:  # already stopping: let the clean-up finish
-            print("still stopping the reward server and the labeler ...", flush=True)
-            return
-        interrupted.append(signum)
-        print(f"\n{signal.Signals(signum).name}: stopping the reward server and the labeler ...",
-              flush=True)  # fmt: skip
-        raise Interrupted(signal.Signals(signum).name)
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop_on_signals()
     log = lambda line: print(line, flush=True)  # noqa: E731
     log(
         f"RingWorld x AR3L: {', '.join(config.variants)} x seeds {config.seeds}; "
