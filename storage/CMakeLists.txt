@@ -3,6 +3,7 @@ add_library(ar3l_storage
   batch_labels.cc
   checkpoints.cc
   database.cc
+  database_lock.cc
   frames.cc
   internal/rows.cc
   internal/schema.cc

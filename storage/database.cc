@@ -78,6 +78,12 @@ Status WithPath(const std::string& path, const Status& status) {
 StatusOr<std::unique_ptr<Database>> Database::Open(const std::string& path,
                                                    const DatabaseOptions& options) {
   AR3L_RETURN_IF_ERROR(ValidateOpenArguments(path, options));
+  std::optional<DatabaseLock> lock;
+  if (!options.lock_owner.empty() && path != ":memory:") {
+    StatusOr<DatabaseLock> taken = DatabaseLock::Acquire(path, options.lock_owner);
+    if (!taken.ok()) return taken.status();
+    lock.emplace(std::move(*taken));
+  }
   AR3L_STORAGE_ASSIGN_OR_RETURN(internal::SqliteHandle handle, internal::OpenSqlite(path));
   auto shared = std::make_unique<internal::SharedConnection>(std::move(handle), options);
   {
@@ -85,13 +91,15 @@ StatusOr<std::unique_ptr<Database>> Database::Open(const std::string& path,
     AR3L_RETURN_IF_ERROR(WithPath(path, Configure(*conn, options)));
     AR3L_RETURN_IF_ERROR(WithPath(path, internal::Migrate(*conn, internal::Migrations())));
   }
-  return std::make_unique<Database>(PassKey{}, path, std::move(shared));
+  return std::make_unique<Database>(PassKey{}, path, std::move(lock), std::move(shared));
 }
 
 int Database::LatestSchemaVersion() { return internal::LatestSchemaVersion(); }
 
-Database::Database(PassKey, std::string path, std::unique_ptr<internal::SharedConnection> shared)
+Database::Database(PassKey, std::string path, std::optional<DatabaseLock> lock,
+                   std::unique_ptr<internal::SharedConnection> shared)
     : path_(std::move(path)),
+      lock_(std::move(lock)),
       shared_(std::move(shared)),
       sessions_(*shared_),
       frames_(*shared_),

@@ -14,11 +14,13 @@
 
 #include <cstdint>
 #include <memory>
+#include <optional>
 #include <string>
 
 #include "services/common/status.h"
 #include "storage/batch_labels.h"
 #include "storage/checkpoints.h"
+#include "storage/database_lock.h"
 #include "storage/frames.h"
 #include "storage/labels.h"
 #include "storage/options.h"
@@ -47,14 +49,16 @@ class Database {
  public:
   // Opens (creating if needed) and migrates the database at `path`; ":memory:" gives a
   // private in-memory database. FAILED_PRECONDITION when the file is not an AR3L database
-  // (e.g. garbage) or has a newer schema than this build knows; INVALID_ARGUMENT for an
-  // empty path or bad options.
+  // (e.g. garbage) or has a newer schema than this build knows, or when options.lock_owner
+  // is set and another process holds the file's lock; INVALID_ARGUMENT for an empty path or
+  // bad options.
   static StatusOr<std::unique_ptr<Database>> Open(const std::string& path,
                                                   const DatabaseOptions& options = {});
   // The schema version this build migrates to.
   static int LatestSchemaVersion();
 
-  Database(PassKey, std::string path, std::unique_ptr<internal::SharedConnection> shared);
+  Database(PassKey, std::string path, std::optional<DatabaseLock> lock,
+           std::unique_ptr<internal::SharedConnection> shared);
   ~Database();
   Database(const Database&) = delete;
   Database& operator=(const Database&) = delete;
@@ -80,6 +84,8 @@ class Database {
 
  private:
   const std::string path_;
+  // Declared before the connection so that it is released after SQLite has closed the file.
+  std::optional<DatabaseLock> lock_;
   const std::unique_ptr<internal::SharedConnection> shared_;
   SessionRepository sessions_;
   FrameRepository frames_;

@@ -3,6 +3,7 @@
 
 #include <chrono>
 #include <cstddef>
+#include <string>
 
 namespace ar3l::storage {
 
@@ -25,6 +26,11 @@ struct DatabaseOptions {
   // A query that failed or whose lease expired this many times is marked failed.
   int max_query_attempts = 3;
   StorageLimits limits;
+  // When set (the program's name), Open first takes the exclusive "<path>.lock"
+  // (storage/database_lock.h) for the Database's life: a second process opening the file
+  // with a lock_owner fails with FAILED_PRECONDITION naming the first. Empty: no lock (tests,
+  // and tools that read a database another process owns). Ignored for ":memory:".
+  std::string lock_owner;
 };
 
 }  // namespace ar3l::storage

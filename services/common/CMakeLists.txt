@@ -6,6 +6,7 @@ add_library(ar3l_common
   image.cc
   metrics.cc
   http_server.cc
+  mapped_file_fault.cc
 )
 target_include_directories(ar3l_common PUBLIC ${PROJECT_SOURCE_DIR})
 find_package(OpenSSL REQUIRED)

@@ -126,6 +126,7 @@ std::string RunFlagsHelp(const std::string& job_default) {
 StatusOr<std::unique_ptr<storage::Database>> OpenLabelerDatabase(const std::string& path) {
   storage::DatabaseOptions options;
   options.synchronous = storage::Synchronous::kNormal;
+  options.lock_owner = "ar3l-labeler";
   return storage::Database::Open(path, options);
 }
 

@@ -8,6 +8,7 @@
 #include <string>
 #include <vector>
 
+#include "services/common/mapped_file_fault.h"
 #include "services/labeler/commands.h"
 
 namespace {
@@ -29,6 +30,7 @@ int main(int argc, char** argv) {
   }
   const std::string command = argv[1];
   const std::vector<std::string> args(argv + 2, argv + argc);
+  ar3l::ExitCleanlyOnMappedFileFault("labeler");
   if (command == "serve") return ar3l::labeler::RunServe(args);
   if (command == "batch") return ar3l::labeler::RunBatch(args);
   if (command == "eval") return ar3l::labeler::RunEval(args);

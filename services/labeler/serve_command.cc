@@ -142,7 +142,9 @@ int Serve(ServeOptions options) {
 
   std::unique_ptr<storage::Database> db;
   if (options.common.db != "off") {
-    auto opened = storage::Database::Open(options.common.db);
+    storage::DatabaseOptions db_options;
+    db_options.lock_owner = "ar3l-labeler serve";
+    auto opened = storage::Database::Open(options.common.db, db_options);
     if (!opened.ok()) {
       Log("error", "database", "\"error\":" + JsonQuoted(opened.status().ToString()));
       return 1;

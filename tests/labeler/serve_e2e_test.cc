@@ -107,6 +107,24 @@ class ServeTest : public ::testing::Test {
   std::unique_ptr<RewardClient> client_;
 };
 
+// Two labelers on one database (response cache) both served: the second must refuse at once,
+// naming the first.
+TEST_F(ServeTest, ASecondLabelerOnTheSameDatabaseExitsNamingTheFirst) {
+  const std::vector<std::string> args = {"--reward-server", reward_.address(), "--backend",
+                                         "scripted",        "--lease-wait-ms", "200"};
+  ServerProcess first(LabelerOptions(args));
+  ASSERT_TRUE(first.Start());
+  ServerProcessOptions options = LabelerOptions(args);
+  options.db_path = first.db_path();
+  ServerProcess second(options);
+  EXPECT_FALSE(second.Start());
+  EXPECT_NE(
+      second.ReadLog().find("is in use by ar3l-labeler serve pid " + std::to_string(first.pid())),
+      std::string::npos)
+      << second.ReadLog();
+  EXPECT_EQ(first.Stop(), 0) << first.ReadLog();
+}
+
 TEST_F(ServeTest, ScriptedTeacherLabelsFlowAndTheModelAdvances) {
   CreateSession("ring");
   ServerProcess labeler(LabelerOptions({"--reward-server", reward_.address(), "--backend",

@@ -3,6 +3,7 @@
 #include "storage/database.h"
 
 #include <gtest/gtest.h>
+#include <unistd.h>
 
 #include <atomic>
 #include <thread>
@@ -83,6 +84,30 @@ TEST_F(StorageDatabaseTest, BackupToAnUnwritablePathIsAnError) {
   AR3L_EXPECT_CODE(db_->BackupTo(""), StatusCode::kInvalidArgument);
   EXPECT_FALSE(db_->BackupTo(temp_dir_.File("no/such/dir/backup.db")).ok());
   EXPECT_FALSE(db_->BackupTo(temp_dir_.path().string()).ok());  // a directory
+}
+
+// Two servers on one file both served the same sessions (issue: exclusive lock on start).
+TEST_F(StorageDatabaseTest, ALockedDatabaseRefusesASecondOwnerNamingTheFirst) {
+  const std::string path = temp_dir_.File("owned.db");
+  DatabaseOptions owned;
+  owned.lock_owner = "first-owner";
+  AR3L_ASSERT_OK_AND_ASSIGN(std::unique_ptr<Database> first, Database::Open(path, owned));
+
+  owned.lock_owner = "second-owner";
+  StatusOr<std::unique_ptr<Database>> second = Database::Open(path, owned);
+  ASSERT_FALSE(second.ok());
+  EXPECT_EQ(second.status().code(), StatusCode::kFailedPrecondition);
+  EXPECT_NE(second.status().message().find("is in use by first-owner pid " +
+                                           std::to_string(getpid()) + " on "),
+            std::string::npos)
+      << second.status().ToString();
+  EXPECT_NE(second.status().message().find(path + ".lock"), std::string::npos);
+
+  // Readers that take no lock (sqlite3, backups, batch --from-db) still open it.
+  AR3L_ASSERT_OK_AND_ASSIGN(std::unique_ptr<Database> reader, Database::Open(path));
+  reader.reset();
+  first.reset();  // releases the lock
+  AR3L_EXPECT_OK(Database::Open(path, owned).status());
 }
 
 TEST_F(StorageDatabaseTest, IntegrityCheckOfAHealthyDatabaseIsOk) {

@@ -18,6 +18,7 @@
 #include "services/common/grpc_support.h"
 #include "services/common/http_server.h"
 #include "services/common/log.h"
+#include "services/common/mapped_file_fault.h"
 #include "services/common/metrics.h"
 #include "services/reward/engine/session_manager.h"
 #include "services/reward/server/reward_service.h"
@@ -57,7 +58,9 @@ int Run(const ServerOptions& options) {
         "\"error\":" + Quoted((!token.ok() ? token.status() : credentials.status()).ToString()));
     return 2;
   }
-  auto db = storage::Database::Open(options.db);
+  storage::DatabaseOptions db_options;
+  db_options.lock_owner = "ar3l-reward-server";
+  auto db = storage::Database::Open(options.db, db_options);
   if (!db.ok()) {
     Log("error", "database", "\"error\":" + Quoted(db.status().ToString()));
     return 1;
@@ -176,6 +179,7 @@ int main(int argc, char** argv) {
       return 0;
     }
   }
+  ar3l::ExitCleanlyOnMappedFileFault("reward-server");
   auto options = ar3l::reward::server::ServerOptions::Parse(args);
   if (!options.ok()) {
     std::fprintf(stderr, "%s\n\n%s", options.status().ToString().c_str(),
