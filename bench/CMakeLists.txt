@@ -17,3 +17,10 @@ target_compile_definitions(labeler_bench PRIVATE
   AR3L_LABELER_PATH="$<TARGET_FILE:ar3l-labeler>"
   AR3L_FAKE_VLM_SCRIPT="${PROJECT_SOURCE_DIR}/tests/fake_vlm/fake_vlm_server.py")
 add_dependencies(labeler_bench ar3l-reward-server ar3l-labeler)
+
+# A restart on a database with 20k labels in one session: seconds, RSS, training speed.
+add_executable(restore_bench restore_bench.cc)
+target_link_libraries(restore_bench PRIVATE ar3l_client ar3l_storage ar3l_opencv)
+target_compile_definitions(restore_bench PRIVATE
+  AR3L_REWARD_SERVER_PATH="$<TARGET_FILE:ar3l-reward-server>")
+add_dependencies(restore_bench ar3l-reward-server)

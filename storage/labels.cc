@@ -291,6 +291,27 @@ StatusOr<std::vector<LabelledPair>> LabelRepository::ListForSession(const std::s
   }
 }
 
+StatusOr<std::vector<TrainingLabelRef>> LabelRepository::ListTrainingRefs(
+    const std::string& session_id, int64_t after_label_id, int limit) {
+  if (limit < 1 || limit > kMaxListLimit) {
+    return InvalidArgumentError("limit must be in [1, " + std::to_string(kMaxListLimit) +
+                                "], got " + std::to_string(limit));
+  }
+  internal::LockedConnection conn = shared_.Lock();
+  AR3L_RETURN_IF_ERROR(internal::RequireSession(*conn, session_id));
+  AR3L_STORAGE_ASSIGN_OR_RETURN(
+      Statement stmt, conn->Prepare("SELECT id, first_frame_id, second_frame_id, label FROM labels "
+                                    "WHERE session_id = ?1 AND id > ?2 ORDER BY id LIMIT ?3"));
+  stmt.BindText(1, session_id).BindInt64(2, after_label_id).BindInt64(3, limit);
+  std::vector<TrainingLabelRef> refs;
+  while (true) {
+    AR3L_STORAGE_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
+    if (!has_row) return refs;
+    refs.push_back({stmt.ColumnInt64(0), stmt.ColumnInt64(1), stmt.ColumnInt64(2),
+                    static_cast<int>(stmt.ColumnInt64(3))});
+  }
+}
+
 StatusOr<int64_t> LabelRepository::CountForSession(const std::string& session_id) {
   internal::LockedConnection conn = shared_.Lock();
   AR3L_RETURN_IF_ERROR(internal::RequireSession(*conn, session_id));

@@ -54,6 +54,10 @@ class LabelRepository {
   // NOT_FOUND when the session does not exist.
   StatusOr<std::vector<LabelledPair>> ListForSession(const std::string& session_id,
                                                      int64_t after_label_id, int limit);
+  // The same labels without their frames (ids and label only): 20k of them read in
+  // milliseconds, where ListForSession reads every frame's bytes. NOT_FOUND as above.
+  StatusOr<std::vector<TrainingLabelRef>> ListTrainingRefs(const std::string& session_id,
+                                                           int64_t after_label_id, int limit);
   // NOT_FOUND when the session does not exist.
   StatusOr<int64_t> CountForSession(const std::string& session_id);
 

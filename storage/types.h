@@ -116,6 +116,15 @@ struct LabelledPair {
   StoredFrame second;
 };
 
+// What training needs of a label without its frames' bytes: the frames are fetched by id
+// when a minibatch needs them (services/reward/training_frames.h).
+struct TrainingLabelRef {
+  int64_t label_id = 0;
+  int64_t first_frame_id = 0;
+  int64_t second_frame_id = 0;
+  int label = 0;  // as LabelRecord::label
+};
+
 // A label for a leased query.
 struct QueryLabel {
   int64_t query_id = 0;

@@ -16,6 +16,7 @@ add_library(ar3l_reward_models
   nn/reward_nets.cc
   reward_models.cc
   trainer.cc
+  training_frames.cc
 )
 target_include_directories(ar3l_reward_models PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(ar3l_reward_models

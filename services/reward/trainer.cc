@@ -57,21 +57,6 @@ struct PreferenceTrainer::State {
 
 namespace {
 
-uint8_t Quantize(float v) {
-  return static_cast<uint8_t>(std::lround(std::clamp(v, 0.0f, 1.0f) * 255.0f));
-}
-
-// Rows `index` of an [pairs, 3, H, W] uint8 buffer as float images in [0, 1].
-torch::Tensor GatherImages(const std::vector<uint8_t>& pixels, const torch::Tensor& index,
-                           const ModelConfig& c) {
-  const int64_t pairs =
-      static_cast<int64_t>(pixels.size()) / (3LL * c.input_height * c.input_width);
-  const torch::Tensor all =
-      torch::from_blob(const_cast<uint8_t*>(pixels.data()),
-                       {pairs, 3, c.input_height, c.input_width}, torch::kUInt8);
-  return all.index_select(0, index).to(torch::kFloat32).div_(255.0);
-}
-
 struct StepTotals {
   double loss = 0;
   int64_t correct = 0, counted = 0;
@@ -86,7 +71,11 @@ struct StepTotals {
 
 PreferenceTrainer::PreferenceTrainer(std::unique_ptr<State> state, uint64_t version,
                                      TrainingMetrics metrics)
-    : state_(std::move(state)), version_(version), metrics_(metrics) {}
+    : state_(std::move(state)),
+      frames_(std::make_unique<TrainingFrames>(
+          3ull * state_->nets.config.input_height * state_->nets.config.input_width, 0, nullptr)),
+      version_(version),
+      metrics_(metrics) {}
 
 PreferenceTrainer::~PreferenceTrainer() = default;
 
@@ -131,14 +120,55 @@ Status PreferenceTrainer::AddPair(const float* first, const float* second, int l
       return InvalidArgumentError("pair: non-finite pixel value");
     }
   }
-  for (const auto& [image, pixels] :
-       {std::pair{first, &first_pixels_}, {second, &second_pixels_}}) {
-    const size_t start = pixels->size();
-    pixels->resize(start + n);
-    std::transform(image, image + n, pixels->begin() + start, Quantize);
+  std::vector<uint8_t> quantized(n);
+  for (const auto& [image, handles] :
+       {std::pair{first, &first_frames_}, {second, &second_frames_}}) {
+    std::transform(image, image + n, quantized.begin(), QuantizePixel);
+    handles->push_back(frames_->AddInMemory(quantized.data()));
   }
   labels_.push_back(label);
   return Status::Ok();
+}
+
+void PreferenceTrainer::UseStoredFrames(size_t cache_bytes, TrainingFrames::Loader loader) {
+  frames_ =
+      std::make_unique<TrainingFrames>(frames_->frame_bytes(), cache_bytes, std::move(loader));
+  first_frames_.clear();
+  second_frames_.clear();
+  labels_.clear();
+}
+
+Status PreferenceTrainer::AddStoredPair(int64_t first_frame_id, int64_t second_frame_id,
+                                        int label) {
+  if (!frames_->has_loader()) {
+    return FailedPreconditionError("pair: stored frames need UseStoredFrames first");
+  }
+  if (label < -1 || label > 1) {
+    return InvalidArgumentError("pair: label " + std::to_string(label) + " is not -1, 0 or 1");
+  }
+  if (first_frame_id < 1 || second_frame_id < 1) {
+    return InvalidArgumentError("pair: frame ids must be >= 1");
+  }
+  first_frames_.push_back(TrainingFrames::Stored(first_frame_id));
+  second_frames_.push_back(TrainingFrames::Stored(second_frame_id));
+  labels_.push_back(label);
+  return Status::Ok();
+}
+
+void PreferenceTrainer::DropPairsWith(TrainingFrames::Handle frame) {
+  for (size_t i = 0; i < labels_.size();) {
+    if (first_frames_[i] != frame && second_frames_[i] != frame) {
+      ++i;
+      continue;
+    }
+    first_frames_[i] = first_frames_.back();
+    second_frames_[i] = second_frames_.back();
+    labels_[i] = labels_.back();
+    first_frames_.pop_back();
+    second_frames_.pop_back();
+    labels_.pop_back();
+    ++dropped_pairs_;
+  }
 }
 
 StatusOr<TrainingMetrics> PreferenceTrainer::Train(int updates, ComputePool* pool) {
@@ -146,9 +176,46 @@ StatusOr<TrainingMetrics> PreferenceTrainer::Train(int updates, ComputePool* poo
   if (labels_.empty()) return FailedPreconditionError("train: no labelled pairs yet");
   const ModelConfig& c = config();
   const int members = c.ensemble_size;
-  const torch::Tensor all_labels =
-      torch::from_blob(labels_.data(), {static_cast<int64_t>(labels_.size())}, torch::kInt32)
-          .to(torch::kLong);
+  // One member's minibatch: [2b, 3, H, W] uint8, first images then second; labels [b].
+  struct Minibatch {
+    torch::Tensor pixels;
+    torch::Tensor labels;
+    int64_t pairs = 0;
+  };
+  std::vector<Minibatch> minibatches(2 * members);
+  // Draws every task's minibatch and copies its pixels in, on this thread: stored frames
+  // come through the loader (a SQLite read and a decode) one at a time anyway. A frame that
+  // cannot be loaded drops its pairs, and the update is drawn again without them.
+  auto draw_minibatches = [&]() -> Status {
+    for (;;) {
+      Status failure;
+      TrainingFrames::Handle failed = 0;
+      for (int task = 0; task < 2 * members && failure.ok(); ++task) {
+        const int m = task % members;
+        MemberShuffle& shuffle =
+            task < members ? state_->absolute_shuffles[m] : state_->relative_shuffles[m];
+        const std::vector<int64_t> index = shuffle.Draw(labels_.size(), c.batch_size);
+        const int64_t b = static_cast<int64_t>(index.size());
+        std::vector<TrainingFrames::Handle> handles(2 * b);
+        std::vector<int64_t> labels(b);
+        for (int64_t i = 0; i < b; ++i) {
+          handles[i] = first_frames_[index[i]];
+          handles[b + i] = second_frames_[index[i]];
+          labels[i] = labels_[index[i]];
+        }
+        Minibatch& batch = minibatches[task];
+        batch.pairs = b;
+        batch.pixels = torch::empty({2 * b, 3, c.input_height, c.input_width}, torch::kUInt8);
+        batch.labels = torch::tensor(labels, torch::kLong);
+        failure = frames_->Gather(handles, batch.pixels.data_ptr<uint8_t>(), &failed);
+      }
+      if (failure.ok()) return Status::Ok();
+      DropPairsWith(failed);
+      if (labels_.empty()) {
+        return FailedPreconditionError("train: no labelled pairs left (" + failure.message() + ")");
+      }
+    }
+  };
   // Task m < M: absolute member m, Bradley-Terry on its own minibatch (both images in one
   // pass); task M + m: relative member m, cross-entropy on the comparison head. Members share
   // no parameters, so each backward touches only its own member's gradients and the tasks
@@ -156,14 +223,10 @@ StatusOr<TrainingMetrics> PreferenceTrainer::Train(int updates, ComputePool* poo
   auto member_step = [&](int task) {
     const int m = task % members;
     const bool is_absolute = task < members;
-    MemberShuffle& shuffle =
-        is_absolute ? state_->absolute_shuffles[m] : state_->relative_shuffles[m];
-    const torch::Tensor index =
-        torch::tensor(shuffle.Draw(labels_.size(), c.batch_size), torch::kLong);
-    const int64_t b = index.size(0);
-    const torch::Tensor images =
-        torch::cat({GatherImages(first_pixels_, index, c), GatherImages(second_pixels_, index, c)});
-    const torch::Tensor labels = all_labels.index_select(0, index);
+    const Minibatch& batch = minibatches[task];
+    const int64_t b = batch.pairs;
+    const torch::Tensor images = batch.pixels.to(torch::kFloat32).div_(255.0);
+    const torch::Tensor& labels = batch.labels;
     nn::LossAndAccuracy result;
     if (is_absolute) {
       const torch::Tensor scores = state_->nets.absolute->member(m)->forward(images);
@@ -181,6 +244,7 @@ StatusOr<TrainingMetrics> PreferenceTrainer::Train(int updates, ComputePool* poo
   try {
     std::vector<nn::LossAndAccuracy> results(2 * members);
     for (int step = 0; step < updates; ++step) {
+      AR3L_RETURN_IF_ERROR(draw_minibatches());
       state_->absolute_optimizer.zero_grad();
       state_->relative_optimizer.zero_grad();
       RunTasks(pool, 2 * members, [&](int task) { results[task] = member_step(task); });

@@ -11,6 +11,7 @@
 #include "services/common/status.h"
 #include "services/reward/model_config.h"
 #include "services/reward/reward_models.h"
+#include "services/reward/training_frames.h"
 
 namespace ar3l::reward {
 
@@ -31,9 +32,20 @@ class PreferenceTrainer {
   int frame_floats() const;  // 3 * input_height * input_width
 
   // Adds one labelled pair. first/second: [3, H, W] floats in [0, 1] at the model input size
-  // (kept as 8-bit internally); label: 1 = second better, 0 = first better, -1 = equal/unsure.
+  // (kept in memory as 8-bit); label: 1 = second better, 0 = first better, -1 = equal/unsure.
   Status AddPair(const float* first, const float* second, int label);
   size_t pair_count() const { return labels_.size(); }
+
+  // Pairs of stored frames, fetched when a minibatch needs them (training_frames.h): `loader`
+  // gives a frame's [3, H, W] uint8 pixels at the model input size, and at most
+  // `cache_bytes` of them are kept. Call once, before the first AddStoredPair.
+  void UseStoredFrames(size_t cache_bytes, TrainingFrames::Loader loader);
+  // A pair of stored frames by id; INVALID_ARGUMENT for a bad label or id, FAILED_PRECONDITION
+  // without UseStoredFrames. A frame that later fails to load drops every pair that uses it
+  // (dropped_pairs counts them); the update that met it is drawn again without them.
+  Status AddStoredPair(int64_t first_frame_id, int64_t second_frame_id, int label);
+  uint64_t dropped_pairs() const { return dropped_pairs_; }
+  const TrainingFrames& frames() const { return *frames_; }
 
   // Runs `updates` gradient steps. In each, every member of both ensembles takes its own
   // minibatch of batch_size pairs from its own shuffle of the pairs (on the pool's threads at
@@ -52,10 +64,16 @@ class PreferenceTrainer {
   struct State;
   PreferenceTrainer(std::unique_ptr<State> state, uint64_t version, TrainingMetrics metrics);
 
+  // Drops every pair that uses `frame` (swap with the last, so the order changes and each
+  // member's shuffle starts over).
+  void DropPairsWith(TrainingFrames::Handle frame);
+
   std::unique_ptr<State> state_;
-  std::vector<uint8_t> first_pixels_;   // [pairs, 3, H, W]
-  std::vector<uint8_t> second_pixels_;  // [pairs, 3, H, W]
+  std::unique_ptr<TrainingFrames> frames_;
+  std::vector<TrainingFrames::Handle> first_frames_;   // [pairs]
+  std::vector<TrainingFrames::Handle> second_frames_;  // [pairs]
   std::vector<int> labels_;
+  uint64_t dropped_pairs_ = 0;
   uint64_t version_ = 0;
   TrainingMetrics metrics_;
 };

@@ -7,4 +7,4 @@ ar3l_add_test(service_tests
 # read-only) against the real server binary.
 ar3l_add_test(fault_tests
   SOURCES fault_test.cc ${PROJECT_SOURCE_DIR}/tests/client/test_frames.cc
-  LIBS ar3l_client ar3l_server_process ar3l_test_support)
+  LIBS ar3l_client ar3l_server_process ar3l_storage ar3l_test_support)

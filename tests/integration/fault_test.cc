@@ -6,9 +6,12 @@
 
 #include <chrono>
 #include <cstdlib>
+#include <fstream>
+#include <random>
 #include <string>
 
 #include "clients/cpp/reward_client.h"
+#include "storage/database.h"
 #include "tests/client/server_process.h"
 #include "tests/client/test_frames.h"
 
@@ -105,6 +108,68 @@ TEST(FaultTest, DatabaseFilesTurningImmutableEndInACleanExitNotASignal) {
               std::string::npos)
         << log;
   }
+}
+
+// VmRSS of a process in MiB.
+double RssMiB(pid_t pid) {
+  std::ifstream status("/proc/" + std::to_string(pid) + "/status");
+  std::string line;
+  while (std::getline(status, line)) {
+    if (line.rfind("VmRSS:", 0) == 0) return std::stod(line.substr(6)) / 1024.0;
+  }
+  return 0;
+}
+
+// A restart used to decode every label's frames into the trainer (42 KB per label at 84 x 84:
+// 20k labels were 1.2 GB RSS and 10.8 s). Now the labels come back as ids and their frames
+// are read when a minibatch draws them: 3,000 labels of incompressible frames must not show
+// in the restarted server's RSS (they would be 121 MiB of pixels alone), and training on
+// them still works.
+TEST(FaultTest, ARestartWithThousandsOfLabelsKeepsTheirFramesOnDisk) {
+  ServerProcess server;
+  ASSERT_TRUE(server.Start());
+  {
+    auto client = ConnectTo(server);
+    ASSERT_TRUE(client && CreateRingSession(*client, "many"));
+  }
+  const double fresh_rss = RssMiB(server.pid());
+  ASSERT_EQ(server.Stop(), 0) << server.ReadLog();
+  {
+    auto db = storage::Database::Open(server.db_path());
+    ASSERT_TRUE(db.ok()) << db.status().ToString();
+    std::mt19937 rng(3);
+    for (int batch = 0; batch < 6; ++batch) {
+      std::vector<storage::InlineLabel> labels(500);
+      for (auto& label : labels) {
+        label.session_id = "many";
+        for (storage::Frame* frame : {&label.first, &label.second}) {
+          frame->env_id = "e";
+          frame->episode_id = "p";
+          frame->encoding = storage::ImageEncoding::kRaw;
+          frame->width = frame->height = 84;
+          frame->data.resize(84 * 84 * 3);
+          for (char& c : frame->data) c = static_cast<char>(rng());
+        }
+        label.record.label = static_cast<int>(rng() % 2);
+        label.record.source_backend = "test";
+      }
+      auto stored = (*db)->labels().InsertInlineBatch(labels, 0);
+      ASSERT_TRUE(stored.ok()) << stored.status().ToString();
+    }
+  }
+  ASSERT_TRUE(server.Start());
+  const double restored_rss = RssMiB(server.pid());
+  EXPECT_LT(restored_rss - fresh_rss, 60.0)
+      << "RSS " << fresh_rss << " MiB fresh, " << restored_rss << " MiB with 3,000 labels";
+  auto client = ConnectTo(server);
+  ASSERT_TRUE(client);
+  auto info = client->GetModelInfo("many");
+  ASSERT_TRUE(info.ok()) << info.error().ToString();
+  EXPECT_EQ(info->labels_total(), 3000u);
+  auto trained = client->Train("many", 2);
+  ASSERT_TRUE(trained.ok()) << trained.error().ToString();
+  EXPECT_EQ(trained->metrics().labels_used(), 3000u);
+  EXPECT_EQ(server.Stop(), 0) << server.ReadLog();
 }
 
 }  // namespace

@@ -3,6 +3,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <random>
@@ -114,6 +115,126 @@ TEST(TrainerTest, SnapshotsAreIndependentAndVersioned) {
   EXPECT_EQ(v2->version(), 2u);
   EXPECT_EQ(Predictions(*v1), before);  // training never touches a published snapshot
   EXPECT_NE(Predictions(*v2), before);
+}
+
+// ---- pairs of stored frames (training_frames.h) -----------------------------------------
+
+// Bar pairs as 8-bit CHW frames, numbered from 1 as the database's ids are.
+struct StoredBars {
+  std::vector<std::vector<uint8_t>> frames;  // frames[id - 1]
+  std::vector<int> labels;                   // pair i: frames 2i + 1 and 2i + 2
+};
+
+StoredBars MakeStoredBars(int count, unsigned seed) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<double> quality(0.0, 1.0);
+  StoredBars bars;
+  for (int i = 0; i < count; ++i) {
+    const double a = quality(rng), b = quality(rng);
+    for (const auto& [q, salt] : {std::pair{a, i}, {b, i + 1000}}) {
+      const auto floats =
+          ar3l::testing::ToModelInput(ar3l::testing::RenderBar(q, 84, salt), 84, 84);
+      std::vector<uint8_t> pixels(floats.size());
+      std::transform(floats.begin(), floats.end(), pixels.begin(), QuantizePixel);
+      bars.frames.push_back(std::move(pixels));
+    }
+    bars.labels.push_back(std::abs(a - b) < 0.05 ? -1 : (b > a ? 1 : 0));
+  }
+  return bars;
+}
+
+// Frames read when drawn train exactly as frames held in memory: same draws, same pixels.
+TEST(TrainerTest, StoredPairsTrainExactlyAsPairsInMemory) {
+  const StoredBars bars = MakeStoredBars(32, 5);
+  auto in_memory = PreferenceTrainer::Create(ModelConfig{});
+  auto stored = PreferenceTrainer::Create(ModelConfig{});
+  ASSERT_TRUE(in_memory.ok() && stored.ok());
+  const size_t n = bars.frames[0].size();
+  std::vector<float> a(n), b(n);
+  for (size_t i = 0; i < bars.labels.size(); ++i) {
+    // Pixels as the 8-bit values the in-memory path keeps, so both hold the same bytes.
+    std::transform(bars.frames[2 * i].begin(), bars.frames[2 * i].end(), a.begin(),
+                   [](uint8_t v) { return v / 255.0f; });
+    std::transform(bars.frames[2 * i + 1].begin(), bars.frames[2 * i + 1].end(), b.begin(),
+                   [](uint8_t v) { return v / 255.0f; });
+    ASSERT_TRUE((*in_memory)->AddPair(a.data(), b.data(), bars.labels[i]).ok());
+  }
+  int loads = 0;
+  // A cache of 10 frames against 64: most draws load.
+  (*stored)->UseStoredFrames(10 * n, [&](int64_t id, uint8_t* chw) {
+    ++loads;
+    std::memcpy(chw, bars.frames.at(id - 1).data(), n);
+    return Status::Ok();
+  });
+  for (size_t i = 0; i < bars.labels.size(); ++i) {
+    ASSERT_TRUE((*stored)->AddStoredPair(2 * i + 1, 2 * i + 2, bars.labels[i]).ok());
+  }
+  EXPECT_EQ(loads, 0) << "adding pairs must not read frames";
+  auto m1 = (*in_memory)->Train(2);
+  auto m2 = (*stored)->Train(2);
+  ASSERT_TRUE(m1.ok() && m2.ok()) << m2.status().ToString();
+  EXPECT_EQ(m1->absolute_loss, m2->absolute_loss);
+  EXPECT_EQ(m1->relative_loss, m2->relative_loss);
+  EXPECT_EQ(Predictions(*(*in_memory)->Snapshot()), Predictions(*(*stored)->Snapshot()));
+  EXPECT_GT(loads, 0);
+  EXPECT_EQ((*stored)->frames().cached_frames(), 10u);
+}
+
+// A damaged stored frame drops the pairs that use it; training goes on with the others.
+TEST(TrainerTest, AStoredFrameThatDoesNotLoadDropsItsPairs) {
+  const StoredBars bars = MakeStoredBars(8, 6);
+  auto trainer = PreferenceTrainer::Create(ModelConfig{});
+  ASSERT_TRUE(trainer.ok());
+  const size_t n = bars.frames[0].size();
+  (*trainer)->UseStoredFrames(64 * n, [&](int64_t id, uint8_t* chw) {
+    if (id == 3) return DataLossError("damaged row");
+    std::memcpy(chw, bars.frames.at(id - 1).data(), n);
+    return Status::Ok();
+  });
+  for (size_t i = 0; i < bars.labels.size(); ++i) {
+    ASSERT_TRUE((*trainer)->AddStoredPair(2 * i + 1, 2 * i + 2, bars.labels[i]).ok());
+  }
+  ASSERT_TRUE((*trainer)->AddStoredPair(3, 16, 1).ok());  // frame 3 in a second pair
+  auto metrics = (*trainer)->Train(2);
+  ASSERT_TRUE(metrics.ok()) << metrics.status().ToString();
+  EXPECT_EQ((*trainer)->dropped_pairs(), 2u);
+  EXPECT_EQ((*trainer)->pair_count(), 7u);
+  EXPECT_EQ(metrics->labels_used, 7u);
+
+  EXPECT_EQ((*trainer)->AddStoredPair(0, 2, 1).code(), StatusCode::kInvalidArgument);
+  EXPECT_EQ((*trainer)->AddStoredPair(1, 2, 5).code(), StatusCode::kInvalidArgument);
+  auto fresh = PreferenceTrainer::Create(ModelConfig{});
+  ASSERT_TRUE(fresh.ok());
+  EXPECT_EQ((*fresh)->AddStoredPair(1, 2, 1).code(), StatusCode::kFailedPrecondition);
+}
+
+TEST(TrainingFramesTest, TheCacheKeepsTheMostRecentlyUsedFramesWithinItsBudget) {
+  const size_t bytes = 12;
+  std::vector<int64_t> loaded;
+  TrainingFrames frames(bytes, 2 * bytes, [&](int64_t id, uint8_t* chw) {
+    loaded.push_back(id);
+    std::memset(chw, static_cast<int>(id), bytes);
+    return Status::Ok();
+  });
+  const uint8_t pinned[12] = {9, 9, 9, 9, 9, 9, 9, 9, 9, 9, 9, 9};
+  const TrainingFrames::Handle memory = frames.AddInMemory(pinned);
+  std::vector<uint8_t> out(5 * bytes);
+  TrainingFrames::Handle failed = 0;
+  using F = TrainingFrames;
+  ASSERT_TRUE(frames
+                  .Gather({F::Stored(1), F::Stored(2), F::Stored(1), memory, F::Stored(3)},
+                          out.data(), &failed)
+                  .ok());
+  EXPECT_EQ(loaded, (std::vector<int64_t>{1, 2, 3}));  // 3 evicts 2, the least recent
+  for (const auto& [index, value] : {std::pair{0, 1}, {1, 2}, {2, 1}, {3, 9}, {4, 3}}) {
+    EXPECT_EQ(out[index * bytes], value) << index;
+    EXPECT_EQ(out[index * bytes + bytes - 1], value) << index;
+  }
+  ASSERT_TRUE(frames.Gather({F::Stored(1), F::Stored(2)}, out.data(), &failed).ok());
+  EXPECT_EQ(loaded, (std::vector<int64_t>{1, 2, 3, 2}));
+  EXPECT_EQ(frames.cached_frames(), 2u);
+  EXPECT_EQ(frames.loads(), 4u);
+  EXPECT_EQ(frames.cache_hits(), 2u);
 }
 
 }  // namespace

@@ -19,6 +19,10 @@ struct EngineLimits {
   // one does (engine bench), and live passes never wait for more than the member tasks of one
   // such pass that are already running (they run at background priority).
   size_t relabel_pass_frames = 256;
+  // Per session: the labelled frames training keeps decoded at the model size (84 x 84 RGB:
+  // 21 KB each, so 64 MiB hold ~3,200 frames, every frame of ~1,600 labels); the rest are
+  // read from the database when a minibatch draws them. See services/reward/training_frames.h.
+  size_t training_frame_cache_bytes = size_t{64} << 20;
   // The cores model compute may use, shared by every session (inference and training); null
   // runs each encoder pass and update on the calling thread alone. Not owned.
   ComputePool* compute_pool = nullptr;

@@ -85,6 +85,7 @@ Status Session::Restore() {
   auto trainer = PreferenceTrainer::FromModels(*models);
   if (!trainer.ok()) return trainer.status();
   trainer_ = std::move(*trainer);
+  UseStoredTrainingFrames();
   std::atomic_store(&models_, std::shared_ptr<const RewardModels>(std::move(models)));
   std::lock_guard<std::mutex> lock(trainer_mutex_);
   return LoadNewLabels();
@@ -392,27 +393,41 @@ Status Session::SampleQueries(uint64_t pairs) {
 }
 
 Status Session::LoadNewLabels() {
-  const ModelConfig& mc = settings_.model;
-  const size_t floats = 3ull * mc.input_height * mc.input_width;
-  std::vector<float> a(floats), b(floats);
+  // Ids and labels only: the frames are read when a minibatch needs them (LoadTrainingFrame).
   for (;;) {
-    auto page = db_->labels().ListForSession(id_, last_label_id_, kLabelPage);
+    auto page = db_->labels().ListTrainingRefs(id_, last_label_id_, kLabelPage);
     if (!page.ok()) return page.status();
-    for (const storage::LabelledPair& pair : *page) {
-      last_label_id_ = pair.label.id;
-      Status sa = PrepareFrame(ViewOf(pair.first.frame), limits_.decode, mc.input_width,
-                               mc.input_height, a.data());
-      Status sb = PrepareFrame(ViewOf(pair.second.frame), limits_.decode, mc.input_width,
-                               mc.input_height, b.data());
-      if (!sa.ok() || !sb.ok()) {  // validated at ingestion; only a damaged row gets here
-        LogWarning(id_, "label_frames", sa.ok() ? sb : sa);
-        continue;
-      }
-      AR3L_RETURN_IF_ERROR(trainer_->AddPair(a.data(), b.data(), pair.label.record.label));
+    for (const storage::TrainingLabelRef& ref : *page) {
+      last_label_id_ = ref.label_id;
+      AR3L_RETURN_IF_ERROR(
+          trainer_->AddStoredPair(ref.first_frame_id, ref.second_frame_id, ref.label));
       ++labels_loaded_;
     }
     if (page->size() < static_cast<size_t>(kLabelPage)) return Status::Ok();
   }
+}
+
+void Session::UseStoredTrainingFrames() {
+  trainer_->UseStoredFrames(
+      limits_.training_frame_cache_bytes,
+      [this](int64_t frame_id, uint8_t* chw) { return LoadTrainingFrame(frame_id, chw); });
+}
+
+Status Session::LoadTrainingFrame(int64_t frame_id, uint8_t* chw) {
+  const ModelConfig& mc = settings_.model;
+  auto stored = db_->frames().Get(frame_id);
+  Status prepared = stored.status();
+  if (prepared.ok()) {
+    training_frame_floats_.resize(3ull * mc.input_height * mc.input_width);
+    prepared = PrepareFrame(ViewOf(stored->frame), limits_.decode, mc.input_width, mc.input_height,
+                            training_frame_floats_.data());
+  }
+  if (!prepared.ok()) {  // validated at ingestion; only a damaged row gets here
+    LogWarning(id_, "label_frames", prepared);
+    return prepared;
+  }
+  std::transform(training_frame_floats_.begin(), training_frame_floats_.end(), chw, QuantizePixel);
+  return Status::Ok();
 }
 
 Status Session::TrainAndPublish(int updates) {
@@ -469,6 +484,7 @@ StatusOr<uint64_t> Session::ImportCheckpoint(const std::string& bytes) {
   if (!trainer.ok()) return trainer.status();
   (*trainer)->SetVersionAtLeast(models()->version());
   trainer_ = std::move(*trainer);
+  UseStoredTrainingFrames();
   last_label_id_ = 0;  // the new trainer starts with no pairs: reload every label
   labels_loaded_ = 0;
   AR3L_RETURN_IF_ERROR(LoadNewLabels());

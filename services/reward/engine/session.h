@@ -143,6 +143,11 @@ class Session {
   void WorkerLoop();
   Status SampleQueries(uint64_t pairs);
   Status LoadNewLabels();
+  // The trainer takes its pairs' frames from the database, through LoadTrainingFrame.
+  void UseStoredTrainingFrames();
+  // Reads stored frame `frame_id` and prepares it at the model input size as uint8 CHW, as
+  // live frames are (trainer thread only).
+  Status LoadTrainingFrame(int64_t frame_id, uint8_t* chw);
   Status TrainAndPublish(int updates);
   Status Publish(std::unique_ptr<RewardModels> models);
   Status Checkpoint(const RewardModels& models);
@@ -165,6 +170,7 @@ class Session {
 
   std::mutex trainer_mutex_;  // the worker and TrainNow/ImportCheckpoint
   std::unique_ptr<PreferenceTrainer> trainer_;
+  std::vector<float> training_frame_floats_;  // LoadTrainingFrame's scratch, under trainer_mutex_
   int64_t last_label_id_ = 0;
   uint64_t last_checkpoint_version_ = 0;
   StepSchedule pair_schedule_, update_schedule_;

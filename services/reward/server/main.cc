@@ -69,6 +69,7 @@ int Run(const ServerOptions& options) {
   limits.decode.max_pixels = options.max_pixels;
   limits.decode.max_side = options.max_side;
   limits.compute_pool = &compute_pool;
+  limits.training_frame_cache_bytes = options.training_frame_cache_mib << 20;
   auto manager = SessionManager::Open(db->get(), limits, nullptr);
   if (!manager.ok()) {
     Log("error", "restore", "\"error\":" + Quoted(manager.status().ToString()));

@@ -49,6 +49,7 @@ const std::map<std::string, Setter>& Setters() {
       {"auth-token-env", Text(&ServerOptions::auth_token_env)},
       {"shutdown-grace-seconds", Number(&ServerOptions::shutdown_grace_seconds)},
       {"max-relabel-frames", Number(&ServerOptions::max_relabel_frames)},
+      {"training-frame-cache-mib", Number(&ServerOptions::training_frame_cache_mib)},
       {"reflection", Text(&ServerOptions::reflection)},
   };
   return setters;
@@ -124,6 +125,9 @@ StatusOr<ServerOptions> ServerOptions::Parse(const std::vector<std::string>& arg
   if (options.max_relabel_frames < 1) {
     return InvalidArgumentError("--max-relabel-frames: must be at least 1");
   }
+  if (options.training_frame_cache_mib > (uint64_t{1} << 20)) {
+    return InvalidArgumentError("--training-frame-cache-mib: must be at most 1048576");
+  }
   if (options.reflection != "on" && options.reflection != "off") {
     return InvalidArgumentError("--reflection: expected on or off");
   }
@@ -143,6 +147,8 @@ std::string ServerOptions::Usage() {
   --max-pixels N                per decoded frame (default 16777216)
   --max-side N                  per frame side (default 16384)
   --max-relabel-frames N        observations per RelabelRewards call (default 16777216)
+  --training-frame-cache-mib N  per session, labelled frames training keeps decoded; the
+                                rest are read from the database when drawn (default 64)
   --tls-cert PEM --tls-key PEM  serve TLS
   --tls-client-ca PEM           require client certificates signed by this CA (mutual TLS)
   --auth-token-file PATH        require "authorization: Bearer <token>" on every RPC but health

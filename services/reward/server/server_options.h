@@ -25,6 +25,7 @@ struct ServerOptions {
   std::string auth_token_env = "AR3L_AUTH_TOKEN";  // or this environment variable
   int shutdown_grace_seconds = 10;                 // in-flight RPCs get this long on SIGTERM
   uint64_t max_relabel_frames = 1ull << 24;        // observations per RelabelRewards call
+  uint64_t training_frame_cache_mib = 64;          // per session: labelled frames kept decoded
   // Server reflection "on" | "off"; behind the bearer token when one is set.
   std::string reflection = "on";
 
