@@ -30,7 +30,12 @@ using Clock = std::chrono::steady_clock;
 constexpr std::chrono::milliseconds kMaxLinger{1000};
 constexpr size_t kMaxLingerBytes = 1 << 20;
 constexpr std::chrono::milliseconds kAcceptPause{100};  // after EMFILE and the like
+// Accepts per poll round, as a fraction of max_connections: a connection accepted in one round
+// is read in the next before more accepts can evict it, so a burst of new connections cannot
+// push out a client whose request is already on its way.
+constexpr size_t kAcceptBatchDivisor = 2;
 constexpr size_t kReadChunk = 4096;
+constexpr size_t kNone = static_cast<size_t>(-1);
 
 // Owns a file descriptor; closes it on destruction.
 class UniqueFd {
@@ -333,6 +338,12 @@ class HttpServer::Impl {
   PollSet BuildPollSet(std::vector<pollfd>* fds) const;
   int PollTimeoutMs(Clock::time_point now) const;
   void AcceptConnections();
+  // The index in connections_ of the connection a new one replaces when every slot is taken:
+  // the oldest lingering after its response (done with, its FIN sent), else the oldest still
+  // reading its request head; never one writing a response. kNone if none.
+  size_t Evictable() const;
+  void Evict(Connection* connection);  // 503 (if still reading, best effort) and close
+  void EraseClosed();
   void Service(Connection* connection, short revents);
   void OnReadable(Connection* connection);
   void OnRequestComplete(Connection* connection, std::string_view head);
@@ -416,17 +427,16 @@ void HttpServer::Impl::Run() {
     }
     if (ready > 0) {
       if (!stopping_ && fds[0].revents != 0) BeginStopping();
-      if (!stopping_ && set.listening && fds[1].revents != 0) AcceptConnections();
-      // Connections accepted just now are appended after the polled ones.
+      // Requests that arrived are served before accepting, which may evict (see Evictable).
       for (size_t i = 0; i < set.connections; ++i) {
         const short revents = fds[set.first_connection + i].revents;
         if (revents != 0 && connections_[i].fd.valid()) Service(&connections_[i], revents);
       }
+      EraseClosed();
+      if (!stopping_ && set.listening && fds[1].revents != 0) AcceptConnections();
     }
     ExpireDeadlines(Clock::now());
-    connections_.erase(std::remove_if(connections_.begin(), connections_.end(),
-                                      [](const Connection& c) { return !c.fd.valid(); }),
-                       connections_.end());
+    EraseClosed();
   }
   listen_fd_.Reset();
 }
@@ -436,8 +446,8 @@ HttpServer::Impl::PollSet HttpServer::Impl::BuildPollSet(std::vector<pollfd>* fd
   // The wake pipe stays readable once signalled: poll it only until we act on it.
   fds->push_back({stopping_ ? -1 : wake_read_.get(), POLLIN, 0});
   PollSet set;
-  set.listening = !stopping_ && connections_.size() < options_.max_connections &&
-                  Clock::now() >= accept_paused_until_;
+  set.listening = !stopping_ && Clock::now() >= accept_paused_until_ &&
+                  (connections_.size() < options_.max_connections || Evictable() != kNone);
   if (set.listening) fds->push_back({listen_fd_.get(), POLLIN, 0});
   set.first_connection = fds->size();
   set.connections = connections_.size();
@@ -458,8 +468,30 @@ int HttpServer::Impl::PollTimeoutMs(Clock::time_point now) const {
   return static_cast<int>(std::min<int64_t>(ms, int64_t{60000}));
 }
 
+void HttpServer::Impl::EraseClosed() {
+  connections_.erase(std::remove_if(connections_.begin(), connections_.end(),
+                                    [](const Connection& c) { return !c.fd.valid(); }),
+                     connections_.end());
+}
+
+// connections_ is in accept order, so the first match is the oldest.
+size_t HttpServer::Impl::Evictable() const {
+  for (const auto state : {Connection::State::kLingering, Connection::State::kReading}) {
+    for (size_t i = 0; i < connections_.size(); ++i) {
+      if (connections_[i].fd.valid() && connections_[i].state == state) return i;
+    }
+  }
+  return kNone;
+}
+
 void HttpServer::Impl::AcceptConnections() {
-  while (connections_.size() < options_.max_connections) {
+  const size_t batch = std::max<size_t>(1, options_.max_connections / kAcceptBatchDivisor);
+  for (size_t accepted = 0; accepted < batch;) {
+    size_t victim = kNone;
+    if (connections_.size() >= options_.max_connections) {
+      victim = Evictable();
+      if (victim == kNone) return;  // every slot is writing a response: wait in the backlog
+    }
     UniqueFd fd(::accept4(listen_fd_.get(), nullptr, nullptr, SOCK_NONBLOCK | SOCK_CLOEXEC));
     if (!fd.valid()) {
       if (errno == EINTR || errno == ECONNABORTED) continue;
@@ -469,11 +501,26 @@ void HttpServer::Impl::AcceptConnections() {
       }
       return;
     }
+    ++accepted;
+    if (victim != kNone) {
+      Evict(&connections_[victim]);
+      EraseClosed();
+    }
     Connection connection;
     connection.fd = std::move(fd);
     connection.deadline = Clock::now() + options_.read_timeout;
     connections_.push_back(std::move(connection));
   }
+}
+
+void HttpServer::Impl::Evict(Connection* connection) {
+  if (connection->state == Connection::State::kReading) {
+    // Best effort and never blocking: the slot is freed now, whatever the peer does.
+    const std::string response = ErrorResponse(503);
+    (void)::send(connection->fd.get(), response.data(), response.size(),
+                 MSG_NOSIGNAL | MSG_DONTWAIT);
+  }
+  connection->fd.Reset();
 }
 
 void HttpServer::Impl::Service(Connection* connection, short revents) {

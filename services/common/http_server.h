@@ -1,12 +1,14 @@
 // A minimal HTTP/1.1 server for /metrics and /healthz: GET (and HEAD) handlers by exact path,
 // one connection per request ("Connection: close"). One thread accepts and serves every
-// connection through poll() on non-blocking sockets, so a silent or slow client holds one
-// slot until its deadline and never blocks the others. Handlers run on that thread: keep them
-// quick (rendering metrics is).
+// connection through poll() on non-blocking sockets, so a silent or slow client never blocks
+// the others; it holds one slot until its deadline, or until a new connection needs the slot
+// (see max_connections): connections trickling bytes (slowloris) cannot keep a scrape out.
+// Handlers run on that thread: keep them quick (rendering metrics is).
 //
 // Answers: the handler's response; 404 unknown path; 405 (with Allow) other methods on a known
 // path; 400 malformed request or missing Host on HTTP/1.1; 431 headers over the limit; 408
-// request not complete before the read timeout; 505 an HTTP version other than 1.0/1.1; 500 a
+// request not complete before the read timeout; 503 (best effort) a connection still sending
+// its request when evicted for a new one; 505 an HTTP version other than 1.0/1.1; 500 a
 // handler that threw or returned an invalid response.
 #pragma once
 
@@ -51,11 +53,16 @@ struct HttpServerOptions {
   std::string address = "127.0.0.1";   // numeric IPv4/IPv6 or a host name; "0.0.0.0" = any
   uint16_t port = 0;                   // 0 = a free port, see HttpServer::port()
   size_t max_header_bytes = 8 * 1024;  // request line + headers + blank line
-  // From accept to the end of the headers (a total, not per read: a client trickling bytes
-  // is cut off too), then for writing the response.
+  // The request head deadline: from accept to the end of the headers, a total that bytes
+  // trickling in do not extend (-> 408). Then write_timeout for writing the response.
   std::chrono::milliseconds read_timeout{5000};
   std::chrono::milliseconds write_timeout{5000};
-  // Connections served at once; more wait in the listen backlog.
+  // Connections served at once. When all are taken, a new connection replaces the oldest one
+  // lingering after its response, else the oldest still reading its request head (-> 503):
+  // 300 connections trickling a byte every 250 ms delay a scrape by under 5 ms (they made it
+  // wait seconds when new connections queued behind them). A connection is only pushed out
+  // before its request is read if about max_connections newer ones arrive first. Only when
+  // every slot is writing a response do new connections wait in the listen backlog.
   size_t max_connections = 64;
   int listen_backlog = 64;
 };

@@ -112,6 +112,81 @@ std::string HeaderOf(const std::string& response, const std::string& name) {
   return head.substr(begin, head.find("\r\n", begin) - begin);
 }
 
+// A slowloris attack: `count` connections that each send one byte of a never-ending request
+// head every `interval`. Like the real tools, it reconnects (at its next tick) whatever the
+// server closed, so it keeps `count` connections open or in the server's backlog.
+class Slowloris {
+ public:
+  Slowloris(uint16_t port, int count, milliseconds interval)
+      : port_(port), interval_(interval), sockets_(count) {
+    thread_ = std::thread([this] { Run(); });
+  }
+  ~Slowloris() {
+    stop_.store(true);
+    thread_.join();
+    for (const Socket& socket : sockets_) {
+      if (socket.fd >= 0) ::close(socket.fd);
+    }
+  }
+  Slowloris(const Slowloris&) = delete;
+  Slowloris& operator=(const Slowloris&) = delete;
+
+  // Bytes sent so far, one per connection and tick (a sign the attack is under way).
+  int bytes_sent() const { return bytes_sent_.load(); }
+  // Connections the server closed (and we reopened).
+  int reconnects() const { return reconnects_.load(); }
+
+ private:
+  struct Socket {
+    int fd = -1;
+    size_t sent = 0;
+  };
+
+  void Run() {
+    while (!stop_.load()) {
+      for (Socket& socket : sockets_) Tick(&socket);
+      std::this_thread::sleep_for(interval_);
+    }
+  }
+
+  void Tick(Socket* socket) {
+    if (socket->fd < 0) {
+      socket->fd = ::socket(AF_INET, SOCK_STREAM | SOCK_NONBLOCK | SOCK_CLOEXEC, 0);
+      sockaddr_in address{};
+      address.sin_family = AF_INET;
+      address.sin_port = htons(port_);
+      address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+      ::connect(socket->fd, reinterpret_cast<sockaddr*>(&address), sizeof(address));
+      socket->sent = 0;
+      return;
+    }
+    char buffer[512];
+    const ssize_t got = ::recv(socket->fd, buffer, sizeof(buffer), 0);
+    const bool answered_or_closed =
+        got >= 0 || (errno != EAGAIN && errno != EWOULDBLOCK && errno != ENOTCONN);
+    static const std::string kHead = "GET /metrics HTTP/1.1\r\nHost: a\r\nX-Padding: ";
+    const char byte = socket->sent < kHead.size() ? kHead[socket->sent] : 'a';
+    if (!answered_or_closed && ::send(socket->fd, &byte, 1, MSG_NOSIGNAL) == 1) {
+      ++socket->sent;
+      ++bytes_sent_;
+      return;
+    }
+    if (answered_or_closed || (errno != EAGAIN && errno != ENOTCONN)) {
+      ::close(socket->fd);  // reopened at the next tick
+      socket->fd = -1;
+      ++reconnects_;
+    }
+  }
+
+  const uint16_t port_;
+  const milliseconds interval_;
+  std::vector<Socket> sockets_;
+  std::atomic<bool> stop_{false};
+  std::atomic<int> bytes_sent_{0};
+  std::atomic<int> reconnects_{0};
+  std::thread thread_;
+};
+
 HttpServerOptions FastOptions() {
   HttpServerOptions options;
   options.read_timeout = milliseconds(300);
@@ -247,6 +322,12 @@ class HttpServerTest : public ::testing::Test {
                     ->Handle("/bad-response",
                              [](const HttpRequest&) {
                                return HttpResponse{200, "text/plain\r\nX-Injected: 1", "x"};
+                             })
+                    .ok());
+    ASSERT_TRUE(server_
+                    ->Handle("/big",
+                             [](const HttpRequest&) {
+                               return HttpResponse{200, "text/plain", std::string(16 << 20, 'x')};
                              })
                     .ok());
     ASSERT_TRUE(
@@ -405,17 +486,67 @@ TEST_F(HttpServerTest, TricklingClientIsCutAtTheDeadline) {
   EXPECT_LT(Clock::now() - start, milliseconds(1000));
 }
 
-TEST_F(HttpServerTest, ConnectionsBeyondTheLimitWaitInTheBacklog) {
+TEST_F(HttpServerTest, WhenFullANewConnectionEvictsTheOldestStillReading) {
   HttpServerOptions options = FastOptions();
-  options.max_connections = 1;
+  options.max_connections = 2;
+  options.read_timeout = milliseconds(5000);  // only eviction frees a slot in this test
   StartServer(options);
-  RawClient silent(port());  // holds the only slot until its 300 ms timeout
-  ASSERT_TRUE(silent.connected());
+  RawClient oldest(port());
+  ASSERT_TRUE(oldest.connected());
+  std::this_thread::sleep_for(milliseconds(50));  // accepted in that order
+  RawClient newer(port());
+  ASSERT_TRUE(newer.connected());
+  ASSERT_TRUE(newer.Send("GET /metrics HTTP/1.1\r\n"));  // half a request
   std::this_thread::sleep_for(milliseconds(50));
+
   const auto start = Clock::now();
   EXPECT_EQ(StatusOf(Get(port(), "/healthz")), 200);
-  EXPECT_GE(Clock::now() - start, milliseconds(150));
-  EXPECT_EQ(StatusOf(silent.ReadAll()), 408);
+  EXPECT_LT(Clock::now() - start, milliseconds(250));  // not after a 5 s read timeout
+  EXPECT_EQ(StatusOf(oldest.ReadAll()), 503);
+  EXPECT_FALSE(newer.Readable());  // still being read
+  ASSERT_TRUE(newer.Send("Host: a\r\n\r\n"));
+  EXPECT_EQ(StatusOf(newer.ReadAll()), 200);
+}
+
+TEST_F(HttpServerTest, AResponseBeingWrittenIsNotEvicted) {
+  HttpServerOptions options = FastOptions();  // write timeout 1 s
+  options.max_connections = 1;
+  StartServer(options);
+  RawClient stalled(port());  // asks for more than the socket buffers hold and never reads
+  ASSERT_TRUE(stalled.Send("GET /big HTTP/1.1\r\nHost: a\r\n\r\n"));
+  std::this_thread::sleep_for(milliseconds(100));
+  const auto start = Clock::now();
+  EXPECT_EQ(StatusOf(Get(port(), "/healthz")), 200);  // waited in the backlog
+  EXPECT_GE(Clock::now() - start, milliseconds(700));
+  EXPECT_EQ(StatusOf(stalled.ReadAll()), 200);  // what was written before the timeout
+}
+
+// Issue item 7: 300 connections trickling bytes took every slot and /metrics went unanswered
+// for 30 s (here: 3 s and more). A new connection now takes the slot of the oldest one still
+// reading its head, so a scrape is answered at once.
+TEST_F(HttpServerTest, ScrapesAreAnsweredDuringASlowlorisAttack) {
+  HttpServerOptions options = FastOptions();
+  options.read_timeout = milliseconds(2000);  // each trickler would hold its slot for 2 s
+  options.max_connections = 64;
+  options.listen_backlog = 64;
+  StartServer(options);
+  Slowloris attack(port(), 300, milliseconds(250));
+  std::this_thread::sleep_for(milliseconds(1000));  // 4 ticks: every slot taken
+  const int sent_before = attack.bytes_sent();
+  ASSERT_GE(sent_before, 100) << "the attack did not get going";
+  for (int i = 0; i < 3; ++i) {
+    const auto start = Clock::now();
+    RawClient scrape(port(), milliseconds(3000));
+    ASSERT_TRUE(scrape.connected());
+    ASSERT_TRUE(scrape.Send("GET /metrics HTTP/1.1\r\nHost: localhost\r\n\r\n"));
+    const std::string response = scrape.ReadAll();
+    const auto elapsed_ms = std::chrono::duration_cast<milliseconds>(Clock::now() - start).count();
+    EXPECT_EQ(StatusOf(response), 200) << "scrape " << i << ": " << response;
+    ASSERT_LT(elapsed_ms, 1500) << "scrape " << i << " (the attack reconnected "
+                                << attack.reconnects() << " times)";
+    std::this_thread::sleep_for(milliseconds(300));
+  }
+  EXPECT_GT(attack.bytes_sent(), sent_before + 100) << "the attack stopped";
 }
 
 TEST_F(HttpServerTest, ConcurrentClientsAllServed) {
