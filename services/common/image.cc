@@ -1,8 +1,12 @@
 #include "services/common/image.h"
 
+#include <png.h>
+
 #include <algorithm>
 #include <climits>
 #include <cmath>
+#include <csetjmp>
+#include <cstdio>
 #include <cstring>
 #include <exception>
 #include <opencv2/imgcodecs.hpp>
@@ -198,7 +202,107 @@ Status CheckJpegEnd(const uint8_t* data, size_t size) {
   return Status::Ok();
 }
 
-// Any decoded PNG/JPEG layout to continuous CV_8UC3 RGB. OpenCV decodes to BGR(A).
+// ---- PNG: libpng directly ---------------------------------------------------------------------
+//
+// OpenCV's PNG codec leaves libpng's default handlers in place, which print "libpng error: ..."
+// to stderr, outside the JSON log (issue item 14). Here libpng's messages go into the Status.
+// libpng's simplified API (png_image_*) is quiet too, but it converts to sRGB: it applies gAMA,
+// takes 16-bit samples as linear and composites alpha, which changed 82 of 104 layouts tested
+// against the former cv::imdecode output. The transforms below give that output byte for byte
+// (tests/common/image_test.cc compares every layout, every 16-bit value and mutated files).
+
+struct PngSource {
+  const uint8_t* data = nullptr;
+  size_t size = 0;
+  size_t offset = 0;
+  char error[160] = "";  // libpng's message for the error that stopped the decode
+};
+
+// libpng calls these from C: nothing may throw, and PngError must not return.
+[[noreturn]] void PngError(png_structp png, png_const_charp message) {
+  auto* source = static_cast<PngSource*>(png_get_error_ptr(png));
+  std::snprintf(source->error, sizeof(source->error), "%s", message);
+  png_longjmp(png, 1);
+}
+
+// Warnings are about data libpng skips and decodes without (an ancillary chunk with a bad CRC,
+// an unknown sRGB profile): what OpenCV decoded too.
+void PngWarning(png_structp, png_const_charp) {}
+
+void PngRead(png_structp png, png_bytep out, size_t length) {
+  auto* source = static_cast<PngSource*>(png_get_io_ptr(png));
+  if (length > source->size - source->offset) png_error(png, "unexpected end of data");
+  std::memcpy(out, source->data + source->offset, length);
+  source->offset += length;
+}
+
+// Decodes source's PNG into `rows` (height pointers to width * 3 bytes) as RGB8: palette
+// expanded, gray replicated (1/2/4-bit scaled to 8), alpha and tRNS dropped, gAMA ignored,
+// 16-bit rounded to v * 255 / 65535 (what cv::imdecode + convertTo(1/257) gave). False with
+// source->error set on failure. libpng errors longjmp back to the setjmp here, so no object
+// with a destructor may live in this frame.
+bool ReadPngRgb8(PngSource* source, png_structp png, png_infop info, uint32_t width,
+                 uint32_t height, png_bytep* rows) {
+  if (setjmp(png_jmpbuf(png)) != 0) return false;
+  png_set_read_fn(png, source, PngRead);
+  png_read_info(png, info);
+  png_uint_32 png_width = 0;
+  png_uint_32 png_height = 0;
+  int bit_depth = 0;
+  int color_type = 0;
+  png_get_IHDR(png, info, &png_width, &png_height, &bit_depth, &color_type, nullptr, nullptr,
+               nullptr);
+  if (png_width != width || png_height != height) {
+    png_error(png, "IHDR size differs from the probed one");  // cannot happen: same bytes
+  }
+  if (color_type == PNG_COLOR_TYPE_PALETTE) png_set_palette_to_rgb(png);
+  if ((color_type & PNG_COLOR_MASK_COLOR) == 0) {
+    if (bit_depth < 8) png_set_expand_gray_1_2_4_to_8(png);
+    png_set_gray_to_rgb(png);
+  }
+  png_set_strip_alpha(png);  // also cancels the tRNS expansion png_set_palette_to_rgb asks for
+  png_set_scale_16(png);
+  png_set_interlace_handling(png);
+  png_read_update_info(png, info);
+  if (png_get_rowbytes(png, info) != size_t{width} * 3) {
+    png_error(png, "unexpected row layout after the RGB8 transforms");  // guards `rows`
+  }
+  png_read_image(png, rows);
+  png_read_end(png, nullptr);  // the chunks after the image data must be sound too
+  return true;
+}
+
+StatusOr<cv::Mat> DecodePng(const ImageView& image, const ImageSize& size) {
+  cv::Mat rgb;
+  std::vector<png_bytep> rows;
+  try {
+    rgb.create(static_cast<int>(size.height), static_cast<int>(size.width), CV_8UC3);
+    rows.resize(size.height);
+  } catch (const std::exception& e) {
+    return InternalError(std::string("png: cannot allocate ") + Dims(size.width, size.height) +
+                         ": " + e.what());
+  }
+  for (uint32_t y = 0; y < size.height; ++y) rows[y] = rgb.ptr<uint8_t>(static_cast<int>(y));
+  PngSource source;
+  source.data = image.data;
+  source.size = image.size;
+  png_structp png = png_create_read_struct(PNG_LIBPNG_VER_STRING, &source, PngError, PngWarning);
+  if (png == nullptr) return InternalError("png: cannot create a libpng decoder");
+  png_infop info = png_create_info_struct(png);
+  if (info == nullptr) {
+    png_destroy_read_struct(&png, nullptr, nullptr);
+    return InternalError("png: cannot create a libpng decoder");
+  }
+  const bool ok = ReadPngRgb8(&source, png, info, size.width, size.height, rows.data());
+  png_destroy_read_struct(&png, &info, nullptr);
+  if (!ok) {
+    return InvalidArgumentError("png: decode failed, corrupt or truncated data (" +
+                                std::to_string(image.size) + " bytes): " + source.error);
+  }
+  return rgb;
+}
+
+// Any layout cv::imdecode returns (for JPEG: gray or BGR) to continuous CV_8UC3 RGB.
 StatusOr<cv::Mat> ToRgb8(const cv::Mat& decoded, const char* what) {
   cv::Mat src = decoded;
   if (decoded.depth() == CV_16U) {
@@ -236,7 +340,7 @@ StatusOr<cv::Mat> DecodeEncoded(const ImageView& image, const DecodeLimits& limi
   }
   StatusOr<ImageSize> header = ProbeImageSize(image.data, image.size, image.encoding);
   if (!header.ok()) return header.status();
-  // Limits come from the header alone so a bomb is refused before imdecode allocates.
+  // Limits come from the header alone so a bomb is refused before the decoder allocates.
   AR3L_RETURN_IF_ERROR(CheckDims(image.encoding, header->width, header->height, limits));
   if ((image.width != 0 || image.height != 0) &&
       (image.width != header->width || image.height != header->height)) {
@@ -244,9 +348,8 @@ StatusOr<cv::Mat> DecodeEncoded(const ImageView& image, const DecodeLimits& limi
                                 Dims(image.width, image.height) + " but the image is " +
                                 Dims(header->width, header->height));
   }
-  if (image.encoding == ImageEncoding::kJpeg) {
-    AR3L_RETURN_IF_ERROR(CheckJpegEnd(image.data, image.size));
-  }
+  if (image.encoding == ImageEncoding::kPng) return DecodePng(image, *header);
+  AR3L_RETURN_IF_ERROR(CheckJpegEnd(image.data, image.size));
   cv::Mat decoded;
   try {
     const cv::Mat buffer(1, static_cast<int>(image.size), CV_8U, const_cast<uint8_t*>(image.data));

@@ -1,17 +1,22 @@
 #include "services/common/image.h"
 
 #include <gtest/gtest.h>
+#include <png.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <csetjmp>
 #include <cstdint>
+#include <cstdio>
 #include <cstring>
 #include <fstream>
 #include <functional>
 #include <initializer_list>
 #include <iterator>
 #include <limits>
+#include <map>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
@@ -862,6 +867,255 @@ TEST(RobustnessTest, MutatedFilesNeverThrow) {
       EXPECT_EQ(out.status().code(), StatusCode::kInvalidArgument) << out.status().ToString();
     }
   }
+}
+
+// ---- PNG errors stay out of stderr (issue item 14) ---------------------------------------------
+
+// What `body` writes to file descriptor 2 (libpng's default handlers fprintf to stderr, which
+// is unbuffered, so it reaches the descriptor at once).
+std::string CaptureStderr(const std::function<void()>& body) {
+  std::fflush(stderr);
+  FILE* capture = std::tmpfile();
+  if (capture == nullptr) {
+    ADD_FAILURE() << "tmpfile failed";
+    return "";
+  }
+  const int saved = ::dup(2);
+  ::dup2(::fileno(capture), 2);
+  body();
+  std::fflush(stderr);
+  ::dup2(saved, 2);
+  ::close(saved);
+  std::rewind(capture);
+  std::string out;
+  char buffer[4096];
+  for (size_t n; (n = std::fread(buffer, 1, sizeof(buffer), capture)) > 0;) out.append(buffer, n);
+  std::fclose(capture);
+  return out;
+}
+
+// A valid PNG whose IDAT holds `zlib` (with a correct chunk CRC).
+std::string PngWithIdat(const std::string& zlib) {
+  return kPngSig + Ihdr(4, 4, 8, 2) + PngChunk("IDAT", zlib) + PngChunk("IEND", "");
+}
+
+TEST(PngErrorsTest, CorruptAndTruncatedPngsWriteNothingToStderr) {
+  std::string bad_filter_rows;
+  for (int y = 0; y < 4; ++y) bad_filter_rows += '\x09' + std::string(12, '\x10');  // filter 9
+  const struct {
+    const char* name;
+    std::string bytes;
+    const char* reason;  // libpng's, after the common prefix
+  } cases[] = {
+      {"truncated in IDAT", SmallPng().substr(0, SmallPng().size() / 2), "unexpected end of data"},
+      {"header only", SmallPng().substr(0, 33), "unexpected end of data"},
+      {"no IEND", SmallPng().substr(0, SmallPng().size() - 12), "unexpected end of data"},
+      {"corrupt IDAT", CorruptPngBody(), "IDAT: "},  // zlib notices before the CRC check
+      {"bad zlib", PngWithIdat("\x78\x01 not deflate data"), "IDAT: "},
+      {"bad filter", PngWithIdat(StoredZlib(bad_filter_rows)), "bad adaptive filter value"},
+  };
+  for (const auto& c : cases) {
+    StatusOr<cv::Mat> decoded = cv::Mat();
+    const std::string err =
+        CaptureStderr([&] { decoded = DecodeRgb(Encoded(ImageEncoding::kPng, c.bytes), {}); });
+    EXPECT_EQ(err, "") << c.name;
+    ASSERT_FALSE(decoded.ok()) << c.name;
+    EXPECT_EQ(decoded.status().code(), StatusCode::kInvalidArgument);
+    const std::string prefix = "png: decode failed, corrupt or truncated data (" +
+                               std::to_string(c.bytes.size()) + " bytes): ";
+    EXPECT_EQ(decoded.status().message().rfind(prefix + c.reason, 0), 0u)
+        << c.name << ": " << decoded.status().message();
+  }
+}
+
+TEST(PngErrorsTest, WarningsWriteNothingToStderrAndTheImageDecodes) {
+  // An ancillary chunk with a bad CRC: libpng skips it with a warning.
+  const std::string png = SmallPng();
+  std::string damaged =
+      png.substr(0, 33) + PngChunk("tEXt", std::string("Comment\0x", 9)) + png.substr(33);
+  damaged[33 + 8 + 9] ^= 0x01;  // its CRC
+  StatusOr<cv::Mat> decoded = cv::Mat();
+  const std::string err =
+      CaptureStderr([&] { decoded = DecodeRgb(Encoded(ImageEncoding::kPng, damaged), {}); });
+  EXPECT_EQ(err, "");
+  ASSERT_TRUE(decoded.ok()) << decoded.status().ToString();
+  EXPECT_EQ(MatBytes(*decoded), MatBytes(Pattern(4, 4)));
+}
+
+// ---- PNG decoding is what cv::imdecode gave ---------------------------------------------------
+
+// PNG frames were decoded with cv::imdecode(IMREAD_UNCHANGED) and converted to RGB8 like this.
+// It prints libpng's errors to stderr: the callers capture them.
+cv::Mat FormerOpenCvDecode(const std::string& png) {
+  const cv::Mat buffer(1, static_cast<int>(png.size()), CV_8U, const_cast<char*>(png.data()));
+  cv::Mat decoded = cv::imdecode(buffer, cv::IMREAD_UNCHANGED);
+  if (decoded.empty()) return decoded;
+  if (decoded.depth() == CV_16U) decoded.convertTo(decoded, CV_8U, 1.0 / 257.0);
+  static const std::map<int, int> kToRgb = {
+      {1, cv::COLOR_GRAY2RGB}, {3, cv::COLOR_BGR2RGB}, {4, cv::COLOR_BGRA2RGB}};
+  cv::Mat rgb;
+  cv::cvtColor(decoded, rgb, kToRgb.at(decoded.channels()));
+  return rgb;
+}
+
+struct PngLayout {
+  int bit_depth = 8;
+  int color_type = PNG_COLOR_TYPE_RGB;
+  bool trns = false;       // a tRNS chunk (palette alphas, or one transparent gray/RGB value)
+  bool interlace = false;  // Adam7
+  bool gamma = false;      // gAMA 1.0 (OpenCV ignored it; sRGB-minded decoders do not)
+};
+
+std::string LayoutName(const PngLayout& layout) {
+  return "bit depth " + std::to_string(layout.bit_depth) + ", color type " +
+         std::to_string(layout.color_type) + (layout.trns ? ", tRNS" : "") +
+         (layout.interlace ? ", Adam7" : "") + (layout.gamma ? ", gAMA" : "");
+}
+
+// Every valid combination of bit depth, color type, tRNS, interlacing and gAMA: 104.
+std::vector<PngLayout> AllPngLayouts() {
+  std::vector<PngLayout> layouts;
+  for (int color_type : {0, 2, 3, 4, 6}) {
+    for (int bit_depth : {1, 2, 4, 8, 16}) {
+      const bool valid = color_type == PNG_COLOR_TYPE_GRAY      ? true
+                         : color_type == PNG_COLOR_TYPE_PALETTE ? bit_depth <= 8
+                                                                : bit_depth >= 8;
+      if (!valid) continue;
+      for (bool trns : {false, true}) {
+        if (trns && (color_type & PNG_COLOR_MASK_ALPHA) != 0) continue;
+        for (bool interlace : {false, true}) {
+          for (bool gamma : {false, true}) {
+            layouts.push_back({bit_depth, color_type, trns, interlace, gamma});
+          }
+        }
+      }
+    }
+  }
+  return layouts;
+}
+
+void AppendPngBytes(png_structp png, png_bytep data, size_t length) {
+  static_cast<std::string*>(png_get_io_ptr(png))->append(reinterpret_cast<char*>(data), length);
+}
+
+// libpng's writer, for the layouts StoredZlib PNGs do not cover. `rows` are packed samples.
+// Only pointers live in this frame: libpng errors longjmp here.
+bool WritePngWithLibpng(std::string* out, int width, int height, const PngLayout& layout,
+                        png_colorp palette, int palette_size, png_bytep trns_alpha,
+                        png_color_16p trns_color, png_bytepp rows) {
+  png_structp png = png_create_write_struct(PNG_LIBPNG_VER_STRING, nullptr, nullptr, nullptr);
+  png_infop info = png_create_info_struct(png);
+  if (setjmp(png_jmpbuf(png)) != 0) {
+    png_destroy_write_struct(&png, &info);
+    return false;
+  }
+  png_set_write_fn(png, out, AppendPngBytes, nullptr);
+  png_set_IHDR(png, info, width, height, layout.bit_depth, layout.color_type,
+               layout.interlace ? PNG_INTERLACE_ADAM7 : PNG_INTERLACE_NONE,
+               PNG_COMPRESSION_TYPE_DEFAULT, PNG_FILTER_TYPE_DEFAULT);
+  if (palette_size > 0) png_set_PLTE(png, info, palette, palette_size);
+  if (layout.trns) {
+    png_set_tRNS(png, info, trns_alpha, trns_alpha != nullptr ? palette_size : 0, trns_color);
+  }
+  if (layout.gamma) png_set_gAMA(png, info, 1.0);
+  png_write_info(png, info);
+  png_write_image(png, rows);
+  png_write_end(png, info);
+  png_destroy_write_struct(&png, &info);
+  return true;
+}
+
+// Random samples (and palette) in `layout`.
+std::string RandomPng(const PngLayout& layout, int width, int height, unsigned seed) {
+  std::mt19937 rng(seed);
+  const int palette_size = layout.color_type == PNG_COLOR_TYPE_PALETTE ? 1 << layout.bit_depth : 0;
+  std::vector<png_color> palette(palette_size);
+  std::vector<png_byte> alphas(palette_size);
+  for (png_color& color : palette) color = {png_byte(rng()), png_byte(rng()), png_byte(rng())};
+  for (png_byte& alpha : alphas) alpha = png_byte(rng());
+  png_color_16 transparent{0, 1, 2, 3, 1};  // index, red, green, blue, gray
+  const int channels = layout.color_type == PNG_COLOR_TYPE_RGB          ? 3
+                       : layout.color_type == PNG_COLOR_TYPE_RGB_ALPHA  ? 4
+                       : layout.color_type == PNG_COLOR_TYPE_GRAY_ALPHA ? 2
+                                                                        : 1;
+  const size_t row_bytes = (size_t(width) * channels * layout.bit_depth + 7) / 8;
+  std::vector<png_byte> pixels(row_bytes * height);
+  for (png_byte& byte : pixels) byte = png_byte(rng());
+  if (palette_size == 256) {
+    for (png_byte& byte : pixels) byte = png_byte(byte % palette_size);
+  }
+  std::vector<png_bytep> rows(height);
+  for (int y = 0; y < height; ++y) rows[y] = pixels.data() + y * row_bytes;
+  std::string png;
+  const bool written = WritePngWithLibpng(&png, width, height, layout, palette.data(), palette_size,
+                                          palette_size > 0 ? alphas.data() : nullptr,
+                                          palette_size > 0 ? nullptr : &transparent, rows.data());
+  EXPECT_TRUE(written) << LayoutName(layout);
+  return png;
+}
+
+TEST(PngDecodeTest, MatchesTheFormerOpenCvDecodeForEveryLayout) {
+  const std::vector<PngLayout> layouts = AllPngLayouts();
+  ASSERT_EQ(layouts.size(), 104u);
+  unsigned seed = 1;
+  for (const PngLayout& layout : layouts) {
+    const std::string png = RandomPng(layout, 37, 19, seed++);
+    StatusOr<cv::Mat> decoded = DecodeRgb(Encoded(ImageEncoding::kPng, png), {});
+    ASSERT_TRUE(decoded.ok()) << LayoutName(layout) << ": " << decoded.status().ToString();
+    EXPECT_EQ(MatBytes(*decoded), MatBytes(FormerOpenCvDecode(png))) << LayoutName(layout);
+  }
+}
+
+TEST(PngDecodeTest, EverySixteenBitValueRoundsAsBefore) {
+  std::vector<png_byte> samples(65536 * 2);
+  for (int v = 0; v < 65536; ++v) {
+    samples[2 * v] = png_byte(v >> 8);
+    samples[2 * v + 1] = png_byte(v);
+  }
+  std::vector<png_bytep> rows(256);
+  for (int y = 0; y < 256; ++y) rows[y] = samples.data() + y * 512;
+  PngLayout gray16;
+  gray16.bit_depth = 16;
+  gray16.color_type = PNG_COLOR_TYPE_GRAY;
+  std::string png;
+  ASSERT_TRUE(
+      WritePngWithLibpng(&png, 256, 256, gray16, nullptr, 0, nullptr, nullptr, rows.data()));
+  StatusOr<cv::Mat> decoded = DecodeRgb(Encoded(ImageEncoding::kPng, png), {});
+  ASSERT_TRUE(decoded.ok()) << decoded.status().ToString();
+  EXPECT_EQ(MatBytes(*decoded), MatBytes(FormerOpenCvDecode(png)));
+  EXPECT_EQ(decoded->at<cv::Vec3b>(0, 128)[0], 0);      // 128 / 257 = 0.498
+  EXPECT_EQ(decoded->at<cv::Vec3b>(0, 129)[0], 1);      // 129 / 257 = 0.502
+  EXPECT_EQ(decoded->at<cv::Vec3b>(255, 255)[0], 255);  // 65535
+}
+
+// Damaged files are accepted or refused as before, and decode to the same pixels when
+// accepted.
+TEST(PngDecodeTest, MutatedFilesAreJudgedAsBefore) {
+  std::mt19937 rng(5);
+  int accepted = 0;
+  int refused = 0;
+  unsigned seed = 1;
+  for (const PngLayout& layout : AllPngLayouts()) {
+    const std::string png = RandomPng(layout, 23, 11, seed++);
+    for (int i = 0; i < 40; ++i) {
+      std::string bytes = png;
+      const int flips = 1 + static_cast<int>(rng() % 4);
+      for (int f = 0; f < flips; ++f) bytes[33 + rng() % (bytes.size() - 33)] = char(rng());
+      if (rng() % 3 == 0) bytes.resize(33 + rng() % (bytes.size() - 33));
+      cv::Mat before;
+      CaptureStderr([&] { before = FormerOpenCvDecode(bytes); });
+      StatusOr<cv::Mat> now = DecodeRgb(Encoded(ImageEncoding::kPng, bytes), {});
+      ASSERT_EQ(now.ok(), !before.empty()) << LayoutName(layout) << ", mutation " << i;
+      if (now.ok()) {
+        ++accepted;
+        ASSERT_EQ(MatBytes(*now), MatBytes(before)) << LayoutName(layout) << ", mutation " << i;
+      } else {
+        ++refused;
+      }
+    }
+  }
+  EXPECT_GT(accepted, 0);
+  EXPECT_GT(refused, 0);
 }
 
 // ---- real data -------------------------------------------------------------------------------
