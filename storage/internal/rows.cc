@@ -88,7 +88,7 @@ Status ValidateFrame(std::string_view what, const Frame& frame, const StorageLim
 
 Status ValidateLabelRecord(const LabelRecord& record, const StorageLimits& limits) {
   if (record.label < -1 || record.label > 1) {
-    return InvalidArgumentError("label must be -1, 0 or 1, got " + std::to_string(record.label));
+    return InvalidArgumentError("label: must be -1, 0 or 1, got " + std::to_string(record.label));
   }
   AR3L_RETURN_IF_ERROR(
       ValidateLength("label source_backend", record.source_backend, limits.max_id_bytes));

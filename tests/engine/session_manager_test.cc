@@ -124,7 +124,7 @@ TEST_F(SessionManagerTest, IngestGivesPerItemOutcomes) {
   EXPECT_EQ((*outcomes)[1].kind, Kind::kRejected);
   EXPECT_NE((*outcomes)[1].reason.find("missing"), std::string::npos) << (*outcomes)[1].reason;
   EXPECT_EQ((*outcomes)[2].kind, Kind::kRejected);
-  EXPECT_NE((*outcomes)[2].reason.find("labels[2].second"), std::string::npos)
+  EXPECT_NE((*outcomes)[2].reason.find("inline_pair.second"), std::string::npos)
       << (*outcomes)[2].reason;
   EXPECT_EQ((*outcomes)[3].kind, Kind::kRejected);  // label 2
   EXPECT_EQ((*outcomes)[4].kind, Kind::kRejected);  // unknown query

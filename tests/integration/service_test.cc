@@ -506,6 +506,56 @@ TEST_F(ServiceTest, ARestartServesEverySessionWhoseConfigReads) {
   EXPECT_NE(log.find("\"session\":\"bad\""), std::string::npos) << log;
 }
 
+// Item 12 of the reliability issue: the error contract of the proto comments, call by call.
+
+// A per-item reason names the item by its position in the request, whichever earlier items
+// were rejected and by which layer (the handler, the engine or storage).
+TEST_F(ServiceTest, IngestLabelsNamesEachRejectedLabelByItsRequestPosition) {
+  const std::string id = CreateSession("labels");
+  auto inline_label = [&](const std::string& session, int label) {
+    v1::LabelRecord record;
+    record.set_label(label);
+    v1::InlinePair* pair = record.mutable_inline_pair();
+    pair->set_session_id(session);
+    pair->mutable_first()->set_encoding(v1::Image::PNG);
+    pair->mutable_first()->set_data(RingPng(1));
+    pair->mutable_second()->set_encoding(v1::Image::PNG);
+    pair->mutable_second()->set_data(RingPng(2));
+    return record;
+  };
+  v1::IngestLabelsRequest request;
+  *request.add_labels() = inline_label(id, 1);      // 0: accepted
+  request.add_labels()->set_query_id(999999);       // 1: no label (the handler rejects it)
+  request.add_labels()->set_label(1);               // 2: neither query_id nor inline_pair
+  *request.add_labels() = inline_label("nope", 1);  // 3: unknown session (the engine)
+  *request.add_labels() = inline_label(id, 0);      // 4: a frame that does not decode
+  request.mutable_labels(4)->mutable_inline_pair()->mutable_second()->set_data("not a png");
+  v1::LabelRecord* unknown = request.add_labels();  // 5: unknown query id (storage)
+  unknown->set_query_id(999999);
+  unknown->set_label(1);
+  v1::LabelRecord* bad_value = request.add_labels();  // 6: label 7
+  bad_value->set_query_id(999999);
+  bad_value->set_label(7);
+  auto outcomes = client_->IngestLabels(request);
+  ASSERT_TRUE(outcomes.ok()) << outcomes.error().ToString();
+  ASSERT_EQ(outcomes->size(), 7u);
+  EXPECT_TRUE((*outcomes)[0].accepted()) << (*outcomes)[0].reason;
+  for (size_t i = 1; i < outcomes->size(); ++i) {
+    const std::string& reason = (*outcomes)[i].reason;
+    EXPECT_EQ((*outcomes)[i].kind, client::LabelOutcome::Kind::kRejected) << i;
+    EXPECT_EQ(reason.rfind("labels[" + std::to_string(i) + "]", 0), 0u) << i << ": " << reason;
+  }
+  EXPECT_NE((*outcomes)[1].reason.find("labels[1].label"), std::string::npos);
+  EXPECT_NE((*outcomes)[3].reason.find("labels[3].inline_pair.session_id"), std::string::npos)
+      << (*outcomes)[3].reason;
+  EXPECT_NE((*outcomes)[3].reason.find("nope"), std::string::npos) << (*outcomes)[3].reason;
+  EXPECT_NE((*outcomes)[4].reason.find("labels[4].inline_pair.second"), std::string::npos)
+      << (*outcomes)[4].reason;
+  EXPECT_NE((*outcomes)[5].reason.find("999999"), std::string::npos) << (*outcomes)[5].reason;
+  // The proto's own example of a reason.
+  EXPECT_EQ((*outcomes)[6].reason, "labels[6].label: must be -1, 0 or 1, got 7");
+}
+
 }  // namespace
 }  // namespace ar3l::testing
 

@@ -171,18 +171,19 @@ StatusOr<std::vector<storage::LabelOutcome>> SessionManager::Ingest(
   std::vector<storage::LabelSubmission> passed;
   std::vector<size_t> passed_index;
   for (size_t i = 0; i < submissions.size(); ++i) {
-    const std::string where = "labels[" + std::to_string(i) + "]";
     if (const auto* pair = std::get_if<storage::InlineLabel>(&submissions[i])) {
       Status status = Get(pair->session_id).status();
-      if (status.ok()) status = CheckInlineFrame(pair->first, limits_.decode, where + ".first");
-      if (status.ok()) status = CheckInlineFrame(pair->second, limits_.decode, where + ".second");
+      const bool unknown_session = !status.ok();
+      if (unknown_session) {
+        status = Status(status.code(), "inline_pair.session_id: " + status.message());
+      }
+      if (status.ok()) status = CheckInlineFrame(pair->first, limits_.decode, "inline_pair.first");
+      if (status.ok()) {
+        status = CheckInlineFrame(pair->second, limits_.decode, "inline_pair.second");
+      }
       if (!status.ok()) {
         early[i] = storage::LabelOutcome{storage::LabelOutcome::Kind::kRejected, 0,
-                                         status.code() == StatusCode::kNotFound
-                                             ? where + ": " + status.message()
-                                             : status.message(),
-                                         status.code() == StatusCode::kNotFound ? ""
-                                                                                : pair->session_id};
+                                         status.message(), unknown_session ? "" : pair->session_id};
         continue;
       }
     }

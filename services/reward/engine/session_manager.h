@@ -43,6 +43,8 @@ class SessionManager {
                                                     const std::string& labeler_id);
   // Stores labels (one transaction, per-item outcomes in order) and wakes the trainers.
   // Inline pairs are checked first: their session must exist and both frames must decode.
+  // A rejection's reason is about the item itself ("inline_pair.second: ...", "unknown query
+  // id 7"): the caller knows where the item was in its request and names it.
   StatusOr<std::vector<storage::LabelOutcome>> Ingest(
       const std::vector<storage::LabelSubmission>& submissions);
 

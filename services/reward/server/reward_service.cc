@@ -3,6 +3,7 @@
 #include <google/protobuf/descriptor.h>
 #include <grpcpp/support/method_handler.h>
 
+#include <cctype>
 #include <cmath>
 #include <condition_variable>
 #include <deque>
@@ -86,6 +87,18 @@ StatusOr<storage::LabelSubmission> SubmissionFromProto(const v1::LabelRecord& re
     }
     default: return InvalidArgumentError(where + ": set query_id or inline_pair");
   }
+}
+
+// `where` ("labels[3]") in front of a reason about the item itself: "labels[3].label: ..."
+// when the reason starts with a field path, else "labels[3]: unknown query id 7".
+std::string ItemReason(const std::string& where, const std::string& reason) {
+  size_t end = 0;
+  while (end < reason.size() && (std::islower(static_cast<unsigned char>(reason[end])) ||
+                                 reason[end] == '_' || reason[end] == '.')) {
+    ++end;
+  }
+  const bool field_path = end > 0 && reason.compare(end, 2, ": ") == 0;
+  return where + (field_path ? "." : ": ") + reason;
 }
 
 ObservationViews ViewObservations(
@@ -657,11 +670,10 @@ grpc::Status RewardServiceImpl::IngestLabels(grpc::ServerContext* context,
                         : outcome.kind == Kind::kDuplicate
                             ? v1::IngestLabelsResponse::Item::DUPLICATE
                             : v1::IngestLabelsResponse::Item::REJECTED);
-      // Storage names the problem; the index names the item.
-      const std::string where = "labels[" + std::to_string(position[j]) + "]";
+      // The engine and storage name the problem; the item's place in this request names the
+      // item (they see only the items that got past the checks above).
       if (outcome.kind == Kind::kRejected) {
-        item->set_reason(outcome.reason.rfind("labels[", 0) == 0 ? outcome.reason
-                                                                 : where + ": " + outcome.reason);
+        item->set_reason(ItemReason("labels[" + std::to_string(position[j]) + "]", outcome.reason));
       }
       item->set_label_id(outcome.label_id);
     }
