@@ -556,6 +556,50 @@ TEST_F(ServiceTest, IngestLabelsNamesEachRejectedLabelByItsRequestPosition) {
   EXPECT_EQ((*outcomes)[6].reason, "labels[6].label: must be -1, 0 or 1, got 7");
 }
 
+// Observation.env_id and episode_id: "at most 256 bytes", kept per item in every RPC that
+// takes observations (a longer one was rewarded, and failed later when sampled into a query).
+TEST_F(ServiceTest, ObservationIdsOverTheDocumentedLimitAreItemErrorsInEveryRpc) {
+  const std::string id = CreateSession("ids");
+  std::vector<v1::Observation> batch = {
+      RingObservation("a", "0", 0, 0), RingObservation("b", "0", 0, 1),
+      RingObservation(std::string(300, 'e'), "0", 0, 2),
+      RingObservation("c", std::string(257, 'p'), 0, 3),
+      RingObservation(std::string(256, 'e'), std::string(256, 'p'), 0, 4)};
+  auto check = [](const std::vector<client::RewardItem>& items, const std::string& rpc) {
+    ASSERT_EQ(items.size(), 5u) << rpc;
+    for (int i : {0, 1, 4})
+      EXPECT_TRUE(items[i].ok()) << rpc << " " << i << ": " << items[i].error->ToString();
+    ASSERT_FALSE(items[2].ok()) << rpc;
+    EXPECT_EQ(items[2].error->code, grpc::StatusCode::INVALID_ARGUMENT) << rpc;
+    EXPECT_EQ(items[2].error->message, "observations[2].env_id: 300 bytes; at most 256") << rpc;
+    ASSERT_FALSE(items[3].ok()) << rpc;
+    EXPECT_EQ(items[3].error->code, grpc::StatusCode::INVALID_ARGUMENT) << rpc;
+    EXPECT_EQ(items[3].error->message, "observations[3].episode_id: 257 bytes; at most 256") << rpc;
+  };
+  auto unary = client_->ComputeRewards(id, batch);
+  ASSERT_TRUE(unary.ok()) << unary.error().ToString();
+  check(unary->items, "ComputeRewards");
+  for (auto& obs : batch) obs.set_step(1);
+  auto stream = client_->OpenStream(id);
+  auto streamed = stream.Step(batch);
+  ASSERT_TRUE(streamed.ok()) << streamed.error().ToString();
+  ASSERT_TRUE(streamed->ok()) << streamed->error->ToString();
+  check(streamed->items, "StreamRewards");
+  ASSERT_TRUE(stream.Close().ok());
+  auto relabelled = client_->Relabel(id, batch);
+  ASSERT_TRUE(relabelled.ok()) << relabelled.error().ToString();
+  check(relabelled->items, "RelabelRewards");
+  EXPECT_EQ(Counter(id, &v1::Counters::frame_errors), 4u);
+  EXPECT_EQ(Counter(id, &v1::Counters::relabel_frame_errors), 2u);
+
+  // FailQueries.labeler_id has the same documented limit as LeaseQueries'.
+  auto failed = client_->FailQueries({{1, "gave up"}}, std::string(257, 'l'));
+  ASSERT_FALSE(failed.ok());
+  EXPECT_EQ(failed.error().code, grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_EQ(failed.error().message, "labeler_id: 257 bytes; at most 256");
+  EXPECT_TRUE(client_->FailQueries({{1, "gave up"}}, std::string(256, 'l')).ok());
+}
+
 }  // namespace
 }  // namespace ar3l::testing
 

@@ -2,8 +2,18 @@
 
 #include <algorithm>
 #include <string>
+#include <string_view>
 
 namespace ar3l::reward {
+namespace {
+
+Status CheckIdLength(const char* field, std::string_view id) {
+  if (id.size() <= kMaxIdBytes) return Status::Ok();
+  return InvalidArgumentError(std::string(field) + ": " + std::to_string(id.size()) +
+                              " bytes; at most " + std::to_string(kMaxIdBytes));
+}
+
+}  // namespace
 
 PreparedBatch PrepareBatch(const std::vector<ObservationView>& batch, const ModelConfig& mc,
                            const DecodeLimits& limits) {
@@ -16,6 +26,14 @@ PreparedBatch PrepareBatch(const std::vector<ObservationView>& batch, const Mode
     const ObservationView& obs = batch[i];
     if (obs.env_id.empty()) {
       prepared.results[i] = InvalidArgumentError("env_id: must not be empty");
+      continue;
+    }
+    if (Status ids = CheckIdLength("env_id", obs.env_id); !ids.ok()) {
+      prepared.results[i] = ids;
+      continue;
+    }
+    if (Status ids = CheckIdLength("episode_id", obs.episode_id); !ids.ok()) {
+      prepared.results[i] = ids;
       continue;
     }
     uint8_t* scratch = nullptr;

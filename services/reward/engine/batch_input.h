@@ -29,8 +29,14 @@ struct PreparedBatch {
   std::vector<size_t> valid;     // request positions of decodable frames, in order
 };
 
+// The API's ids (Observation.env_id and episode_id, labeler ids) have at most this many bytes
+// (common.proto). Storage keeps the same limit: a longer env id rewarded here failed later, when
+// its frame was sampled into a query.
+inline constexpr size_t kMaxIdBytes = 256;
+
 // Checks and decodes every observation of `batch` (which must outlive the result): an empty
-// env id or an undecodable frame becomes that item's error ("env_id: ...", "frame: ...").
+// or too long env id, a too long episode id or an undecodable frame becomes that item's error
+// ("env_id: ...", "episode_id: ...", "frame: ...").
 PreparedBatch PrepareBatch(const std::vector<ObservationView>& batch, const ModelConfig& model,
                            const DecodeLimits& limits);
 

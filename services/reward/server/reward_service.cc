@@ -15,6 +15,7 @@
 
 #include "services/common/grpc_support.h"
 #include "services/common/proto_image.h"
+#include "services/reward/engine/batch_input.h"
 #include "services/reward/server/convert.h"
 
 namespace ar3l::reward::server {
@@ -29,6 +30,13 @@ const char* CodeName(grpc::StatusCode code) {
 // Constant-time comparison, so a wrong token's timing says nothing about the right one.
 Status RequireSessionId(const std::string& id) {
   return id.empty() ? InvalidArgumentError("session_id: must not be empty") : Status::Ok();
+}
+
+// LeaseQueries' and FailQueries' labeler_id: at most 256 bytes, as every id.
+Status CheckLabelerId(const std::string& labeler_id) {
+  if (labeler_id.size() <= kMaxIdBytes) return Status::Ok();
+  return InvalidArgumentError("labeler_id: " + std::to_string(labeler_id.size()) +
+                              " bytes; at most " + std::to_string(kMaxIdBytes));
 }
 
 void QueryToProto(const storage::LeasedQuery& leased, v1::Query* out) {
@@ -616,8 +624,7 @@ grpc::Status RewardServiceImpl::LeaseQueries(grpc::ServerContext* context,
         request->max_queries() == 0 ? 1 : static_cast<int>(request->max_queries());
     if (max_queries > 1000) return InvalidArgumentError("max_queries: at most 1000");
     if (request->max_wait_ms() > 30000) return InvalidArgumentError("max_wait_ms: at most 30000");
-    if (request->labeler_id().size() > 256)
-      return InvalidArgumentError("labeler_id: over 256 bytes");
+    AR3L_RETURN_IF_ERROR(CheckLabelerId(request->labeler_id()));
     const int64_t lease_ms = request->lease_ms() == 0 ? 300000 : request->lease_ms();
     std::optional<std::string> session_id;
     if (!request->session_id().empty()) session_id = request->session_id();
@@ -694,6 +701,7 @@ grpc::Status RewardServiceImpl::FailQueries(grpc::ServerContext* context,
     if (static_cast<uint32_t>(request->failures_size()) > options_.max_labels) {
       return ResourceExhaustedError("failures: at most " + std::to_string(options_.max_labels));
     }
+    AR3L_RETURN_IF_ERROR(CheckLabelerId(request->labeler_id()));
     for (int i = 0; i < request->failures_size(); ++i) {
       const v1::QueryFailure& failure = request->failures(i);
       auto query =
