@@ -600,6 +600,29 @@ TEST_F(ServiceTest, ObservationIdsOverTheDocumentedLimitAreItemErrorsInEveryRpc)
   EXPECT_TRUE(client_->FailQueries({{1, "gave up"}}, std::string(256, 'l')).ok());
 }
 
+// "INVALID_ARGUMENT for ... a page_token that is not a session id".
+TEST_F(ServiceTest, ListSessionsRefusesAPageTokenThatIsNotASessionId) {
+  CreateSession("a");
+  CreateSession("b");
+  CreateSession("c");
+  for (const std::string& token :
+       std::vector<std::string>{"not a session id", "a/b", "a:b", std::string(129, 'x')}) {
+    auto page = client_->ListSessions(0, token);
+    ASSERT_FALSE(page.ok()) << "'" << token << "' gave " << page->sessions_size() << " sessions";
+    EXPECT_EQ(page.error().code, grpc::StatusCode::INVALID_ARGUMENT) << token;
+    EXPECT_EQ(page.error().message.rfind("page_token: ", 0), 0u) << page.error().message;
+  }
+  // A token the server gave stays valid when its session is deleted meanwhile.
+  auto first = client_->ListSessions(1);
+  ASSERT_TRUE(first.ok()) << first.error().ToString();
+  ASSERT_EQ(first->next_page_token(), "a");
+  ASSERT_TRUE(client_->DeleteSession("a").ok());
+  auto next = client_->ListSessions(1, first->next_page_token());
+  ASSERT_TRUE(next.ok()) << next.error().ToString();
+  ASSERT_EQ(next->sessions_size(), 1);
+  EXPECT_EQ(next->sessions(0).id(), "b");
+}
+
 }  // namespace
 }  // namespace ar3l::testing
 

@@ -8,15 +8,6 @@
 namespace ar3l::reward {
 namespace {
 
-bool ValidId(const std::string& id) {
-  if (id.empty() || id.size() > 128) return false;
-  for (char c : id) {
-    if (!std::isalnum(static_cast<unsigned char>(c)) && c != '.' && c != '_' && c != '-')
-      return false;
-  }
-  return true;
-}
-
 Status CheckInlineFrame(const storage::Frame& frame, const DecodeLimits& limits,
                         const std::string& where) {
   auto decoded = DecodeRgb(ViewOf(frame), limits);
@@ -25,6 +16,15 @@ Status CheckInlineFrame(const storage::Frame& frame, const DecodeLimits& limits,
 }
 
 }  // namespace
+
+bool SessionManager::ValidId(const std::string& id) {
+  if (id.empty() || id.size() > 128) return false;
+  for (char c : id) {
+    if (!std::isalnum(static_cast<unsigned char>(c)) && c != '.' && c != '_' && c != '-')
+      return false;
+  }
+  return true;
+}
 
 SessionManager::SessionManager(storage::Database* db, EngineLimits limits, Clock clock)
     : db_(db), limits_(limits), clock_(clock ? std::move(clock) : Clock(SystemNowMs)) {}

@@ -25,6 +25,9 @@ class SessionManager {
                                                         Clock clock);
   ~SessionManager();
 
+  // Whether `id` has the form of a session id: [A-Za-z0-9._-]{1,128}.
+  static bool ValidId(const std::string& id);
+
   // `id` empty: one is generated. ALREADY_EXISTS for a taken id, INVALID_ARGUMENT for bad
   // settings or an id outside [A-Za-z0-9._-]{1,128}.
   StatusOr<std::shared_ptr<Session>> Create(const std::string& id, const SessionSettings& settings);

@@ -372,8 +372,12 @@ grpc::Status RewardServiceImpl::ListSessions(grpc::ServerContext* context,
                                              v1::ListSessionsResponse* response) {
   return Serve("ListSessions", context, [&]() -> Status {
     if (request->page_size() > 1000) return InvalidArgumentError("page_size: at most 1000");
-    if (request->page_token().size() > 128)
-      return InvalidArgumentError("page_token: not a session id");
+    // Tokens are the last session id of the previous page (that session may be gone since).
+    if (!request->page_token().empty() && !SessionManager::ValidId(request->page_token())) {
+      return InvalidArgumentError(
+          "page_token: not a session id (1-128 of [A-Za-z0-9._-]); pass the previous page's "
+          "next_page_token");
+    }
     const uint32_t page_size = request->page_size() == 0 ? 100 : request->page_size();
     for (const auto& session : manager_->List()) {  // ordered by id
       if (!request->page_token().empty() && session->id() <= request->page_token()) continue;
