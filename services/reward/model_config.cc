@@ -2,6 +2,7 @@
 
 #include <map>
 #include <sstream>
+#include <utility>
 
 #include "services/reward/config_text.h"
 
@@ -60,36 +61,40 @@ int CnnOutputSide(int side) {
 }
 
 Status ModelConfig::Validate() const {
-  auto side_ok = [](int s) { return s > 0 && s <= kMaxInputSide; };
-  if (!side_ok(input_width) || !side_ok(input_height)) {
-    return InvalidArgumentError("input_width x input_height: model input " +
-                                std::to_string(input_width) + "x" + std::to_string(input_height) +
-                                " is outside 1.." + std::to_string(kMaxInputSide));
+  // Each message starts with the field it is about, so callers can put their prefix in front
+  // ("config." in CreateSession).
+  const std::string input = std::to_string(input_width) + "x" + std::to_string(input_height);
+  for (const auto& [field, side] : {std::pair<const char*, int>{"input_width", input_width},
+                                    std::pair<const char*, int>{"input_height", input_height}}) {
+    if (side < 1 || side > kMaxInputSide) {
+      return InvalidArgumentError(std::string(field) + ": model input " + input +
+                                  " is outside 1.." + std::to_string(kMaxInputSide));
+    }
+    if (backbone == Backbone::kCnn && CnnOutputSide(side) <= 0) {
+      return InvalidArgumentError(std::string(field) + ": model input " + input +
+                                  " is too small for the cnn backbone (each side must be >= 47)");
+    }
+    if (backbone == Backbone::kResNet18 && side < 32) {
+      return InvalidArgumentError(std::string(field) + ": model input " + input +
+                                  " is too small for resnet18 (each side must be >= 32)");
+    }
   }
-  if (backbone == Backbone::kCnn &&
-      (CnnOutputSide(input_width) <= 0 || CnnOutputSide(input_height) <= 0)) {
-    return InvalidArgumentError("input_width x input_height: model input " +
-                                std::to_string(input_width) + "x" + std::to_string(input_height) +
-                                " is too small for the cnn backbone (each side must be >= 47)");
-  }
-  if (backbone == Backbone::kResNet18 && (input_width < 32 || input_height < 32)) {
-    return InvalidArgumentError(
-        "input_width x input_height: resnet18 needs a model input of at least 32x32");
-  }
+  auto outside = [](const char* field, auto value, const std::string& range) {
+    std::ostringstream out;
+    out << field << ": " << value << " is outside " << range;
+    return InvalidArgumentError(out.str());
+  };
   if (ensemble_size < 1 || ensemble_size > kMaxEnsemble) {
-    return InvalidArgumentError("ensemble_size " + std::to_string(ensemble_size) +
-                                " is outside 1.." + std::to_string(kMaxEnsemble));
+    return outside("ensemble_size", ensemble_size, "1.." + std::to_string(kMaxEnsemble));
   }
-  if (embedding_dim < 1 || embedding_dim > 4096 || head_hidden < 1 || head_hidden > 4096) {
-    return InvalidArgumentError("embedding_dim and head_hidden must be in 1..4096");
+  if (embedding_dim < 1 || embedding_dim > 4096) {
+    return outside("embedding_dim", embedding_dim, "1..4096");
   }
+  if (head_hidden < 1 || head_hidden > 4096) return outside("head_hidden", head_hidden, "1..4096");
   if (!(learning_rate > 0.0 && learning_rate < 1.0)) {
-    return InvalidArgumentError("learning_rate " + std::to_string(learning_rate) +
-                                " must be in (0, 1)");
+    return outside("learning_rate", learning_rate, "(0, 1)");
   }
-  if (batch_size < 1 || batch_size > 4096) {
-    return InvalidArgumentError("batch_size " + std::to_string(batch_size) + " is outside 1..4096");
-  }
+  if (batch_size < 1 || batch_size > 4096) return outside("batch_size", batch_size, "1..4096");
   return Status::Ok();
 }
 

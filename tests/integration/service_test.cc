@@ -623,6 +623,60 @@ TEST_F(ServiceTest, ListSessionsRefusesAPageTokenThatIsNotASessionId) {
   EXPECT_EQ(next->sessions(0).id(), "b");
 }
 
+// Every SessionConfig problem is INVALID_ARGUMENT naming the field as "config.<field>: ...".
+TEST_F(ServiceTest, EverySessionConfigErrorNamesItsField) {
+  struct Case {
+    const char* field;
+    std::function<void(v1::SessionConfig&)> mutate;
+  };
+  const std::vector<Case> cases = {
+      {"goal", [](auto& c) { c.clear_goal(); }},
+      {"goal", [](auto& c) { c.set_goal("two\nlines"); }},
+      {"alpha", [](auto& c) { c.set_alpha(2); }},
+      {"tau", [](auto& c) { c.set_tau(0.3f); }},
+      {"k", [](auto& c) { c.set_k(20000); }},
+      {"ensemble_size", [](auto& c) { c.set_ensemble_size(40); }},
+      {"ensemble_size", [](auto& c) { c.set_ensemble_size(4000000000u); }},
+      {"backbone", [](auto& c) { c.set_backbone("vgg"); }},
+      {"input_width", [](auto& c) { c.set_input_width(10); }},
+      {"input_height", [](auto& c) { c.set_input_height(2000); }},
+      {"input_height",
+       [](auto& c) {
+         c.set_backbone("resnet18");
+         c.set_input_width(64);
+         c.set_input_height(20);
+       }},
+      {"pairs_per_1000_steps", [](auto& c) { c.set_pairs_per_1000_steps(2000); }},
+      {"updates_per_1000_steps", [](auto& c) { c.set_updates_per_1000_steps(20000); }},
+      {"batch_size", [](auto& c) { c.set_batch_size(5000); }},
+      {"learning_rate", [](auto& c) { c.set_learning_rate(2); }},
+      {"replay_bytes", [](auto& c) { c.set_replay_bytes(1000); }},
+      {"query_image_max_side", [](auto& c) { c.set_query_image_max_side(5); }},
+      {"query_image_encoding", [](auto& c) { c.set_query_image_encoding(v1::Image::RAW_RGB8); }},
+      {"query_image_jpeg_quality", [](auto& c) { c.set_query_image_jpeg_quality(101); }},
+      {"keep_checkpoints", [](auto& c) { c.set_keep_checkpoints(2000); }},
+      {"embedding_dim", [](auto& c) { c.set_embedding_dim(5000); }},
+      {"head_hidden", [](auto& c) { c.set_head_hidden(5000); }},
+      {"replay_keep_fraction", [](auto& c) { c.set_replay_keep_fraction(2); }},
+      {"absolute_term",
+       [](auto& c) { c.set_absolute_term(static_cast<v1::SessionConfig::AbsoluteTerm>(7)); }},
+      {"potential_gamma", [](auto& c) { c.set_potential_gamma(2); }},
+  };
+  for (const Case& c : cases) {
+    v1::SessionConfig config;
+    config.set_goal(kRingGoal);
+    c.mutate(config);
+    auto created = client_->CreateSession("", config);
+    ASSERT_FALSE(created.ok()) << c.field;
+    EXPECT_EQ(created.error().code, grpc::StatusCode::INVALID_ARGUMENT) << c.field;
+    EXPECT_EQ(created.error().message.rfind(std::string("config.") + c.field + ": ", 0), 0u)
+        << c.field << ": " << created.error().message;
+  }
+  auto listed = client_->ListSessions();
+  ASSERT_TRUE(listed.ok());
+  EXPECT_EQ(listed->sessions_size(), 0);
+}
+
 }  // namespace
 }  // namespace ar3l::testing
 

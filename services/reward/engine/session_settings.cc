@@ -63,12 +63,20 @@ Status SessionSettings::Validate() const {
   if (rule.k < 1 || rule.k > 10000) {
     return InvalidArgumentError("config.k: " + std::to_string(rule.k) + " is outside 1..10000");
   }
-  if (pairs_per_1000_steps > 1000 || updates_per_1000_steps > 10000) {
-    return InvalidArgumentError(
-        "config: pairs_per_1000_steps must be <= 1000 and updates_per_1000_steps <= 10000");
+  if (pairs_per_1000_steps > 1000) {
+    return InvalidArgumentError("config.pairs_per_1000_steps: " +
+                                std::to_string(pairs_per_1000_steps) + " is outside 0..1000");
   }
-  if (replay_episodes < 1 || replay_bytes < (1u << 20)) {
-    return InvalidArgumentError("config: replay needs >= 1 episode and >= 1 MiB");
+  if (updates_per_1000_steps > 10000) {
+    return InvalidArgumentError("config.updates_per_1000_steps: " +
+                                std::to_string(updates_per_1000_steps) + " is outside 0..10000");
+  }
+  if (replay_episodes < 1) {
+    return InvalidArgumentError("config.replay_episodes: must be at least 1");
+  }
+  if (replay_bytes < (1u << 20)) {
+    return InvalidArgumentError("config.replay_bytes: " + std::to_string(replay_bytes) +
+                                " is below 1048576 (1 MiB)");
   }
   if (!(replay_keep_fraction > 0.0 && replay_keep_fraction <= 1.0)) {
     return InvalidArgumentError("config.replay_keep_fraction: must be in (0, 1]");
@@ -87,7 +95,8 @@ Status SessionSettings::Validate() const {
     return InvalidArgumentError("config.checkpoint_every_versions: must be >= 1");
   }
   Status model_status = model.Validate();
-  if (!model_status.ok()) return InvalidArgumentError("config: " + model_status.message());
+  // ModelConfig's messages start with the field's name.
+  if (!model_status.ok()) return InvalidArgumentError("config." + model_status.message());
   return Status::Ok();
 }
 

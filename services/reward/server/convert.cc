@@ -25,7 +25,9 @@ StatusOr<SessionSettings> SettingsFromProto(const v1::SessionConfig& c) {
                                   " is not ABSOLUTE_TERM_LEVEL (1) or ABSOLUTE_TERM_POTENTIAL (2)");
   }
   if (c.has_potential_gamma()) s.rule.potential_gamma = c.potential_gamma();
-  if (c.ensemble_size() != 0) s.model.ensemble_size = static_cast<int>(c.ensemble_size());
+  // Clamped like the sizes below: a value past int's range must not wrap to a negative one.
+  if (c.ensemble_size() != 0)
+    s.model.ensemble_size = static_cast<int>(std::min(c.ensemble_size(), 1u << 20));
   if (!c.backbone().empty()) {
     auto backbone = ParseBackbone(c.backbone());
     if (!backbone.ok())
