@@ -677,6 +677,59 @@ TEST_F(ServiceTest, EverySessionConfigErrorNamesItsField) {
   EXPECT_EQ(listed->sessions_size(), 0);
 }
 
+// Counters.labels is "labels stored": as soon as IngestLabels has acknowledged them, not when
+// the session's worker gets round to loading them for training (a frozen session, which has
+// no worker, never counted new labels at all); once, and again after a restart.
+TEST_F(ServiceTest, LabelsCounterCountsAcknowledgedLabelsAtOnce) {
+  const std::string live = CreateSession("live");
+  v1::SessionConfig frozen_config;
+  frozen_config.set_goal(kRingGoal);
+  frozen_config.set_frozen(true);
+  ASSERT_TRUE(client_->CreateSession("frozen", frozen_config).ok());
+  auto ingest = [&](const std::string& session, int label) {
+    client::PairLabel pair;
+    pair.session_id = session;
+    pair.first = client::EncodedImage(RingPng(label + 1));
+    pair.second = client::EncodedImage(RingPng(label + 2));
+    pair.label = label;
+    auto outcomes = client_->IngestLabels(std::vector<client::PairLabel>{pair});
+    ASSERT_TRUE(outcomes.ok()) << outcomes.error().ToString();
+    ASSERT_EQ(outcomes->size(), 1u);
+    EXPECT_EQ((*outcomes)[0].accepted(), label != 7) << (*outcomes)[0].reason;
+  };
+  auto labels_in = [&](const std::string& session) {
+    auto got = client_->GetSession(session);
+    EXPECT_TRUE(got.ok());
+    const uint64_t from_session = got.ok() ? got->counters().labels() : 0;
+    EXPECT_EQ(Counter(session, &v1::Counters::labels), from_session) << session;
+    return from_session;
+  };
+  for (uint64_t n = 1; n <= 10; ++n) {
+    ingest(live, static_cast<int>(n % 2));
+    ingest("frozen", static_cast<int>(n % 2));
+    EXPECT_EQ(labels_in(live), n);
+    EXPECT_EQ(labels_in("frozen"), n);
+  }
+  ingest(live, 7);  // rejected: not stored, not counted
+  EXPECT_EQ(labels_in(live), 10u);
+  EXPECT_EQ(Counter(live, &v1::Counters::labels_rejected), 1u);
+  // The worker loading them for training counts nothing twice.
+  std::this_thread::sleep_for(std::chrono::milliseconds(500));
+  EXPECT_EQ(labels_in(live), 10u);
+  EXPECT_EQ(Counter("", &v1::Counters::labels), 20u);
+  // Stored labels survive a restart and are counted from the database once.
+  Restart(/*kill=*/false);
+  EXPECT_EQ(labels_in(live), 10u);
+  EXPECT_EQ(labels_in("frozen"), 10u);
+  ingest("frozen", 1);
+  EXPECT_EQ(labels_in("frozen"), 11u);
+  auto listed = client_->ListSessions();
+  ASSERT_TRUE(listed.ok());
+  ASSERT_EQ(listed->sessions_size(), 2);
+  EXPECT_EQ(listed->sessions(0).counters().labels(), 11u);  // "frozen" sorts first
+  EXPECT_EQ(listed->sessions(1).counters().labels(), 10u);
+}
+
 }  // namespace
 }  // namespace ar3l::testing
 

@@ -87,7 +87,7 @@ class ServeTest : public ::testing::Test {
     return stats.ok() ? stats->counters() : v1::Counters();
   }
 
-  // Every sampled query labelled and loaded by the trainer; none pending or leased. (The
+  // Every sampled query labelled and its label stored; none pending or leased. (The
   // sampler writes ~50 queries per 1000 env steps; the exact count varies by one or two.)
   bool AllLabelled(const std::string& session) {
     const v1::Counters c = Counters(session);
@@ -114,7 +114,7 @@ TEST_F(ServeTest, ScriptedTeacherLabelsFlowAndTheModelAdvances) {
                                         "--in-flight", "4", "--lease-wait-ms", "200"}));
   ASSERT_TRUE(labeler.Start());
   Run("ring", 4, 1000, 1);  // 4000 env steps: ~200 queries
-  // `labels` counts what the session's worker has loaded: it trails `queries_labelled`.
+  // The labeler works asynchronously: wait until it has labelled every sampled query.
   ASSERT_TRUE(WaitFor([&] { return AllLabelled("ring"); }))
       << Counters("ring").DebugString() << labeler.ReadLog();
   const v1::Counters counters = Counters("ring");

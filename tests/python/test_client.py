@@ -411,15 +411,15 @@ def test_lease_ingest_and_fail(client: ar3l.RewardClient, make_session: Any) -> 
     failed_map = client.fail_queries({queries[2].id: "gave up"})
     assert failed_map[0].status == "PENDING"
 
+    # The sampler writes its 24 queries in the background: lease the rest once it is done.
+    deadline = time.monotonic() + 10
+    while session.refresh().info.counters.queries_sampled < 24 and time.monotonic() < deadline:
+        time.sleep(0.05)
     again = session.lease_queries(1000, lease_ms=60000)
     by_id = {q.id: q for q in again}
     assert queries[1].id in by_id and by_id[queries[1].id].attempts == 1
     assert queries[0].id not in by_id  # labelled: never leased again
-    # `labels` counts what the trainer has loaded, which trails ingestion a little.
-    deadline = time.monotonic() + 10
-    while session.refresh().info.counters.labels < 1 and time.monotonic() < deadline:
-        time.sleep(0.05)
-    counters = session.refresh().info.counters
+    counters = session.refresh().info.counters  # `labels`: stored, counted at once
     assert counters.queries_labelled == 1 and counters.labels == 1
 
     expect_error(grpc.StatusCode.NOT_FOUND, client.lease_queries, "no-such-session")
@@ -439,11 +439,7 @@ def test_label_counters_count_duplicates_and_rejections(make_session: Any) -> No
     assert outcomes[2].reason.startswith("labels[2]")
     counters = session.stats().counters
     assert (counters.labels_duplicate, counters.labels_rejected) == (1, 1)
-    # `labels` counts what the trainer has loaded, which trails ingestion a little.
-    deadline = time.monotonic() + 10
-    while session.stats().counters.labels < 1 and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert session.stats().counters.labels == 1
+    assert counters.labels == 1  # stored labels, counted as soon as they are acknowledged
 
 
 def test_inline_pairs(client: ar3l.RewardClient, make_session: Any) -> None:

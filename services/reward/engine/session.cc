@@ -86,6 +86,9 @@ Status Session::Restore() {
   if (!trainer.ok()) return trainer.status();
   trainer_ = std::move(*trainer);
   std::atomic_store(&models_, std::shared_ptr<const RewardModels>(std::move(models)));
+  auto stored_labels = db_->labels().CountForSession(id_);  // labels stored before a restart
+  if (!stored_labels.ok()) return stored_labels.status();
+  labels_stored_ = static_cast<uint64_t>(*stored_labels);
   std::lock_guard<std::mutex> lock(trainer_mutex_);
   return LoadNewLabels();
 }
@@ -513,6 +516,7 @@ SessionCounters Session::counters() const {
   c.labels_duplicate = labels_duplicate_.load();
   c.labels_rejected = labels_rejected_.load();
   c.queries_sampled = queries_sampled_.load();
+  c.labels_stored = labels_stored_.load();
   c.labels_loaded = labels_loaded_.load();
   c.train_updates = train_updates_.load();
   c.train_updates_dropped = train_updates_dropped_.load();

@@ -43,6 +43,7 @@ struct SessionCounters {
   uint64_t frame_errors = 0;      // observations rejected
   uint64_t env_steps = 0;         // = frames: each rewarded observation is one env step
   uint64_t queries_sampled = 0;   // pairs written as pending queries
+  uint64_t labels_stored = 0;     // labels in storage, counted when stored (Counters.labels)
   uint64_t labels_loaded = 0;     // labels in the trainer's set
   uint64_t labels_duplicate = 0;  // labels for already-labelled queries (nothing changed)
   uint64_t labels_rejected = 0;   // labels refused (bad value, frames, record)
@@ -111,6 +112,9 @@ class Session {
   void RequestStop();
   // Counts an IngestLabels outcome that added nothing (kDuplicate or kRejected).
   void CountUnusedLabel(bool duplicate);
+  // Counts a label just stored for this session (kAccepted): counted when acknowledged, not
+  // when the worker loads it for training, which can be seconds later (or never when frozen).
+  void CountStoredLabel() { labels_stored_.fetch_add(1); }
   // Counts observations a front end rejected before they reached ComputeRewards.
   void CountFrameErrors(uint64_t count) { frame_errors_.fetch_add(count); }
   // Stops the worker, drains, writes a final checkpoint. Idempotent.
@@ -173,6 +177,7 @@ class Session {
 
   std::atomic<uint64_t> frames_{0}, frame_errors_{0}, queries_sampled_{0}, labels_loaded_{0};
   std::atomic<uint64_t> labels_duplicate_{0}, labels_rejected_{0};
+  std::atomic<uint64_t> labels_stored_{0};  // from storage at Open, then CountStoredLabel
   std::atomic<uint64_t> train_updates_{0};
   std::atomic<uint64_t> train_updates_dropped_{0};
   const std::shared_ptr<RelabelCounters> relabel_counters_ = std::make_shared<RelabelCounters>();

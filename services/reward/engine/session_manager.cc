@@ -206,11 +206,12 @@ StatusOr<std::vector<storage::LabelOutcome>> SessionManager::Ingest(
     any_accepted |= stored[j].kind == storage::LabelOutcome::Kind::kAccepted;
   }
   for (const storage::LabelOutcome& outcome : outcomes) {
-    if (outcome.kind == storage::LabelOutcome::Kind::kAccepted || outcome.session_id.empty()) {
-      continue;
-    }
+    if (outcome.session_id.empty()) continue;
     auto session = Get(outcome.session_id);
-    if (session.ok()) {
+    if (!session.ok()) continue;
+    if (outcome.kind == storage::LabelOutcome::Kind::kAccepted) {
+      (*session)->CountStoredLabel();  // committed above: stored, as the caller is told
+    } else {
       (*session)->CountUnusedLabel(outcome.kind == storage::LabelOutcome::Kind::kDuplicate);
     }
   }

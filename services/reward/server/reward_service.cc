@@ -313,7 +313,7 @@ Status RewardServiceImpl::FillSession(const Session& session, v1::Session* out) 
   counters->set_train_updates_dropped(c.train_updates_dropped);
   counters->set_env_reward_sum(c.env_reward_sum);
   counters->set_env_reward_frames(c.env_reward_frames);
-  counters->set_labels(c.labels_loaded);
+  counters->set_labels(c.labels_stored);
   counters->set_labels_duplicate(c.labels_duplicate);
   counters->set_labels_rejected(c.labels_rejected);
   counters->set_relabel_calls(c.relabel_calls);
