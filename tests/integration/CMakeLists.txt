@@ -1,4 +1,4 @@
 # The reward service end to end against the real server binary.
 ar3l_add_test(service_tests
-  SOURCES service_test.cc ${PROJECT_SOURCE_DIR}/tests/client/test_frames.cc
+  SOURCES service_test.cc shutdown_test.cc ${PROJECT_SOURCE_DIR}/tests/client/test_frames.cc
   LIBS ar3l_client ar3l_server_process ar3l_storage ar3l_test_support)

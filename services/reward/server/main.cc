@@ -154,9 +154,19 @@ int Run(const ServerOptions& options) {
       std::chrono::system_clock::now() + std::chrono::seconds(options.shutdown_grace_seconds);
   const bool drained = service.WaitUntilIdle(grace_end);
   if (!drained) Log("warning", "shutdown_grace_expired", "");
+  // Open streams (and past the grace period, calls still running) end UNAVAILABLE with our
+  // message, not gRPC's.
+  service.EndOpenCalls(/*grace_expired=*/!drained);
+  // gRPC cancels (CANCELLED) calls that reach it after Shutdown has begun, before their client
+  // has read the GOAWAY: callers still arriving get the service's UNAVAILABLE first, until
+  // none has come for 100 ms (at most 1 s more, within the grace period).
+  const auto one_second_more = [&] {
+    return std::min(grace_end, std::chrono::system_clock::now() + std::chrono::seconds(1));
+  };
+  if (drained) service.WaitUntilQuiet(std::chrono::milliseconds(100), one_second_more());
   // A handler that has returned may still be writing its response: give those a moment (not
   // the whole grace period, which idle streams would otherwise take).
-  server->Shutdown(std::min(grace_end, std::chrono::system_clock::now() + std::chrono::seconds(1)));
+  server->Shutdown(one_second_more());
   server->Wait();
   if (http) http->Stop();
   Status checkpointed = (*manager)->Shutdown();

@@ -1,8 +1,10 @@
 #include "services/reward/server/reward_service.h"
 
 #include <google/protobuf/descriptor.h>
+#include <grpc/grpc.h>
 #include <grpcpp/support/method_handler.h>
 
+#include <algorithm>
 #include <cctype>
 #include <cmath>
 #include <condition_variable>
@@ -22,6 +24,9 @@ namespace ar3l::reward::server {
 namespace {
 
 using Clock = std::chrono::steady_clock;
+
+// What a call refused or ended by shutdown is answered, with UNAVAILABLE.
+constexpr char kShuttingDown[] = "server is shutting down";
 
 const char* CodeName(grpc::StatusCode code) {
   return StatusCodeName(static_cast<StatusCode>(code));
@@ -278,16 +283,25 @@ grpc::Status RewardServiceImpl::Serve(const char* rpc, grpc::ServerContext* cont
   const auto start = Clock::now();
   grpc::Status result;
   result = CheckBearerToken(*context, options_.auth_token);
+  CallScope call(this, context, /*stream=*/counts_work_per_message);
   std::optional<WorkScope> work;
   if (!counts_work_per_message) work.emplace(this);
-  if (result.ok() && draining() && !counts_work_per_message) {
-    result = grpc::Status(grpc::StatusCode::UNAVAILABLE, "server is shutting down");
+  if (result.ok() && draining()) {  // a new call, stream or not
+    result = ToGrpcStatus(Refuse());
   } else if (result.ok()) {
     try {
       result = ToGrpcStatus(body());
     } catch (const std::exception& e) {  // a bug must not take the server down
       result = grpc::Status(grpc::StatusCode::INTERNAL, std::string(rpc) + ": " + e.what());
     }
+  }
+  if (call.ended()) {
+    // EndOpenCalls has answered it already; the handler saw the end of its stream.
+    result = grpc::Status(grpc::StatusCode::UNAVAILABLE, kShuttingDown);
+  } else if (result.error_code() == grpc::StatusCode::CANCELLED && draining()) {
+    // Work the engine gave up because the server stops: shutdown, not the client's cancel.
+    result = grpc::Status(grpc::StatusCode::UNAVAILABLE,
+                          std::string(kShuttingDown) + ": " + result.error_message());
   }
   if (requests_) requests_->WithLabels({rpc, CodeName(result.error_code())}).Increment();
   if (latency_) {
@@ -521,8 +535,7 @@ Status RewardServiceImpl::AnswerStream(RawRewardStream* stream) {
       call->start = Clock::now();
       // A bad request that parses does not end the stream, nor does shutdown: it answers the
       // requests still arriving UNAVAILABLE until the server ends the call.
-      call->status =
-          draining() ? UnavailableError("server is shutting down") : StartCompute(call.get());
+      call->status = draining() ? Refuse() : StartCompute(call.get());
       std::unique_lock<std::mutex> lock(mutex);
       changed.wait(lock, [&] { return submitted.size() < kStreamReadAhead; });
       submitted.push_back(std::move(call));
@@ -564,7 +577,7 @@ Status RewardServiceImpl::AnswerRelabel(RawRelabelStream* stream) {
           (parsed.error_message().empty() ? "" : " (" + parsed.error_message() + ")") +
           "; it and the messages after it are not answered");
     }
-    if (draining()) return UnavailableError("server is shutting down");
+    if (draining()) return Refuse();
     if (relabeler == nullptr) {
       if (request.session_id().empty()) {
         return InvalidArgumentError(where + ".session_id: must not be empty");
@@ -865,11 +878,61 @@ RewardServiceImpl::WorkScope::~WorkScope() {
   if (--service_->work_in_progress_ == 0) service_->work_done_.notify_all();
 }
 
-void RewardServiceImpl::BeginDrain() { draining_.store(true); }
+RewardServiceImpl::CallScope::CallScope(RewardServiceImpl* service, grpc::ServerContext* context,
+                                        bool stream)
+    : service_(service) {
+  std::lock_guard<std::mutex> lock(service_->calls_mutex_);
+  open_ = service_->open_calls_.insert(service_->open_calls_.end(), OpenCall{context, stream});
+}
+
+RewardServiceImpl::CallScope::~CallScope() {
+  std::lock_guard<std::mutex> lock(service_->calls_mutex_);
+  service_->open_calls_.erase(open_);
+}
+
+bool RewardServiceImpl::CallScope::ended() const {
+  std::lock_guard<std::mutex> lock(service_->calls_mutex_);
+  return open_->ended;
+}
+
+Status RewardServiceImpl::Refuse() {
+  last_refusal_.store(Clock::now().time_since_epoch().count());
+  return UnavailableError(kShuttingDown);
+}
+
+void RewardServiceImpl::BeginDrain() {
+  last_refusal_.store(Clock::now().time_since_epoch().count());  // calls may be on the way
+  draining_.store(true);
+}
 
 bool RewardServiceImpl::WaitUntilIdle(std::chrono::system_clock::time_point deadline) {
   std::unique_lock<std::mutex> lock(work_mutex_);
   return work_done_.wait_until(lock, deadline, [&] { return work_in_progress_ == 0; });
+}
+
+void RewardServiceImpl::EndOpenCalls(bool grace_expired) {
+  std::lock_guard<std::mutex> lock(calls_mutex_);
+  for (OpenCall& call : open_calls_) {
+    if (call.ended || !(call.stream || grace_expired)) continue;
+    call.ended = true;
+    // The transport sends this status at once; a Read the handler is blocked in returns false
+    // and the handler ends as at a half-close (its own status is then dropped). A registered
+    // call's context is alive: CallScope unregisters it under this lock before it returns.
+    grpc_call_cancel_with_status(call.context->c_call(), GRPC_STATUS_UNAVAILABLE, kShuttingDown,
+                                 nullptr);
+  }
+}
+
+void RewardServiceImpl::WaitUntilQuiet(std::chrono::milliseconds quiet,
+                                       std::chrono::system_clock::time_point deadline) {
+  for (;;) {
+    const Clock::duration since =
+        Clock::now().time_since_epoch() - Clock::duration(last_refusal_.load());
+    const auto left = deadline - std::chrono::system_clock::now();
+    if (since >= quiet || left <= left.zero()) return;
+    std::this_thread::sleep_for(std::min<Clock::duration>(
+        quiet - since, std::chrono::duration_cast<Clock::duration>(left)));
+  }
 }
 
 }  // namespace ar3l::reward::server

@@ -7,6 +7,7 @@
 #include <atomic>
 #include <chrono>
 #include <condition_variable>
+#include <list>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -75,13 +76,21 @@ class RewardServiceImpl final : public v1::RewardService::Service {
                                 v1::ModelInfo*) override;
   grpc::Status GetStats(grpc::ServerContext*, const v1::GetStatsRequest*, v1::Stats*) override;
 
-  // Graceful shutdown, first half: from now on new calls and new stream messages are answered
-  // UNAVAILABLE ("shutting down"; clients retry elsewhere) and long polls return at once.
+  // Graceful shutdown, first step: from now on new calls (streams too) and new stream messages
+  // are answered UNAVAILABLE ("server is shutting down"; clients retry elsewhere) and long
+  // polls return at once.
   void BeginDrain();
   // Waits until no call or stream message is being worked on, or `deadline`. True when idle.
-  // Then grpc::Server::Shutdown with a deadline of now ends what is left (idle streams and
-  // connections) instead of waiting out the whole grace period for them.
   bool WaitUntilIdle(std::chrono::system_clock::time_point deadline);
+  // Then ends the open streams (idle: waiting for a message) and, when `grace_expired`, the
+  // calls still being worked on UNAVAILABLE "server is shutting down", as the API promises.
+  // Left to grpc::Server::Shutdown they would end with gRPC's own message.
+  void EndOpenCalls(bool grace_expired);
+  // Then waits until no call has been refused for `quiet`, or `deadline`: gRPC itself cancels
+  // (CANCELLED) a call that reaches it once grpc::Server::Shutdown has begun, so the server
+  // shuts down when the callers still arriving have had their UNAVAILABLE.
+  void WaitUntilQuiet(std::chrono::milliseconds quiet,
+                      std::chrono::system_clock::time_point deadline);
 
  private:
   // Counts one unit of work (a unary call, a stream message) for WaitUntilIdle.
@@ -95,7 +104,29 @@ class RewardServiceImpl final : public v1::RewardService::Service {
    private:
     RewardServiceImpl* service_;
   };
+  // A call whose handler is running, for EndOpenCalls.
+  struct OpenCall {
+    grpc::ServerContext* context;
+    bool stream;
+    bool ended = false;  // by EndOpenCalls
+  };
+  // Registers one call as open while its handler runs.
+  class CallScope {
+   public:
+    CallScope(RewardServiceImpl* service, grpc::ServerContext* context, bool stream);
+    ~CallScope();
+    CallScope(const CallScope&) = delete;
+    CallScope& operator=(const CallScope&) = delete;
+    // Whether EndOpenCalls has ended the call (its status is then already sent).
+    bool ended() const;
+
+   private:
+    RewardServiceImpl* service_;
+    std::list<OpenCall>::iterator open_;
+  };
   bool draining() const { return draining_.load(); }
+  // UNAVAILABLE "server is shutting down", noted for WaitUntilQuiet.
+  Status Refuse();
 
   // Runs one handler body with authentication, metrics and exception safety around it. The
   // call counts as work in progress for WaitUntilIdle and is refused while draining, unless
@@ -130,6 +161,9 @@ class RewardServiceImpl final : public v1::RewardService::Service {
   void RegisterMetrics();
 
   std::atomic<bool> draining_{false};
+  std::atomic<int64_t> last_refusal_{0};  // steady_clock ticks, for WaitUntilQuiet
+  mutable std::mutex calls_mutex_;
+  std::list<OpenCall> open_calls_;
   std::mutex work_mutex_;
   std::condition_variable work_done_;
   int64_t work_in_progress_ = 0;
