@@ -506,6 +506,230 @@ TEST_F(ServiceTest, ARestartServesEverySessionWhoseConfigReads) {
   EXPECT_NE(log.find("\"session\":\"bad\""), std::string::npos) << log;
 }
 
+// Item 12 of the reliability issue: the error contract of the proto comments, call by call.
+
+// A per-item reason names the item by its position in the request, whichever earlier items
+// were rejected and by which layer (the handler, the engine or storage).
+TEST_F(ServiceTest, IngestLabelsNamesEachRejectedLabelByItsRequestPosition) {
+  const std::string id = CreateSession("labels");
+  auto inline_label = [&](const std::string& session, int label) {
+    v1::LabelRecord record;
+    record.set_label(label);
+    v1::InlinePair* pair = record.mutable_inline_pair();
+    pair->set_session_id(session);
+    pair->mutable_first()->set_encoding(v1::Image::PNG);
+    pair->mutable_first()->set_data(RingPng(1));
+    pair->mutable_second()->set_encoding(v1::Image::PNG);
+    pair->mutable_second()->set_data(RingPng(2));
+    return record;
+  };
+  v1::IngestLabelsRequest request;
+  *request.add_labels() = inline_label(id, 1);      // 0: accepted
+  request.add_labels()->set_query_id(999999);       // 1: no label (the handler rejects it)
+  request.add_labels()->set_label(1);               // 2: neither query_id nor inline_pair
+  *request.add_labels() = inline_label("nope", 1);  // 3: unknown session (the engine)
+  *request.add_labels() = inline_label(id, 0);      // 4: a frame that does not decode
+  request.mutable_labels(4)->mutable_inline_pair()->mutable_second()->set_data("not a png");
+  v1::LabelRecord* unknown = request.add_labels();  // 5: unknown query id (storage)
+  unknown->set_query_id(999999);
+  unknown->set_label(1);
+  v1::LabelRecord* bad_value = request.add_labels();  // 6: label 7
+  bad_value->set_query_id(999999);
+  bad_value->set_label(7);
+  auto outcomes = client_->IngestLabels(request);
+  ASSERT_TRUE(outcomes.ok()) << outcomes.error().ToString();
+  ASSERT_EQ(outcomes->size(), 7u);
+  EXPECT_TRUE((*outcomes)[0].accepted()) << (*outcomes)[0].reason;
+  for (size_t i = 1; i < outcomes->size(); ++i) {
+    const std::string& reason = (*outcomes)[i].reason;
+    EXPECT_EQ((*outcomes)[i].kind, client::LabelOutcome::Kind::kRejected) << i;
+    EXPECT_EQ(reason.rfind("labels[" + std::to_string(i) + "]", 0), 0u) << i << ": " << reason;
+  }
+  EXPECT_NE((*outcomes)[1].reason.find("labels[1].label"), std::string::npos);
+  EXPECT_NE((*outcomes)[3].reason.find("labels[3].inline_pair.session_id"), std::string::npos)
+      << (*outcomes)[3].reason;
+  EXPECT_NE((*outcomes)[3].reason.find("nope"), std::string::npos) << (*outcomes)[3].reason;
+  EXPECT_NE((*outcomes)[4].reason.find("labels[4].inline_pair.second"), std::string::npos)
+      << (*outcomes)[4].reason;
+  EXPECT_NE((*outcomes)[5].reason.find("999999"), std::string::npos) << (*outcomes)[5].reason;
+  // The proto's own example of a reason.
+  EXPECT_EQ((*outcomes)[6].reason, "labels[6].label: must be -1, 0 or 1, got 7");
+}
+
+// Observation.env_id and episode_id: "at most 256 bytes", kept per item in every RPC that
+// takes observations (a longer one was rewarded, and failed later when sampled into a query).
+TEST_F(ServiceTest, ObservationIdsOverTheDocumentedLimitAreItemErrorsInEveryRpc) {
+  const std::string id = CreateSession("ids");
+  std::vector<v1::Observation> batch = {
+      RingObservation("a", "0", 0, 0), RingObservation("b", "0", 0, 1),
+      RingObservation(std::string(300, 'e'), "0", 0, 2),
+      RingObservation("c", std::string(257, 'p'), 0, 3),
+      RingObservation(std::string(256, 'e'), std::string(256, 'p'), 0, 4)};
+  auto check = [](const std::vector<client::RewardItem>& items, const std::string& rpc) {
+    ASSERT_EQ(items.size(), 5u) << rpc;
+    for (int i : {0, 1, 4})
+      EXPECT_TRUE(items[i].ok()) << rpc << " " << i << ": " << items[i].error->ToString();
+    ASSERT_FALSE(items[2].ok()) << rpc;
+    EXPECT_EQ(items[2].error->code, grpc::StatusCode::INVALID_ARGUMENT) << rpc;
+    EXPECT_EQ(items[2].error->message, "observations[2].env_id: 300 bytes; at most 256") << rpc;
+    ASSERT_FALSE(items[3].ok()) << rpc;
+    EXPECT_EQ(items[3].error->code, grpc::StatusCode::INVALID_ARGUMENT) << rpc;
+    EXPECT_EQ(items[3].error->message, "observations[3].episode_id: 257 bytes; at most 256") << rpc;
+  };
+  auto unary = client_->ComputeRewards(id, batch);
+  ASSERT_TRUE(unary.ok()) << unary.error().ToString();
+  check(unary->items, "ComputeRewards");
+  for (auto& obs : batch) obs.set_step(1);
+  auto stream = client_->OpenStream(id);
+  auto streamed = stream.Step(batch);
+  ASSERT_TRUE(streamed.ok()) << streamed.error().ToString();
+  ASSERT_TRUE(streamed->ok()) << streamed->error->ToString();
+  check(streamed->items, "StreamRewards");
+  ASSERT_TRUE(stream.Close().ok());
+  auto relabelled = client_->Relabel(id, batch);
+  ASSERT_TRUE(relabelled.ok()) << relabelled.error().ToString();
+  check(relabelled->items, "RelabelRewards");
+  EXPECT_EQ(Counter(id, &v1::Counters::frame_errors), 4u);
+  EXPECT_EQ(Counter(id, &v1::Counters::relabel_frame_errors), 2u);
+
+  // FailQueries.labeler_id has the same documented limit as LeaseQueries'.
+  auto failed = client_->FailQueries({{1, "gave up"}}, std::string(257, 'l'));
+  ASSERT_FALSE(failed.ok());
+  EXPECT_EQ(failed.error().code, grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_EQ(failed.error().message, "labeler_id: 257 bytes; at most 256");
+  EXPECT_TRUE(client_->FailQueries({{1, "gave up"}}, std::string(256, 'l')).ok());
+}
+
+// "INVALID_ARGUMENT for ... a page_token that is not a session id".
+TEST_F(ServiceTest, ListSessionsRefusesAPageTokenThatIsNotASessionId) {
+  CreateSession("a");
+  CreateSession("b");
+  CreateSession("c");
+  for (const std::string& token :
+       std::vector<std::string>{"not a session id", "a/b", "a:b", std::string(129, 'x')}) {
+    auto page = client_->ListSessions(0, token);
+    ASSERT_FALSE(page.ok()) << "'" << token << "' gave " << page->sessions_size() << " sessions";
+    EXPECT_EQ(page.error().code, grpc::StatusCode::INVALID_ARGUMENT) << token;
+    EXPECT_EQ(page.error().message.rfind("page_token: ", 0), 0u) << page.error().message;
+  }
+  // A token the server gave stays valid when its session is deleted meanwhile.
+  auto first = client_->ListSessions(1);
+  ASSERT_TRUE(first.ok()) << first.error().ToString();
+  ASSERT_EQ(first->next_page_token(), "a");
+  ASSERT_TRUE(client_->DeleteSession("a").ok());
+  auto next = client_->ListSessions(1, first->next_page_token());
+  ASSERT_TRUE(next.ok()) << next.error().ToString();
+  ASSERT_EQ(next->sessions_size(), 1);
+  EXPECT_EQ(next->sessions(0).id(), "b");
+}
+
+// Every SessionConfig problem is INVALID_ARGUMENT naming the field as "config.<field>: ...".
+TEST_F(ServiceTest, EverySessionConfigErrorNamesItsField) {
+  struct Case {
+    const char* field;
+    std::function<void(v1::SessionConfig&)> mutate;
+  };
+  const std::vector<Case> cases = {
+      {"goal", [](auto& c) { c.clear_goal(); }},
+      {"goal", [](auto& c) { c.set_goal("two\nlines"); }},
+      {"alpha", [](auto& c) { c.set_alpha(2); }},
+      {"tau", [](auto& c) { c.set_tau(0.3f); }},
+      {"k", [](auto& c) { c.set_k(20000); }},
+      {"ensemble_size", [](auto& c) { c.set_ensemble_size(40); }},
+      {"ensemble_size", [](auto& c) { c.set_ensemble_size(4000000000u); }},
+      {"backbone", [](auto& c) { c.set_backbone("vgg"); }},
+      {"input_width", [](auto& c) { c.set_input_width(10); }},
+      {"input_height", [](auto& c) { c.set_input_height(2000); }},
+      {"input_height",
+       [](auto& c) {
+         c.set_backbone("resnet18");
+         c.set_input_width(64);
+         c.set_input_height(20);
+       }},
+      {"pairs_per_1000_steps", [](auto& c) { c.set_pairs_per_1000_steps(2000); }},
+      {"updates_per_1000_steps", [](auto& c) { c.set_updates_per_1000_steps(20000); }},
+      {"batch_size", [](auto& c) { c.set_batch_size(5000); }},
+      {"learning_rate", [](auto& c) { c.set_learning_rate(2); }},
+      {"replay_bytes", [](auto& c) { c.set_replay_bytes(1000); }},
+      {"query_image_max_side", [](auto& c) { c.set_query_image_max_side(5); }},
+      {"query_image_encoding", [](auto& c) { c.set_query_image_encoding(v1::Image::RAW_RGB8); }},
+      {"query_image_jpeg_quality", [](auto& c) { c.set_query_image_jpeg_quality(101); }},
+      {"keep_checkpoints", [](auto& c) { c.set_keep_checkpoints(2000); }},
+      {"embedding_dim", [](auto& c) { c.set_embedding_dim(5000); }},
+      {"head_hidden", [](auto& c) { c.set_head_hidden(5000); }},
+      {"replay_keep_fraction", [](auto& c) { c.set_replay_keep_fraction(2); }},
+      {"absolute_term",
+       [](auto& c) { c.set_absolute_term(static_cast<v1::SessionConfig::AbsoluteTerm>(7)); }},
+      {"potential_gamma", [](auto& c) { c.set_potential_gamma(2); }},
+  };
+  for (const Case& c : cases) {
+    v1::SessionConfig config;
+    config.set_goal(kRingGoal);
+    c.mutate(config);
+    auto created = client_->CreateSession("", config);
+    ASSERT_FALSE(created.ok()) << c.field;
+    EXPECT_EQ(created.error().code, grpc::StatusCode::INVALID_ARGUMENT) << c.field;
+    EXPECT_EQ(created.error().message.rfind(std::string("config.") + c.field + ": ", 0), 0u)
+        << c.field << ": " << created.error().message;
+  }
+  auto listed = client_->ListSessions();
+  ASSERT_TRUE(listed.ok());
+  EXPECT_EQ(listed->sessions_size(), 0);
+}
+
+// Counters.labels is "labels stored": as soon as IngestLabels has acknowledged them, not when
+// the session's worker gets round to loading them for training (a frozen session, which has
+// no worker, never counted new labels at all); once, and again after a restart.
+TEST_F(ServiceTest, LabelsCounterCountsAcknowledgedLabelsAtOnce) {
+  const std::string live = CreateSession("live");
+  v1::SessionConfig frozen_config;
+  frozen_config.set_goal(kRingGoal);
+  frozen_config.set_frozen(true);
+  ASSERT_TRUE(client_->CreateSession("frozen", frozen_config).ok());
+  auto ingest = [&](const std::string& session, int label) {
+    client::PairLabel pair;
+    pair.session_id = session;
+    pair.first = client::EncodedImage(RingPng(label + 1));
+    pair.second = client::EncodedImage(RingPng(label + 2));
+    pair.label = label;
+    auto outcomes = client_->IngestLabels(std::vector<client::PairLabel>{pair});
+    ASSERT_TRUE(outcomes.ok()) << outcomes.error().ToString();
+    ASSERT_EQ(outcomes->size(), 1u);
+    EXPECT_EQ((*outcomes)[0].accepted(), label != 7) << (*outcomes)[0].reason;
+  };
+  auto labels_in = [&](const std::string& session) {
+    auto got = client_->GetSession(session);
+    EXPECT_TRUE(got.ok());
+    const uint64_t from_session = got.ok() ? got->counters().labels() : 0;
+    EXPECT_EQ(Counter(session, &v1::Counters::labels), from_session) << session;
+    return from_session;
+  };
+  for (uint64_t n = 1; n <= 10; ++n) {
+    ingest(live, static_cast<int>(n % 2));
+    ingest("frozen", static_cast<int>(n % 2));
+    EXPECT_EQ(labels_in(live), n);
+    EXPECT_EQ(labels_in("frozen"), n);
+  }
+  ingest(live, 7);  // rejected: not stored, not counted
+  EXPECT_EQ(labels_in(live), 10u);
+  EXPECT_EQ(Counter(live, &v1::Counters::labels_rejected), 1u);
+  // The worker loading them for training counts nothing twice.
+  std::this_thread::sleep_for(std::chrono::milliseconds(500));
+  EXPECT_EQ(labels_in(live), 10u);
+  EXPECT_EQ(Counter("", &v1::Counters::labels), 20u);
+  // Stored labels survive a restart and are counted from the database once.
+  Restart(/*kill=*/false);
+  EXPECT_EQ(labels_in(live), 10u);
+  EXPECT_EQ(labels_in("frozen"), 10u);
+  ingest("frozen", 1);
+  EXPECT_EQ(labels_in("frozen"), 11u);
+  auto listed = client_->ListSessions();
+  ASSERT_TRUE(listed.ok());
+  ASSERT_EQ(listed->sessions_size(), 2);
+  EXPECT_EQ(listed->sessions(0).counters().labels(), 11u);  // "frozen" sorts first
+  EXPECT_EQ(listed->sessions(1).counters().labels(), 10u);
+}
+
 }  // namespace
 }  // namespace ar3l::testing
 

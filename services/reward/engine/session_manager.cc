@@ -8,15 +8,6 @@
 namespace ar3l::reward {
 namespace {
 
-bool ValidId(const std::string& id) {
-  if (id.empty() || id.size() > 128) return false;
-  for (char c : id) {
-    if (!std::isalnum(static_cast<unsigned char>(c)) && c != '.' && c != '_' && c != '-')
-      return false;
-  }
-  return true;
-}
-
 Status CheckInlineFrame(const storage::Frame& frame, const DecodeLimits& limits,
                         const std::string& where) {
   auto decoded = DecodeRgb(ViewOf(frame), limits);
@@ -25,6 +16,15 @@ Status CheckInlineFrame(const storage::Frame& frame, const DecodeLimits& limits,
 }
 
 }  // namespace
+
+bool SessionManager::ValidId(const std::string& id) {
+  if (id.empty() || id.size() > 128) return false;
+  for (char c : id) {
+    if (!std::isalnum(static_cast<unsigned char>(c)) && c != '.' && c != '_' && c != '-')
+      return false;
+  }
+  return true;
+}
 
 SessionManager::SessionManager(storage::Database* db, EngineLimits limits, Clock clock)
     : db_(db), limits_(limits), clock_(clock ? std::move(clock) : Clock(SystemNowMs)) {}
@@ -171,18 +171,19 @@ StatusOr<std::vector<storage::LabelOutcome>> SessionManager::Ingest(
   std::vector<storage::LabelSubmission> passed;
   std::vector<size_t> passed_index;
   for (size_t i = 0; i < submissions.size(); ++i) {
-    const std::string where = "labels[" + std::to_string(i) + "]";
     if (const auto* pair = std::get_if<storage::InlineLabel>(&submissions[i])) {
       Status status = Get(pair->session_id).status();
-      if (status.ok()) status = CheckInlineFrame(pair->first, limits_.decode, where + ".first");
-      if (status.ok()) status = CheckInlineFrame(pair->second, limits_.decode, where + ".second");
+      const bool unknown_session = !status.ok();
+      if (unknown_session) {
+        status = Status(status.code(), "inline_pair.session_id: " + status.message());
+      }
+      if (status.ok()) status = CheckInlineFrame(pair->first, limits_.decode, "inline_pair.first");
+      if (status.ok()) {
+        status = CheckInlineFrame(pair->second, limits_.decode, "inline_pair.second");
+      }
       if (!status.ok()) {
         early[i] = storage::LabelOutcome{storage::LabelOutcome::Kind::kRejected, 0,
-                                         status.code() == StatusCode::kNotFound
-                                             ? where + ": " + status.message()
-                                             : status.message(),
-                                         status.code() == StatusCode::kNotFound ? ""
-                                                                                : pair->session_id};
+                                         status.message(), unknown_session ? "" : pair->session_id};
         continue;
       }
     }
@@ -205,11 +206,12 @@ StatusOr<std::vector<storage::LabelOutcome>> SessionManager::Ingest(
     any_accepted |= stored[j].kind == storage::LabelOutcome::Kind::kAccepted;
   }
   for (const storage::LabelOutcome& outcome : outcomes) {
-    if (outcome.kind == storage::LabelOutcome::Kind::kAccepted || outcome.session_id.empty()) {
-      continue;
-    }
+    if (outcome.session_id.empty()) continue;
     auto session = Get(outcome.session_id);
-    if (session.ok()) {
+    if (!session.ok()) continue;
+    if (outcome.kind == storage::LabelOutcome::Kind::kAccepted) {
+      (*session)->CountStoredLabel();  // committed above: stored, as the caller is told
+    } else {
       (*session)->CountUnusedLabel(outcome.kind == storage::LabelOutcome::Kind::kDuplicate);
     }
   }

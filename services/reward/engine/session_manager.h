@@ -25,6 +25,9 @@ class SessionManager {
                                                         Clock clock);
   ~SessionManager();
 
+  // Whether `id` has the form of a session id: [A-Za-z0-9._-]{1,128}.
+  static bool ValidId(const std::string& id);
+
   // `id` empty: one is generated. ALREADY_EXISTS for a taken id, INVALID_ARGUMENT for bad
   // settings or an id outside [A-Za-z0-9._-]{1,128}.
   StatusOr<std::shared_ptr<Session>> Create(const std::string& id, const SessionSettings& settings);
@@ -43,6 +46,8 @@ class SessionManager {
                                                     const std::string& labeler_id);
   // Stores labels (one transaction, per-item outcomes in order) and wakes the trainers.
   // Inline pairs are checked first: their session must exist and both frames must decode.
+  // A rejection's reason is about the item itself ("inline_pair.second: ...", "unknown query
+  // id 7"): the caller knows where the item was in its request and names it.
   StatusOr<std::vector<storage::LabelOutcome>> Ingest(
       const std::vector<storage::LabelSubmission>& submissions);
 

@@ -1,8 +1,11 @@
 #include "services/reward/server/reward_service.h"
 
 #include <google/protobuf/descriptor.h>
+#include <grpc/grpc.h>
 #include <grpcpp/support/method_handler.h>
 
+#include <algorithm>
+#include <cctype>
 #include <cmath>
 #include <condition_variable>
 #include <deque>
@@ -14,12 +17,16 @@
 
 #include "services/common/grpc_support.h"
 #include "services/common/proto_image.h"
+#include "services/reward/engine/batch_input.h"
 #include "services/reward/server/convert.h"
 
 namespace ar3l::reward::server {
 namespace {
 
 using Clock = std::chrono::steady_clock;
+
+// What a call refused or ended by shutdown is answered, with UNAVAILABLE.
+constexpr char kShuttingDown[] = "server is shutting down";
 
 const char* CodeName(grpc::StatusCode code) {
   return StatusCodeName(static_cast<StatusCode>(code));
@@ -28,6 +35,13 @@ const char* CodeName(grpc::StatusCode code) {
 // Constant-time comparison, so a wrong token's timing says nothing about the right one.
 Status RequireSessionId(const std::string& id) {
   return id.empty() ? InvalidArgumentError("session_id: must not be empty") : Status::Ok();
+}
+
+// LeaseQueries' and FailQueries' labeler_id: at most 256 bytes, as every id.
+Status CheckLabelerId(const std::string& labeler_id) {
+  if (labeler_id.size() <= kMaxIdBytes) return Status::Ok();
+  return InvalidArgumentError("labeler_id: " + std::to_string(labeler_id.size()) +
+                              " bytes; at most " + std::to_string(kMaxIdBytes));
 }
 
 void QueryToProto(const storage::LeasedQuery& leased, v1::Query* out) {
@@ -86,6 +100,18 @@ StatusOr<storage::LabelSubmission> SubmissionFromProto(const v1::LabelRecord& re
     }
     default: return InvalidArgumentError(where + ": set query_id or inline_pair");
   }
+}
+
+// `where` ("labels[3]") in front of a reason about the item itself: "labels[3].label: ..."
+// when the reason starts with a field path, else "labels[3]: unknown query id 7".
+std::string ItemReason(const std::string& where, const std::string& reason) {
+  size_t end = 0;
+  while (end < reason.size() && (std::islower(static_cast<unsigned char>(reason[end])) ||
+                                 reason[end] == '_' || reason[end] == '.')) {
+    ++end;
+  }
+  const bool field_path = end > 0 && reason.compare(end, 2, ": ") == 0;
+  return where + (field_path ? "." : ": ") + reason;
 }
 
 ObservationViews ViewObservations(
@@ -257,16 +283,25 @@ grpc::Status RewardServiceImpl::Serve(const char* rpc, grpc::ServerContext* cont
   const auto start = Clock::now();
   grpc::Status result;
   result = CheckBearerToken(*context, options_.auth_token);
+  CallScope call(this, context, /*stream=*/counts_work_per_message);
   std::optional<WorkScope> work;
   if (!counts_work_per_message) work.emplace(this);
-  if (result.ok() && draining() && !counts_work_per_message) {
-    result = grpc::Status(grpc::StatusCode::UNAVAILABLE, "server is shutting down");
+  if (result.ok() && draining()) {  // a new call, stream or not
+    result = ToGrpcStatus(Refuse());
   } else if (result.ok()) {
     try {
       result = ToGrpcStatus(body());
     } catch (const std::exception& e) {  // a bug must not take the server down
       result = grpc::Status(grpc::StatusCode::INTERNAL, std::string(rpc) + ": " + e.what());
     }
+  }
+  if (call.ended()) {
+    // EndOpenCalls has answered it already; the handler saw the end of its stream.
+    result = grpc::Status(grpc::StatusCode::UNAVAILABLE, kShuttingDown);
+  } else if (result.error_code() == grpc::StatusCode::CANCELLED && draining()) {
+    // Work the engine gave up because the server stops: shutdown, not the client's cancel.
+    result = grpc::Status(grpc::StatusCode::UNAVAILABLE,
+                          std::string(kShuttingDown) + ": " + result.error_message());
   }
   if (requests_) requests_->WithLabels({rpc, CodeName(result.error_code())}).Increment();
   if (latency_) {
@@ -292,7 +327,7 @@ Status RewardServiceImpl::FillSession(const Session& session, v1::Session* out) 
   counters->set_train_updates_dropped(c.train_updates_dropped);
   counters->set_env_reward_sum(c.env_reward_sum);
   counters->set_env_reward_frames(c.env_reward_frames);
-  counters->set_labels(c.labels_loaded);
+  counters->set_labels(c.labels_stored);
   counters->set_labels_duplicate(c.labels_duplicate);
   counters->set_labels_rejected(c.labels_rejected);
   counters->set_relabel_calls(c.relabel_calls);
@@ -351,8 +386,12 @@ grpc::Status RewardServiceImpl::ListSessions(grpc::ServerContext* context,
                                              v1::ListSessionsResponse* response) {
   return Serve("ListSessions", context, [&]() -> Status {
     if (request->page_size() > 1000) return InvalidArgumentError("page_size: at most 1000");
-    if (request->page_token().size() > 128)
-      return InvalidArgumentError("page_token: not a session id");
+    // Tokens are the last session id of the previous page (that session may be gone since).
+    if (!request->page_token().empty() && !SessionManager::ValidId(request->page_token())) {
+      return InvalidArgumentError(
+          "page_token: not a session id (1-128 of [A-Za-z0-9._-]); pass the previous page's "
+          "next_page_token");
+    }
     const uint32_t page_size = request->page_size() == 0 ? 100 : request->page_size();
     for (const auto& session : manager_->List()) {  // ordered by id
       if (!request->page_token().empty() && session->id() <= request->page_token()) continue;
@@ -496,8 +535,7 @@ Status RewardServiceImpl::AnswerStream(RawRewardStream* stream) {
       call->start = Clock::now();
       // A bad request that parses does not end the stream, nor does shutdown: it answers the
       // requests still arriving UNAVAILABLE until the server ends the call.
-      call->status =
-          draining() ? UnavailableError("server is shutting down") : StartCompute(call.get());
+      call->status = draining() ? Refuse() : StartCompute(call.get());
       std::unique_lock<std::mutex> lock(mutex);
       changed.wait(lock, [&] { return submitted.size() < kStreamReadAhead; });
       submitted.push_back(std::move(call));
@@ -539,7 +577,7 @@ Status RewardServiceImpl::AnswerRelabel(RawRelabelStream* stream) {
           (parsed.error_message().empty() ? "" : " (" + parsed.error_message() + ")") +
           "; it and the messages after it are not answered");
     }
-    if (draining()) return UnavailableError("server is shutting down");
+    if (draining()) return Refuse();
     if (relabeler == nullptr) {
       if (request.session_id().empty()) {
         return InvalidArgumentError(where + ".session_id: must not be empty");
@@ -603,8 +641,7 @@ grpc::Status RewardServiceImpl::LeaseQueries(grpc::ServerContext* context,
         request->max_queries() == 0 ? 1 : static_cast<int>(request->max_queries());
     if (max_queries > 1000) return InvalidArgumentError("max_queries: at most 1000");
     if (request->max_wait_ms() > 30000) return InvalidArgumentError("max_wait_ms: at most 30000");
-    if (request->labeler_id().size() > 256)
-      return InvalidArgumentError("labeler_id: over 256 bytes");
+    AR3L_RETURN_IF_ERROR(CheckLabelerId(request->labeler_id()));
     const int64_t lease_ms = request->lease_ms() == 0 ? 300000 : request->lease_ms();
     std::optional<std::string> session_id;
     if (!request->session_id().empty()) session_id = request->session_id();
@@ -657,11 +694,10 @@ grpc::Status RewardServiceImpl::IngestLabels(grpc::ServerContext* context,
                         : outcome.kind == Kind::kDuplicate
                             ? v1::IngestLabelsResponse::Item::DUPLICATE
                             : v1::IngestLabelsResponse::Item::REJECTED);
-      // Storage names the problem; the index names the item.
-      const std::string where = "labels[" + std::to_string(position[j]) + "]";
+      // The engine and storage name the problem; the item's place in this request names the
+      // item (they see only the items that got past the checks above).
       if (outcome.kind == Kind::kRejected) {
-        item->set_reason(outcome.reason.rfind("labels[", 0) == 0 ? outcome.reason
-                                                                 : where + ": " + outcome.reason);
+        item->set_reason(ItemReason("labels[" + std::to_string(position[j]) + "]", outcome.reason));
       }
       item->set_label_id(outcome.label_id);
     }
@@ -682,6 +718,7 @@ grpc::Status RewardServiceImpl::FailQueries(grpc::ServerContext* context,
     if (static_cast<uint32_t>(request->failures_size()) > options_.max_labels) {
       return ResourceExhaustedError("failures: at most " + std::to_string(options_.max_labels));
     }
+    AR3L_RETURN_IF_ERROR(CheckLabelerId(request->labeler_id()));
     for (int i = 0; i < request->failures_size(); ++i) {
       const v1::QueryFailure& failure = request->failures(i);
       auto query =
@@ -841,11 +878,61 @@ RewardServiceImpl::WorkScope::~WorkScope() {
   if (--service_->work_in_progress_ == 0) service_->work_done_.notify_all();
 }
 
-void RewardServiceImpl::BeginDrain() { draining_.store(true); }
+RewardServiceImpl::CallScope::CallScope(RewardServiceImpl* service, grpc::ServerContext* context,
+                                        bool stream)
+    : service_(service) {
+  std::lock_guard<std::mutex> lock(service_->calls_mutex_);
+  open_ = service_->open_calls_.insert(service_->open_calls_.end(), OpenCall{context, stream});
+}
+
+RewardServiceImpl::CallScope::~CallScope() {
+  std::lock_guard<std::mutex> lock(service_->calls_mutex_);
+  service_->open_calls_.erase(open_);
+}
+
+bool RewardServiceImpl::CallScope::ended() const {
+  std::lock_guard<std::mutex> lock(service_->calls_mutex_);
+  return open_->ended;
+}
+
+Status RewardServiceImpl::Refuse() {
+  last_refusal_.store(Clock::now().time_since_epoch().count());
+  return UnavailableError(kShuttingDown);
+}
+
+void RewardServiceImpl::BeginDrain() {
+  last_refusal_.store(Clock::now().time_since_epoch().count());  // calls may be on the way
+  draining_.store(true);
+}
 
 bool RewardServiceImpl::WaitUntilIdle(std::chrono::system_clock::time_point deadline) {
   std::unique_lock<std::mutex> lock(work_mutex_);
   return work_done_.wait_until(lock, deadline, [&] { return work_in_progress_ == 0; });
+}
+
+void RewardServiceImpl::EndOpenCalls(bool grace_expired) {
+  std::lock_guard<std::mutex> lock(calls_mutex_);
+  for (OpenCall& call : open_calls_) {
+    if (call.ended || !(call.stream || grace_expired)) continue;
+    call.ended = true;
+    // The transport sends this status at once; a Read the handler is blocked in returns false
+    // and the handler ends as at a half-close (its own status is then dropped). A registered
+    // call's context is alive: CallScope unregisters it under this lock before it returns.
+    grpc_call_cancel_with_status(call.context->c_call(), GRPC_STATUS_UNAVAILABLE, kShuttingDown,
+                                 nullptr);
+  }
+}
+
+void RewardServiceImpl::WaitUntilQuiet(std::chrono::milliseconds quiet,
+                                       std::chrono::system_clock::time_point deadline) {
+  for (;;) {
+    const Clock::duration since =
+        Clock::now().time_since_epoch() - Clock::duration(last_refusal_.load());
+    const auto left = deadline - std::chrono::system_clock::now();
+    if (since >= quiet || left <= left.zero()) return;
+    std::this_thread::sleep_for(std::min<Clock::duration>(
+        quiet - since, std::chrono::duration_cast<Clock::duration>(left)));
+  }
 }
 
 }  // namespace ar3l::reward::server
