@@ -141,7 +141,8 @@ Status PreferenceTrainer::AddPair(const float* first, const float* second, int l
   return Status::Ok();
 }
 
-StatusOr<TrainingMetrics> PreferenceTrainer::Train(int updates, ComputePool* pool) {
+StatusOr<TrainingMetrics> PreferenceTrainer::Train(int updates, ComputePool* pool,
+                                                   const std::function<bool()>& should_stop) {
   if (updates <= 0) return InvalidArgumentError("train: updates must be positive");
   if (labels_.empty()) return FailedPreconditionError("train: no labelled pairs yet");
   const ModelConfig& c = config();
@@ -178,9 +179,11 @@ StatusOr<TrainingMetrics> PreferenceTrainer::Train(int updates, ComputePool* poo
     return result;
   };
   StepTotals absolute, relative;
+  int done = 0;
   try {
     std::vector<nn::LossAndAccuracy> results(2 * members);
-    for (int step = 0; step < updates; ++step) {
+    for (; done < updates; ++done) {
+      if (should_stop && should_stop()) break;
       state_->absolute_optimizer.zero_grad();
       state_->relative_optimizer.zero_grad();
       RunTasks(pool, 2 * members, [&](int task) { results[task] = member_step(task); });
@@ -194,8 +197,9 @@ StatusOr<TrainingMetrics> PreferenceTrainer::Train(int updates, ComputePool* poo
   } catch (const std::exception& e) {
     return InternalError(std::string("train: ") + e.what());
   }
-  const double member_steps = double(updates) * c.ensemble_size;
-  metrics_.updates += updates;
+  if (done == 0) return metrics_;
+  const double member_steps = double(done) * c.ensemble_size;
+  metrics_.updates += done;
   metrics_.labels_used = labels_.size();
   metrics_.absolute_loss = absolute.loss / member_steps;
   metrics_.absolute_accuracy = absolute.counted ? double(absolute.correct) / absolute.counted : 0;

@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <vector>
 
@@ -39,7 +40,11 @@ class PreferenceTrainer {
   // minibatch of batch_size pairs from its own shuffle of the pairs (on the pool's threads at
   // once when one is given; the result is the same). FAILED_PRECONDITION when there are no
   // pairs yet.
-  StatusOr<TrainingMetrics> Train(int updates, ComputePool* pool = nullptr);
+  // `should_stop`, when given, is asked before each update; true ends training there (at a
+  // shutdown, a client giving up). The metrics then cover the updates run: metrics().updates
+  // counts them, and with none run nothing changed.
+  StatusOr<TrainingMetrics> Train(int updates, ComputePool* pool = nullptr,
+                                  const std::function<bool()>& should_stop = nullptr);
   const TrainingMetrics& metrics() const { return metrics_; }
 
   // An immutable copy of the current weights with the next version number.

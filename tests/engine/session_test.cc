@@ -6,6 +6,8 @@
 #include <gtest/gtest.h>
 
 #include <atomic>
+#include <chrono>
+#include <cstdio>
 #include <deque>
 #include <filesystem>
 #include <fstream>
@@ -248,6 +250,65 @@ TEST_F(SessionTest, UpdatesBeyondTheBacklogAreCountedAsDropped) {
       << accounted();
   EXPECT_LE(accounted(), 1000u);
   EXPECT_GT(session->counters().train_updates_dropped, 0u);
+}
+
+// A background round stops between two updates when Shutdown is asked for, so a long one
+// does not hold up the server's shutdown; what it ran is in the final checkpoint.
+TEST_F(SessionTest, ShutdownStopsALongBackgroundRoundAndCheckpointsIt) {
+  SessionSettings settings = Settings();
+  settings.updates_per_1000_steps = 1000;  // one update per env step
+  EngineLimits limits;
+  limits.max_train_updates_per_round = 100000;  // rounds as long as the debt
+  limits.max_update_backlog = 100000;
+  auto session = Open(settings, true, limits);
+  Run(*session, 4, 250);  // updates lapse: no labels yet
+  ASSERT_TRUE(WaitFor([&] { return session->counters().queries_sampled >= 50; }));
+  LabelPending(*session);
+  ASSERT_TRUE(WaitFor([&] { return session->counters().labels_loaded >= 50; }));
+  Run(*session, 4, 125, 250);  // 500 steps owe 500 updates: tens of seconds of training
+  std::this_thread::sleep_for(std::chrono::seconds(1));
+  const auto start = std::chrono::steady_clock::now();
+  ASSERT_TRUE(session->Shutdown().ok());
+  const double seconds =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  std::printf("Shutdown during a background round: %.2f s, %llu updates run\n", seconds,
+              static_cast<unsigned long long>(session->counters().train_updates));
+  EXPECT_LT(seconds, 3.0);
+  EXPECT_LT(session->counters().train_updates, 500u);
+  auto checkpoint = db_->checkpoints().LoadLatest("s1");
+  ASSERT_TRUE(checkpoint.ok()) << checkpoint.status().ToString();
+  EXPECT_EQ(static_cast<uint64_t>(checkpoint->version), session->models()->version());
+  EXPECT_GT(session->models()->version(), 0u);
+}
+
+// TrainNow stops between updates when asked: the updates run are published and checkpointed,
+// and the result is CANCELLED saying how far it got.
+TEST_F(SessionTest, TrainNowStoppedEarlyKeepsTheUpdatesRun) {
+  SessionSettings settings = Settings();
+  settings.updates_per_1000_steps = 0;  // only TrainNow trains
+  auto session = Open(settings);
+  Run(*session, 4, 250);
+  ASSERT_TRUE(WaitFor([&] { return session->counters().queries_sampled >= 50; }));
+  LabelPending(*session);
+  int asked = 0;
+  auto stopped = session->TrainNow(1000, [&] { return ++asked > 4; });
+  EXPECT_EQ(stopped.status().code(), StatusCode::kCancelled);
+  EXPECT_EQ(stopped.status().message(),
+            "Train stopped after 4 of 1000 updates (model version 1, checkpointed)");
+  EXPECT_EQ(asked, 5);
+  EXPECT_EQ(session->models()->version(), 1u);
+  EXPECT_EQ(session->models()->metrics().updates, 4u);
+  EXPECT_EQ(session->counters().train_updates, 4u);
+  auto checkpoint = db_->checkpoints().LoadLatest("s1");
+  ASSERT_TRUE(checkpoint.ok()) << checkpoint.status().ToString();
+  EXPECT_EQ(checkpoint->version, 1);
+  // Stopped before the first update: nothing new to publish.
+  auto none = session->TrainNow(5, [] { return true; });
+  EXPECT_EQ(none.status().message(),
+            "Train stopped after 0 of 5 updates (model version 1, checkpointed)");
+  EXPECT_EQ(session->models()->version(), 1u);
+  EXPECT_TRUE(session->TrainNow(2, [] { return false; }).ok());
+  EXPECT_EQ(session->models()->metrics().updates, 6u);
 }
 
 TEST_F(SessionTest, FrozenSessionsOnlyInfer) {

@@ -8,8 +8,11 @@
 
 #include <algorithm>
 #include <atomic>
+#include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <cstring>
+#include <optional>
 #include <thread>
 
 #include "clients/cpp/observation.h"
@@ -504,6 +507,104 @@ TEST_F(ServiceTest, ARestartServesEverySessionWhoseConfigReads) {
   const std::string log = server_.ReadLog();
   EXPECT_NE(log.find("\"event\":\"session_unavailable\""), std::string::npos) << log;
   EXPECT_NE(log.find("\"session\":\"bad\""), std::string::npos) << log;
+}
+
+// ---- a long Train and the end of the call -----------------------------------------------------
+
+// A server with a 2 s shutdown grace period and session "long" with 24 labels; a Train of
+// 100000 updates on it would run for about an hour.
+class LongTrainTest : public ::testing::Test {
+ protected:
+  static constexpr int kGraceSeconds = 2;
+  void SetUp() override {
+    ServerProcessOptions options;
+    options.extra_args = {"--shutdown-grace-seconds", std::to_string(kGraceSeconds)};
+    server_ = std::make_unique<ServerProcess>(options);
+    ASSERT_TRUE(server_->Start());
+    client_ = Connect();
+    v1::SessionConfig config;
+    config.set_goal(kRingGoal);
+    config.set_seed(11);
+    config.set_pairs_per_1000_steps(0);
+    config.set_updates_per_1000_steps(0);  // only Train trains
+    auto session = client_->CreateSession("long", config);
+    ASSERT_TRUE(session.ok()) << session.error().ToString();
+    std::vector<client::PairLabel> labels;
+    for (int p = 0; p < 24; ++p) {
+      client::PairLabel label;
+      label.session_id = "long";
+      label.first = RingObservation("x", "x", 0, p % 12).frame();
+      label.second = RingObservation("x", "x", 0, (p + 1) % 12).frame();
+      label.label = RingWorldLabel(p % 12, (p + 1) % 12);
+      labels.push_back(label);
+    }
+    auto outcomes = client_->IngestLabels(labels);
+    ASSERT_TRUE(outcomes.ok()) << outcomes.error().ToString();
+  }
+  void TearDown() override {
+    if (server_->running()) {
+      EXPECT_EQ(server_->Stop(), 0) << server_->ReadLog();
+    }
+  }
+  std::unique_ptr<RewardClient> Connect(client::ClientOptions options = {}) {
+    auto c = RewardClient::Connect(server_->address(), options);
+    EXPECT_TRUE(c.ok());
+    return std::make_unique<RewardClient>(std::move(*c));
+  }
+
+  std::unique_ptr<ServerProcess> server_;
+  std::unique_ptr<RewardClient> client_;
+};
+
+// SIGTERM during a Train longer than the grace period: training stops at the grace deadline
+// between two updates, the updates run so far are published and checkpointed, the call ends
+// UNAVAILABLE saying how far it got, and the process exits at once instead of after the Train.
+TEST_F(LongTrainTest, SigtermStopsItAtTheGraceDeadlineAndCheckpointsWhatItDid) {
+  using Clock = std::chrono::steady_clock;
+  std::optional<client::Result<v1::ModelInfo>> trained;
+  std::thread training([&] { trained.emplace(client_->Train("long", 100000)); });
+  std::this_thread::sleep_for(std::chrono::seconds(1));
+  const auto signalled = Clock::now();
+  const int code = server_->Stop(std::chrono::seconds(kGraceSeconds + 20));
+  const double seconds = std::chrono::duration<double>(Clock::now() - signalled).count();
+  training.join();
+  std::printf("SIGTERM to exit during Train(100000): %.2f s\n", seconds);
+  EXPECT_EQ(code, 0) << server_->ReadLog();
+  EXPECT_LT(seconds, kGraceSeconds + 5.0);
+  EXPECT_GT(seconds, kGraceSeconds - 0.5) << "Train did not run to the grace deadline";
+  ASSERT_FALSE(trained->ok());
+  EXPECT_EQ(trained->error().code, grpc::StatusCode::UNAVAILABLE) << trained->error().ToString();
+  const std::string& message = trained->error().message;
+  const std::string prefix = "server shutting down: Train stopped after ";
+  ASSERT_EQ(message.rfind(prefix, 0), 0u) << message;
+  const uint64_t done = std::stoull(message.substr(prefix.size()));
+  EXPECT_GT(done, 0u) << message;
+  EXPECT_NE(message.find(" of 100000 updates"), std::string::npos) << message;
+
+  ASSERT_TRUE(server_->Start());
+  client_ = Connect();
+  auto info = client_->GetModelInfo("long");
+  ASSERT_TRUE(info.ok()) << info.error().ToString();
+  EXPECT_EQ(info->model_version(), 1u);
+  EXPECT_EQ(info->latest_checkpoint_version(), 1u);
+  EXPECT_EQ(info->metrics().updates(), done);
+}
+
+// A client that gives up on a Train (deadline, cancel) stops it: the session's trainer is free
+// for the next call at once, and the updates already run are kept as a model version.
+TEST_F(LongTrainTest, AClientThatGivesUpStopsItAndKeepsTheUpdatesRun) {
+  client::ClientOptions impatient;
+  impatient.long_call_deadline = std::chrono::milliseconds(1500);
+  auto abandoned = Connect(impatient)->Train("long", 100000);
+  ASSERT_FALSE(abandoned.ok());
+  EXPECT_EQ(abandoned.error().code, grpc::StatusCode::DEADLINE_EXCEEDED)
+      << abandoned.error().ToString();
+  client::ClientOptions patient;
+  patient.long_call_deadline = std::chrono::seconds(20);
+  auto next = Connect(patient)->Train("long", 1);
+  ASSERT_TRUE(next.ok()) << next.error().ToString();
+  EXPECT_EQ(next->model_version(), 2u);
+  EXPECT_GT(next->metrics().updates(), 1u);
 }
 
 }  // namespace

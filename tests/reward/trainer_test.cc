@@ -102,6 +102,33 @@ TEST(TrainerTest, BadPairsAndCallsAreRejected) {
   EXPECT_TRUE((*trainer)->Train(1).ok());  // fewer pairs than a batch still trains
 }
 
+// should_stop is asked before each update; stopping after n is the same as Train(n), and
+// stopping before the first changes nothing.
+TEST(TrainerTest, StopsBetweenUpdatesWhenAsked) {
+  std::vector<std::vector<float>> predictions;
+  std::vector<std::string> metrics;
+  for (bool stopped : {true, false}) {
+    auto trainer = PreferenceTrainer::Create(ModelConfig{});
+    ASSERT_TRUE(trainer.ok());
+    AddBarPairs(**trainer, 32, 4);
+    int asked = 0;
+    auto m = stopped ? (*trainer)->Train(100000, nullptr, [&] { return ++asked > 3; })
+                     : (*trainer)->Train(3);
+    ASSERT_TRUE(m.ok()) << m.status().ToString();
+    EXPECT_EQ(m->updates, 3u);
+    if (stopped) {
+      EXPECT_EQ(asked, 4);
+    }
+    auto none = (*trainer)->Train(5, nullptr, [] { return true; });
+    ASSERT_TRUE(none.ok());
+    EXPECT_EQ(none->ToJson(), m->ToJson());
+    metrics.push_back(m->ToJson());
+    predictions.push_back(Predictions(*(*trainer)->Snapshot()));
+  }
+  EXPECT_EQ(metrics[0], metrics[1]);
+  EXPECT_EQ(predictions[0], predictions[1]);
+}
+
 TEST(TrainerTest, SnapshotsAreIndependentAndVersioned) {
   auto trainer = PreferenceTrainer::Create(ModelConfig{});
   ASSERT_TRUE(trainer.ok());

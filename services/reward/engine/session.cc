@@ -303,6 +303,11 @@ void Session::NotifyLabels() {
 }
 
 void Session::WorkerLoop() {
+  // A round stops between updates once Shutdown is asked for, so it never holds shutdown up.
+  auto stopping = [this] {
+    std::lock_guard<std::mutex> lock(wake_mutex_);
+    return stop_;
+  };
   for (;;) {
     {
       std::unique_lock<std::mutex> lock(wake_mutex_);
@@ -331,7 +336,9 @@ void Session::WorkerLoop() {
     const uint64_t now = std::min<uint64_t>(pending_updates_, limits_.max_train_updates_per_round);
     if (now == 0) continue;
     pending_updates_ -= now;
-    if (Status s = TrainAndPublish(static_cast<int>(now)); !s.ok()) LogWarning(id_, "train", s);
+    if (Status s = TrainAndPublish(static_cast<int>(now), stopping); !s.ok()) {
+      LogWarning(id_, "train", s);
+    }
   }
 }
 
@@ -415,10 +422,13 @@ Status Session::LoadNewLabels() {
   }
 }
 
-Status Session::TrainAndPublish(int updates) {
-  auto metrics = trainer_->Train(updates, limits_.compute_pool);
+Status Session::TrainAndPublish(int updates, const std::function<bool()>& should_stop) {
+  const uint64_t before = trainer_->metrics().updates;
+  auto metrics = trainer_->Train(updates, limits_.compute_pool, should_stop);
   if (!metrics.ok()) return metrics.status();
-  train_updates_ += updates;
+  const uint64_t done = metrics->updates - before;
+  if (done == 0) return Status::Ok();  // stopped before the first: nothing new
+  train_updates_ += done;
   return Publish(trainer_->Snapshot());
 }
 
@@ -444,7 +454,7 @@ Status Session::Checkpoint(const RewardModels& models) {
   return pruned.ok() ? Status::Ok() : pruned.status();
 }
 
-StatusOr<TrainingMetrics> Session::TrainNow(int updates) {
+StatusOr<TrainingMetrics> Session::TrainNow(int updates, const std::function<bool()>& should_stop) {
   if (settings_.frozen)
     return FailedPreconditionError("session " + id_ + " is frozen (inference only)");
   if (updates < 1 || updates > 100000) {
@@ -455,9 +465,16 @@ StatusOr<TrainingMetrics> Session::TrainNow(int updates) {
   if (trainer_->pair_count() == 0) {
     return FailedPreconditionError("session " + id_ + " has no labels to train on yet");
   }
-  AR3L_RETURN_IF_ERROR(TrainAndPublish(updates));
+  const uint64_t before = trainer_->metrics().updates;
+  AR3L_RETURN_IF_ERROR(TrainAndPublish(updates, should_stop));
   const std::shared_ptr<const RewardModels> snapshot = models();
   if (snapshot->version() > last_checkpoint_version_) AR3L_RETURN_IF_ERROR(Checkpoint(*snapshot));
+  const uint64_t done = trainer_->metrics().updates - before;
+  if (done < static_cast<uint64_t>(updates)) {
+    return CancelledError("Train stopped after " + std::to_string(done) + " of " +
+                          std::to_string(updates) + " updates (model version " +
+                          std::to_string(snapshot->version()) + ", checkpointed)");
+  }
   return snapshot->metrics();
 }
 

@@ -94,8 +94,12 @@ class Session {
   StatusOr<std::unique_ptr<Relabeler>> StartRelabel(std::optional<uint64_t> min_version);
 
   // Runs `updates` gradient steps now on the labels in storage (offline use); publishes and
-  // checkpoints. FAILED_PRECONDITION when there are no labels.
-  StatusOr<TrainingMetrics> TrainNow(int updates);
+  // checkpoints. FAILED_PRECONDITION when there are no labels. `should_stop`, when given, is
+  // asked between updates: when it says stop, the updates run so far are published and
+  // checkpointed all the same, and the result is CANCELLED "Train stopped after N of M updates
+  // (model version V, checkpointed)".
+  StatusOr<TrainingMetrics> TrainNow(int updates,
+                                     const std::function<bool()>& should_stop = nullptr);
 
   // The current snapshot (never null).
   std::shared_ptr<const RewardModels> models() const { return std::atomic_load(&models_); }
@@ -143,7 +147,8 @@ class Session {
   void WorkerLoop();
   Status SampleQueries(uint64_t pairs);
   Status LoadNewLabels();
-  Status TrainAndPublish(int updates);
+  // Publishes the updates run, if any: fewer than `updates` when `should_stop` said so.
+  Status TrainAndPublish(int updates, const std::function<bool()>& should_stop = nullptr);
   Status Publish(std::unique_ptr<RewardModels> models);
   Status Checkpoint(const RewardModels& models);
   void KeepForReplay(const ObservationView& obs, const cv::Mat* decoded);

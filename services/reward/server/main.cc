@@ -32,6 +32,10 @@ void Log(const char* level, const std::string& event, const std::string& fields 
 
 std::string Quoted(const std::string& s) { return JsonQuoted(s); }
 
+// After the grace period, how long stopped work (a Train) gets to answer before it is cut off;
+// its checkpoint is written either way, since shutdown waits for every handler to return.
+constexpr auto kStopWorkWait = std::chrono::seconds(3);
+
 int Run(const ServerOptions& options) {
   // SIGTERM/SIGINT are taken by a waiting thread, never by an arbitrary one mid-call.
   sigset_t signals;
@@ -153,10 +157,20 @@ int Run(const ServerOptions& options) {
   const auto grace_end =
       std::chrono::system_clock::now() + std::chrono::seconds(options.shutdown_grace_seconds);
   const bool drained = service.WaitUntilIdle(grace_end);
-  if (!drained) Log("warning", "shutdown_grace_expired", "");
   // A handler that has returned may still be writing its response: give those a moment (not
   // the whole grace period, which idle streams would otherwise take).
-  server->Shutdown(std::min(grace_end, std::chrono::system_clock::now() + std::chrono::seconds(1)));
+  auto answers_end =
+      std::min(grace_end, std::chrono::system_clock::now() + std::chrono::seconds(1));
+  if (!drained) {
+    Log("warning", "shutdown_grace_expired", "");
+    // A Train stops at its next update, checkpoints and answers UNAVAILABLE: wait for that
+    // (an update and a checkpoint, normally well under a second) rather than cut it off.
+    service.StopWork();
+    const bool stopped = service.WaitUntilIdle(std::chrono::system_clock::now() + kStopWorkWait);
+    answers_end = std::chrono::system_clock::now();  // what still runs is cancelled at once
+    if (stopped) answers_end += std::chrono::seconds(1);
+  }
+  server->Shutdown(answers_end);
   server->Wait();
   if (http) http->Stop();
   Status checkpointed = (*manager)->Shutdown();

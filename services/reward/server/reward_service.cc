@@ -720,7 +720,12 @@ grpc::Status RewardServiceImpl::Train(grpc::ServerContext* context, const v1::Tr
     const uint32_t updates = request->updates();
     if (updates < 1 || updates > 100000)
       return InvalidArgumentError("updates: must be in 1..100000");
-    auto metrics = (*session)->TrainNow(static_cast<int>(updates));
+    // Stops between updates when the client gives up or the shutdown grace period ends,
+    // keeping the updates run (a maximum Train can take an hour).
+    auto metrics = (*session)->TrainNow(
+        static_cast<int>(updates), [&] { return work_stopped_.load() || context->IsCancelled(); });
+    if (metrics.status().code() == StatusCode::kCancelled && work_stopped_.load())
+      return UnavailableError("server shutting down: " + metrics.status().message());
     if (!metrics.ok()) return metrics.status();
     return FillModelInfo(**session, response);
   });
@@ -842,6 +847,8 @@ RewardServiceImpl::WorkScope::~WorkScope() {
 }
 
 void RewardServiceImpl::BeginDrain() { draining_.store(true); }
+
+void RewardServiceImpl::StopWork() { work_stopped_.store(true); }
 
 bool RewardServiceImpl::WaitUntilIdle(std::chrono::system_clock::time_point deadline) {
   std::unique_lock<std::mutex> lock(work_mutex_);

@@ -82,6 +82,10 @@ class RewardServiceImpl final : public v1::RewardService::Service {
   // Then grpc::Server::Shutdown with a deadline of now ends what is left (idle streams and
   // connections) instead of waiting out the whole grace period for them.
   bool WaitUntilIdle(std::chrono::system_clock::time_point deadline);
+  // Graceful shutdown, when the grace period ends: work that can stop early stops now, keeping
+  // what it did (a Train, between two updates: it publishes and checkpoints the updates run
+  // and answers UNAVAILABLE "server shutting down: Train stopped after N of M updates ...").
+  void StopWork();
 
  private:
   // Counts one unit of work (a unary call, a stream message) for WaitUntilIdle.
@@ -130,6 +134,7 @@ class RewardServiceImpl final : public v1::RewardService::Service {
   void RegisterMetrics();
 
   std::atomic<bool> draining_{false};
+  std::atomic<bool> work_stopped_{false};
   std::mutex work_mutex_;
   std::condition_variable work_done_;
   int64_t work_in_progress_ = 0;
