@@ -33,6 +33,10 @@ void Log(const char* level, const std::string& event, const std::string& fields 
 
 std::string Quoted(const std::string& s) { return JsonQuoted(s); }
 
+// After the grace period, how long stopped work (a Train) gets to answer before it is cut off;
+// its checkpoint is written either way, since shutdown waits for every handler to return.
+constexpr auto kStopWorkWait = std::chrono::seconds(3);
+
 int Run(const ServerOptions& options) {
   // SIGTERM/SIGINT are taken by a waiting thread, never by an arbitrary one mid-call.
   sigset_t signals;
@@ -156,21 +160,26 @@ int Run(const ServerOptions& options) {
   service.BeginDrain();
   const auto grace_end =
       std::chrono::system_clock::now() + std::chrono::seconds(options.shutdown_grace_seconds);
-  const bool drained = service.WaitUntilIdle(grace_end);
-  if (!drained) Log("warning", "shutdown_grace_expired", "");
-  // Open streams (and past the grace period, calls still running) end UNAVAILABLE with our
-  // message, not gRPC's.
+  bool drained = service.WaitUntilIdle(grace_end);
+  // How long responses still being written get once gRPC shuts down: a moment (not the whole
+  // grace period, which idle streams would otherwise take).
+  auto answers_end = std::min(grace_end, std::chrono::system_clock::now() + std::chrono::seconds(1));
+  if (!drained) {
+    Log("warning", "shutdown_grace_expired", "");
+    // A Train stops at its next update, checkpoints and answers UNAVAILABLE: wait for that
+    // (an update and a checkpoint, normally well under a second) rather than cut it off.
+    service.StopWork();
+    drained = service.WaitUntilIdle(std::chrono::system_clock::now() + kStopWorkWait);
+    answers_end = std::chrono::system_clock::now();  // what still runs is cancelled at once
+    if (drained) answers_end += std::chrono::seconds(1);
+  }
+  // Open streams (and calls still running now) end UNAVAILABLE with our message, not gRPC's.
   service.EndOpenCalls(/*grace_expired=*/!drained);
   // gRPC cancels (CANCELLED) calls that reach it after Shutdown has begun, before their client
   // has read the GOAWAY: callers still arriving get the service's UNAVAILABLE first, until
-  // none has come for 100 ms (at most 1 s more, within the grace period).
-  const auto one_second_more = [&] {
-    return std::min(grace_end, std::chrono::system_clock::now() + std::chrono::seconds(1));
-  };
-  if (drained) service.WaitUntilQuiet(std::chrono::milliseconds(100), one_second_more());
-  // A handler that has returned may still be writing its response: give those a moment (not
-  // the whole grace period, which idle streams would otherwise take).
-  server->Shutdown(one_second_more());
+  // none has come for 100 ms (at most until answers_end).
+  if (drained) service.WaitUntilQuiet(std::chrono::milliseconds(100), answers_end);
+  server->Shutdown(answers_end);
   server->Wait();
   if (http) http->Stop();
   Status checkpointed = (*manager)->Shutdown();

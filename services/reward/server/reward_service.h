@@ -91,6 +91,10 @@ class RewardServiceImpl final : public v1::RewardService::Service {
   // shuts down when the callers still arriving have had their UNAVAILABLE.
   void WaitUntilQuiet(std::chrono::milliseconds quiet,
                       std::chrono::system_clock::time_point deadline);
+  // Graceful shutdown, when the grace period ends: work that can stop early stops now, keeping
+  // what it did (a Train, between two updates: it publishes and checkpoints the updates run
+  // and answers UNAVAILABLE "server shutting down: Train stopped after N of M updates ...").
+  void StopWork();
 
  private:
   // Counts one unit of work (a unary call, a stream message) for WaitUntilIdle.
@@ -164,6 +168,7 @@ class RewardServiceImpl final : public v1::RewardService::Service {
   std::atomic<int64_t> last_refusal_{0};  // steady_clock ticks, for WaitUntilQuiet
   mutable std::mutex calls_mutex_;
   std::list<OpenCall> open_calls_;
+  std::atomic<bool> work_stopped_{false};
   std::mutex work_mutex_;
   std::condition_variable work_done_;
   int64_t work_in_progress_ = 0;
