@@ -32,8 +32,10 @@ find_package(SQLite3 REQUIRED)
 find_package(CURL REQUIRED)
 find_package(GTest REQUIRED)
 find_package(benchmark REQUIRED)
-# PNG frames are decoded with libpng directly (services/common/image.cc says why).
+# PNG and JPEG frames are decoded with libpng and libjpeg directly (services/common/image.cc
+# says why).
 find_package(PNG REQUIRED)
+find_package(JPEG REQUIRED)
 
 # Debian splits OpenCV into per-module -dev packages; only the umbrella one ships a CMake
 # config, so find the three modules we use directly.

@@ -10,7 +10,7 @@ add_library(ar3l_common
 )
 target_include_directories(ar3l_common PUBLIC ${PROJECT_SOURCE_DIR})
 find_package(OpenSSL REQUIRED)
-target_link_libraries(ar3l_common PUBLIC ar3l_opencv PRIVATE OpenSSL::Crypto PNG::PNG)
+target_link_libraries(ar3l_common PUBLIC ar3l_opencv PRIVATE OpenSSL::Crypto PNG::PNG JPEG::JPEG)
 
 # Support for the gRPC front ends (credentials, tokens, port files): grpc++ stays out of
 # ar3l_common, which the engine and storage use.

@@ -13,6 +13,9 @@
 #include <opencv2/imgproc.hpp>
 #include <vector>
 
+// jpeglib.h uses FILE and size_t without declaring them: after <cstdio>.
+#include <jpeglib.h>
+
 namespace ar3l {
 namespace {
 
@@ -302,31 +305,159 @@ StatusOr<cv::Mat> DecodePng(const ImageView& image, const ImageSize& size) {
   return rgb;
 }
 
-// Any layout cv::imdecode returns (for JPEG: gray or BGR) to continuous CV_8UC3 RGB.
-StatusOr<cv::Mat> ToRgb8(const cv::Mat& decoded, const char* what) {
-  cv::Mat src = decoded;
-  if (decoded.depth() == CV_16U) {
-    cv::Mat narrowed;
-    decoded.convertTo(narrowed, CV_8U, 1.0 / 257.0);  // 65535 / 257 == 255 exactly.
-    src = narrowed;
-  } else if (decoded.depth() != CV_8U) {
-    return InternalError(std::string(what) + ": unsupported decoded depth " +
-                         cv::typeToString(decoded.type()));
+// ---- JPEG: libjpeg directly --------------------------------------------------------------------
+//
+// OpenCV's JPEG codec keeps libjpeg's default emit_message, which prints the first warning of
+// each decode to stderr ("Corrupt JPEG data: premature end of data segment", "... bad Huffman
+// code", "... N extraneous bytes before marker 0xd9"), outside the JSON log (issue item 14).
+// Here libjpeg's error manager says nothing: an error longjmps back with libjpeg's message for
+// the Status, and warnings are dropped.
+//
+// Warnings do not fail the decode. Each is libjpeg recovering from damaged data and going on: a
+// scan that ends early (premature end of data segment) is finished with zero coefficients, so
+// the rest of the image is flat gray; a bad Huffman code is read as a zero; a restart marker out
+// of sequence is resynchronised; stray bytes before a marker are skipped. cv::imdecode returned
+// those images and the frames were used; failing them now would change which frames are
+// accepted. Truncation without an EOI stays refused (CheckJpegEnd).
+//
+// Everything else is what OpenCV 4.6's decoder did under cv::imdecode(IMREAD_UNCHANGED), so the
+// pixels are the same bytes (tests/common/image_test.cc compares 255 layouts at 3 sizes, damaged
+// files and the dataset's frames re-encoded as JPEG):
+// * libjpeg's defaults: islow IDCT, fancy upsampling, block smoothing of progressive scans;
+// * color written as RGB by libjpeg (OpenCV had the same samples in BGR order, which the caller
+//   swapped back), gray replicated to RGB by libjpeg (the copy GRAY2RGB made), and 4-component
+//   files (CMYK, YCCK) read as CMYK and converted with OpenCV's arithmetic;
+// * no EXIF orientation: imdecode applies it only without IMREAD_UNCHANGED;
+// * a source that suspends at the end of the data, as OpenCV's did, where jpeg_mem_src would
+//   invent an EOI and accept files that were refused: data ending inside a marker segment fails;
+// * an error after the last row (jpeg_finish_decompress reading the markers after the scan)
+//   keeps the image: OpenCV had marked the decode successful before that call.
+// One outcome differs: data that ends inside the scan although it ends with FF D9 (a truncated
+// SOS header takes the FF) makes jpeg_read_scanlines return no row. OpenCV ignored that and
+// returned its row buffer, never written (uninitialised memory); here the decode fails.
+
+struct JpegErrors {
+  jpeg_error_mgr pub;  // first member: libjpeg hands back a pointer to it
+  std::jmp_buf jump;
+  bool rows_done = false;              // every row decoded: a later error keeps the image
+  char message[JMSG_LENGTH_MAX] = "";  // libjpeg's message for the error that stopped the decode
+};
+
+// libjpeg calls these from C: nothing may throw, and JpegErrorExit must not return.
+[[noreturn]] void JpegErrorExit(j_common_ptr cinfo) {
+  auto* errors = reinterpret_cast<JpegErrors*>(cinfo->err);
+  (*cinfo->err->format_message)(cinfo, errors->message);
+  std::longjmp(errors->jump, 1);
+}
+
+// Warnings (level -1) are counted as libjpeg's default does; nothing is printed.
+void JpegEmitMessage(j_common_ptr cinfo, int msg_level) {
+  if (msg_level < 0) ++cinfo->err->num_warnings;
+}
+
+void JpegOutputMessage(j_common_ptr) {}
+
+void JpegSourceNoop(j_decompress_ptr) {}
+
+// The whole frame is in memory, there is never more: FALSE suspends the decoder.
+boolean JpegFillInput(j_decompress_ptr) { return FALSE; }
+
+void JpegSkipInput(j_decompress_ptr cinfo, long count) {
+  jpeg_source_mgr* source = cinfo->src;
+  if (count <= 0) return;
+  const size_t n = std::min(static_cast<size_t>(count), source->bytes_in_buffer);
+  source->next_input_byte += n;
+  source->bytes_in_buffer -= n;
+}
+
+// Adobe CMYK (as libjpeg returns it, inverted) to RGB: channel = k - (255 - channel) * k / 256,
+// the arithmetic of OpenCV's icvCvt_CMYK2BGR_8u_C4C3R.
+void CmykRowToRgb(const uint8_t* cmyk, uint32_t width, uint8_t* rgb) {
+  for (uint32_t x = 0; x < width; ++x, cmyk += 4, rgb += 3) {
+    const int k = cmyk[3];
+    for (int c = 0; c < 3; ++c) rgb[c] = static_cast<uint8_t>(k - (((255 - cmyk[c]) * k) >> 8));
   }
-  cv::Mat rgb;
-  switch (src.channels()) {
-    case 1: cv::cvtColor(src, rgb, cv::COLOR_GRAY2RGB); break;
-    case 2: {
-      cv::Mat gray;
-      cv::extractChannel(src, gray, 0);
-      cv::cvtColor(gray, rgb, cv::COLOR_GRAY2RGB);
-      break;
+}
+
+enum class JpegRead { kOk, kError, kSuspended };
+
+// Decodes the JPEG `source` points at into `pixels` (height rows of width * 3 bytes) as RGB8.
+// kError with errors->message set on failure, kSuspended when the data ends early (inside a
+// marker segment, or inside the scan). libjpeg errors longjmp back to the setjmp here, so no
+// object with a destructor may live in this frame.
+JpegRead ReadJpegRgb8(jpeg_decompress_struct* cinfo, JpegErrors* errors, jpeg_source_mgr* source,
+                      uint32_t width, uint32_t height, uint8_t* pixels) {
+  if (setjmp(errors->jump) != 0) return errors->rows_done ? JpegRead::kOk : JpegRead::kError;
+  jpeg_create_decompress(cinfo);
+  cinfo->src = source;
+  if (jpeg_read_header(cinfo, TRUE) != JPEG_HEADER_OK) return JpegRead::kSuspended;
+  if (cinfo->image_width != width || cinfo->image_height != height) {
+    std::snprintf(errors->message, sizeof(errors->message), "%s",
+                  "SOF size differs from the probed one");  // cannot happen: same bytes
+    return JpegRead::kError;
+  }
+  const bool cmyk = cinfo->num_components == 4;
+  cinfo->out_color_space = cmyk ? JCS_CMYK : JCS_EXT_RGB;
+  if (!jpeg_start_decompress(cinfo)) return JpegRead::kSuspended;  // in a multi-scan file
+  if (cinfo->output_width != width || cinfo->output_height != height ||
+      cinfo->output_components != (cmyk ? 4 : 3)) {
+    std::snprintf(errors->message, sizeof(errors->message), "%s",
+                  "unexpected output layout");  // guards `pixels`
+    return JpegRead::kError;
+  }
+  const size_t row_bytes = size_t{width} * 3;
+  if (cmyk) {
+    JSAMPARRAY buffer = (*cinfo->mem->alloc_sarray)(reinterpret_cast<j_common_ptr>(cinfo),
+                                                    JPOOL_IMAGE, width * 4, 1);
+    while (cinfo->output_scanline < height) {
+      uint8_t* row = pixels + cinfo->output_scanline * row_bytes;
+      if (jpeg_read_scanlines(cinfo, buffer, 1) != 1) return JpegRead::kSuspended;
+      CmykRowToRgb(buffer[0], width, row);
     }
-    case 3: cv::cvtColor(src, rgb, cv::COLOR_BGR2RGB); break;
-    case 4: cv::cvtColor(src, rgb, cv::COLOR_BGRA2RGB); break;
-    default:
-      return InternalError(std::string(what) + ": unsupported decoded channel count " +
-                           std::to_string(src.channels()));
+  } else {
+    constexpr uint32_t kBatch = 16;  // rows offered per call; libjpeg fills one row group's
+    while (cinfo->output_scanline < height) {
+      JSAMPROW rows[kBatch];
+      const uint32_t n = std::min(kBatch, height - cinfo->output_scanline);
+      for (uint32_t i = 0; i < n; ++i) rows[i] = pixels + (cinfo->output_scanline + i) * row_bytes;
+      if (jpeg_read_scanlines(cinfo, rows, n) == 0) return JpegRead::kSuspended;
+    }
+  }
+  errors->rows_done = true;
+  jpeg_finish_decompress(cinfo);  // suspension here keeps the image too
+  return JpegRead::kOk;
+}
+
+StatusOr<cv::Mat> DecodeJpeg(const ImageView& image, const ImageSize& size) {
+  AR3L_RETURN_IF_ERROR(CheckJpegEnd(image.data, image.size));
+  cv::Mat rgb;
+  try {
+    rgb.create(static_cast<int>(size.height), static_cast<int>(size.width), CV_8UC3);
+  } catch (const std::exception& e) {
+    return InternalError(std::string("jpeg: cannot allocate ") + Dims(size.width, size.height) +
+                         ": " + e.what());
+  }
+  JpegErrors errors;
+  jpeg_decompress_struct cinfo{};  // zeroed: jpeg_destroy_decompress is safe whatever failed
+  cinfo.err = jpeg_std_error(&errors.pub);
+  errors.pub.error_exit = JpegErrorExit;
+  errors.pub.emit_message = JpegEmitMessage;
+  errors.pub.output_message = JpegOutputMessage;
+  jpeg_source_mgr source{};
+  source.next_input_byte = image.data;
+  source.bytes_in_buffer = image.size;
+  source.init_source = JpegSourceNoop;
+  source.fill_input_buffer = JpegFillInput;
+  source.skip_input_data = JpegSkipInput;
+  source.resync_to_restart = jpeg_resync_to_restart;
+  source.term_source = JpegSourceNoop;
+  const JpegRead read =
+      ReadJpegRgb8(&cinfo, &errors, &source, size.width, size.height, rgb.ptr<uint8_t>());
+  jpeg_destroy_decompress(&cinfo);
+  if (read != JpegRead::kOk) {
+    return InvalidArgumentError(
+        "jpeg: decode failed, corrupt or truncated data (" + std::to_string(image.size) +
+        " bytes): " + (read == JpegRead::kSuspended ? "unexpected end of data" : errors.message));
   }
   return rgb;
 }
@@ -349,29 +480,7 @@ StatusOr<cv::Mat> DecodeEncoded(const ImageView& image, const DecodeLimits& limi
                                 Dims(header->width, header->height));
   }
   if (image.encoding == ImageEncoding::kPng) return DecodePng(image, *header);
-  AR3L_RETURN_IF_ERROR(CheckJpegEnd(image.data, image.size));
-  cv::Mat decoded;
-  try {
-    const cv::Mat buffer(1, static_cast<int>(image.size), CV_8U, const_cast<uint8_t*>(image.data));
-    decoded = cv::imdecode(buffer, cv::IMREAD_UNCHANGED);
-  } catch (const std::exception& e) {  // cv::Exception included.
-    return InvalidArgumentError(std::string(what) + ": decode failed: " + e.what());
-  }
-  if (decoded.empty()) {
-    return InvalidArgumentError(std::string(what) + ": decode failed, corrupt or truncated data (" +
-                                std::to_string(image.size) + " bytes)");
-  }
-  if (static_cast<uint32_t>(decoded.cols) != header->width ||
-      static_cast<uint32_t>(decoded.rows) != header->height) {
-    return InvalidArgumentError(std::string(what) + ": header says " +
-                                Dims(header->width, header->height) + " but decoded " +
-                                Dims(decoded.cols, decoded.rows));
-  }
-  try {
-    return ToRgb8(decoded, what);
-  } catch (const std::exception& e) {
-    return InternalError(std::string(what) + ": color conversion failed: " + e.what());
-  }
+  return DecodeJpeg(image, *header);
 }
 
 // Area averaging avoids aliasing when shrinking; it brings nothing when enlarging.

@@ -46,8 +46,11 @@ StatusOr<ImageSize> ProbeImageSize(const uint8_t* data, size_t size, ImageEncodi
 
 // Validates `image` against `limits` and returns it as CV_8UC3 in RGB order, continuous and
 // owning its memory. Gray is replicated, alpha dropped (not composited), 16-bit scaled to 8
-// (rounded v * 255 / 65535); PNG tRNS and gAMA are ignored: the samples as stored. PNG
-// errors and warnings end up in the Status (libpng prints nothing to stderr).
+// (rounded v * 255 / 65535); PNG tRNS and gAMA are ignored: the samples as stored. JPEG EXIF
+// orientation is not applied; CMYK/YCCK JPEGs are converted naively (no color profile). PNG and
+// JPEG errors end up in the Status; libpng and libjpeg print nothing to stderr. libjpeg's
+// warnings about damaged data do not fail the decode: it finishes the image (a scan cut short
+// ends in gray), as cv::imdecode did.
 StatusOr<cv::Mat> DecodeRgb(const ImageView& image, const DecodeLimits& limits);
 
 // Resizes a CV_8UC3 RGB image to out_width x out_height (INTER_AREA, INTER_LINEAR when

@@ -10,7 +10,9 @@
 #include <csetjmp>
 #include <cstdint>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
+#include <filesystem>
 #include <fstream>
 #include <functional>
 #include <initializer_list>
@@ -24,6 +26,9 @@
 #include <random>
 #include <string>
 #include <vector>
+
+// jpeglib.h uses FILE and size_t without declaring them: after <cstdio>.
+#include <jpeglib.h>
 
 namespace ar3l {
 namespace {
@@ -1118,6 +1123,423 @@ TEST(PngDecodeTest, MutatedFilesAreJudgedAsBefore) {
   EXPECT_GT(refused, 0);
 }
 
+// ---- JPEG errors and warnings stay out of stderr (issue item 14) -------------------------------
+
+// JPEG frames were decoded like this: ProbeImageSize, the default limits, the EOI check,
+// cv::imdecode (IMREAD_UNCHANGED) and a conversion of its gray or BGR result to RGB. It prints
+// libjpeg's first warning of each decode to stderr: the callers capture it. Empty when refused.
+cv::Mat FormerOpenCvJpegDecode(const std::string& jpeg) {
+  StatusOr<ImageSize> size = ProbeImageSize(Bytes(jpeg), jpeg.size(), ImageEncoding::kJpeg);
+  const DecodeLimits limits;
+  if (!size.ok() || size->width == 0 || size->height == 0 || size->width > limits.max_side ||
+      size->height > limits.max_side || uint64_t{size->width} * size->height > limits.max_pixels) {
+    return cv::Mat();
+  }
+  size_t end = jpeg.size();
+  while (end > 0 && jpeg[end - 1] == '\0') --end;
+  if (end < 4 || jpeg.compare(end - 2, 2, "\xFF\xD9") != 0) return cv::Mat();
+  cv::Mat decoded;
+  try {
+    const cv::Mat buffer(1, static_cast<int>(jpeg.size()), CV_8U, const_cast<char*>(jpeg.data()));
+    decoded = cv::imdecode(buffer, cv::IMREAD_UNCHANGED);
+  } catch (const std::exception&) {
+    return cv::Mat();
+  }
+  if (decoded.empty() || uint32_t(decoded.cols) != size->width ||
+      uint32_t(decoded.rows) != size->height) {
+    return cv::Mat();
+  }
+  EXPECT_EQ(decoded.depth(), CV_8U);
+  cv::Mat rgb;
+  cv::cvtColor(decoded, rgb, decoded.channels() == 1 ? cv::COLOR_GRAY2RGB : cv::COLOR_BGR2RGB);
+  return rgb;
+}
+
+enum class JpegColor { kGray, kYcc, kRgb, kCmyk, kYcck };
+
+struct JpegLayout {
+  JpegColor color = JpegColor::kYcc;
+  int h = 2;  // sampling factors of the first component and of YCCK's K (the others: 1x1)
+  int v = 2;
+  int quality = 75;
+  bool progressive = false;
+  bool optimize = false;    // Huffman tables fitted to the image instead of the standard ones
+  bool arithmetic = false;  // arithmetic instead of Huffman coding
+  int restart_rows = 0;     // a restart marker every this many MCU rows
+};
+
+std::string LayoutName(const JpegLayout& layout) {
+  static const char* const kColors[] = {"gray", "YCbCr", "RGB", "CMYK", "YCCK"};
+  return std::string(kColors[static_cast<int>(layout.color)]) + " " + std::to_string(layout.h) +
+         "x" + std::to_string(layout.v) + " q" + std::to_string(layout.quality) +
+         (layout.progressive ? ", progressive" : "") + (layout.optimize ? ", optimized" : "") +
+         (layout.arithmetic ? ", arithmetic" : "") +
+         (layout.restart_rows > 0 ? ", restart " + std::to_string(layout.restart_rows) : "");
+}
+
+int InputComponents(JpegColor color) {
+  return color == JpegColor::kGray                                ? 1
+         : color == JpegColor::kCmyk || color == JpegColor::kYcck ? 4
+                                                                  : 3;
+}
+
+struct JpegWriter {
+  struct Errors {
+    jpeg_error_mgr pub;  // first: libjpeg hands back a pointer to it
+    std::jmp_buf jump;
+  } errors;
+  jpeg_compress_struct cinfo{};
+  unsigned char* buffer = nullptr;  // jpeg_mem_dest's, malloc'ed
+  unsigned long size = 0;
+};
+
+[[noreturn]] void JpegWriterError(j_common_ptr cinfo) {
+  std::longjmp(reinterpret_cast<JpegWriter::Errors*>(cinfo->err)->jump, 1);
+}
+
+// libjpeg's writer. `samples` holds height rows of width * InputComponents pixels (gray, RGB or
+// CMYK). Only pointers live in this frame: libjpeg errors longjmp here.
+bool WriteJpegWithLibjpeg(JpegWriter* w, int width, int height, const JpegLayout& layout,
+                          const uint8_t* samples) {
+  w->cinfo.err = jpeg_std_error(&w->errors.pub);
+  w->errors.pub.error_exit = JpegWriterError;
+  if (setjmp(w->errors.jump) != 0) return false;
+  jpeg_create_compress(&w->cinfo);
+  jpeg_mem_dest(&w->cinfo, &w->buffer, &w->size);
+  w->cinfo.image_width = width;
+  w->cinfo.image_height = height;
+  w->cinfo.input_components = InputComponents(layout.color);
+  w->cinfo.in_color_space = w->cinfo.input_components == 1   ? JCS_GRAYSCALE
+                            : w->cinfo.input_components == 4 ? JCS_CMYK
+                                                             : JCS_RGB;
+  jpeg_set_defaults(&w->cinfo);
+  static const J_COLOR_SPACE kStored[] = {JCS_GRAYSCALE, JCS_YCbCr, JCS_RGB, JCS_CMYK, JCS_YCCK};
+  jpeg_set_colorspace(&w->cinfo, kStored[static_cast<int>(layout.color)]);
+  jpeg_set_quality(&w->cinfo, layout.quality, TRUE);
+  for (int c = 0; c < w->cinfo.num_components; ++c) {
+    const bool subsampled = c == 0 || (layout.color == JpegColor::kYcck && c == 3);
+    w->cinfo.comp_info[c].h_samp_factor = subsampled ? layout.h : 1;
+    w->cinfo.comp_info[c].v_samp_factor = subsampled ? layout.v : 1;
+  }
+  if (layout.progressive) jpeg_simple_progression(&w->cinfo);
+  w->cinfo.optimize_coding = layout.optimize ? TRUE : FALSE;
+  w->cinfo.arith_code = layout.arithmetic ? TRUE : FALSE;
+  w->cinfo.restart_in_rows = layout.restart_rows;
+  jpeg_start_compress(&w->cinfo, TRUE);
+  const size_t row_bytes = size_t(width) * w->cinfo.input_components;
+  while (w->cinfo.next_scanline < w->cinfo.image_height) {
+    JSAMPROW row = const_cast<uint8_t*>(samples + w->cinfo.next_scanline * row_bytes);
+    jpeg_write_scanlines(&w->cinfo, &row, 1);
+  }
+  jpeg_finish_compress(&w->cinfo);
+  return true;
+}
+
+std::string EncodeJpeg(const JpegLayout& layout, int width, int height,
+                       const std::vector<uint8_t>& samples) {
+  JpegWriter writer;
+  const bool written = WriteJpegWithLibjpeg(&writer, width, height, layout, samples.data());
+  jpeg_destroy_compress(&writer.cinfo);
+  std::string jpeg;
+  if (writer.buffer != nullptr) jpeg.assign(reinterpret_cast<char*>(writer.buffer), writer.size);
+  std::free(writer.buffer);
+  EXPECT_TRUE(written) << LayoutName(layout);
+  return written ? jpeg : std::string();
+}
+
+// The top half smooth (gradients), the bottom half noise: both ends of what the IDCT, the
+// upsampling and the clamping see.
+std::string RandomJpeg(const JpegLayout& layout, int width, int height, unsigned seed) {
+  std::mt19937 rng(seed);
+  const int components = InputComponents(layout.color);
+  std::vector<uint8_t> samples(size_t(width) * height * components);
+  for (int y = 0; y < height; ++y) {
+    for (int x = 0; x < width; ++x) {
+      for (int c = 0; c < components; ++c) {
+        samples[(size_t(y) * width + x) * components + c] =
+            y < height / 2 ? uint8_t((x * 255 / width + y * 97 / height + 60 * c) & 0xFF)
+                           : uint8_t(rng());
+      }
+    }
+  }
+  return EncodeJpeg(layout, width, height, samples);
+}
+
+// Offset of the first byte of entropy-coded data (after the first SOS segment).
+size_t JpegScanStart(const std::string& jpeg) {
+  const size_t sos = jpeg.find("\xFF\xDA");
+  if (sos == std::string::npos) return std::string::npos;
+  return sos + 2 + ((uint8_t(jpeg[sos + 2]) << 8) | uint8_t(jpeg[sos + 3]));
+}
+
+TEST(JpegErrorsTest, CorruptAndTruncatedJpegsWriteNothingToStderr) {
+  const std::string jpeg = SmallJpeg();  // 64x64 noise, baseline 4:2:0
+  const size_t scan = JpegScanStart(jpeg);
+  ASSERT_NE(scan, std::string::npos);
+  const size_t eoi = jpeg.size() - 2;
+  std::string corrupt = jpeg;  // bytes in the middle of the scan changed, no marker made
+  for (size_t i = scan + 200; i < scan + 260; ++i) {
+    corrupt[i] = char(uint8_t(corrupt[i]) ^ 0x5A);
+    if (uint8_t(corrupt[i]) == 0xFF) corrupt[i] = '\x7F';
+  }
+  JpegLayout restarts;
+  restarts.restart_rows = 1;
+  std::string bad_rst = RandomJpeg(restarts, 64, 64, 3);  // RST1 renamed RST5
+  const size_t rst1 = bad_rst.find("\xFF\xD1", JpegScanStart(bad_rst));
+  ASSERT_NE(rst1, std::string::npos);
+  bad_rst[rst1 + 1] = '\xD5';
+  const size_t sof = jpeg.find("\xFF\xC0");
+  const struct {
+    const char* name;
+    std::string bytes;
+    bool warned_before;  // cv::imdecode printed a "Corrupt JPEG data" warning
+    std::string reason;  // the message's end; empty: the image decodes
+  } cases[] = {
+      {"truncated in the scan, EOI kept", jpeg.substr(0, scan + (eoi - scan) / 2) + "\xFF\xD9",
+       true, ""},
+      {"scan without entropy data", jpeg.substr(0, scan) + "\xFF\xD9", true, ""},
+      {"corrupt entropy data", corrupt, true, ""},
+      {"restart marker out of sequence", bad_rst, true, ""},
+      {"stray bytes before EOI", jpeg.substr(0, eoi) + "junk" + jpeg.substr(eoi), true, ""},
+      {"truncated, no EOI", jpeg.substr(0, scan + 100), false,
+       "no EOI marker at the end of " + std::to_string(scan + 100) + " bytes, data truncated"},
+      {"header only", jpeg.substr(0, jpeg.find("\xFF\xDA")) + "\xFF\xD9", false,
+       "Invalid JPEG file structure: missing SOS marker"},
+      {"unknown marker after SOF",  // SOF0 with 3 components: 19 bytes
+       jpeg.substr(0, sof + 19) + std::string("\xFF\x02\x00\x04zz", 6) + jpeg.substr(sof + 19),
+       false, "Unsupported marker type 0x02"},
+      {"segment running past the end", jpeg.substr(0, sof + 19) + "\xFF\xFE\x7F\xFF" + "\xFF\xD9",
+       false, "unexpected end of data"},
+  };
+  for (const auto& c : cases) {
+    cv::Mat before;
+    const std::string warned = CaptureStderr([&] { before = FormerOpenCvJpegDecode(c.bytes); });
+    EXPECT_EQ(warned.find("Corrupt JPEG data") != std::string::npos, c.warned_before)
+        << c.name << ": " << warned;
+    StatusOr<cv::Mat> now = cv::Mat();
+    const std::string err =
+        CaptureStderr([&] { now = DecodeRgb(Encoded(ImageEncoding::kJpeg, c.bytes), {}); });
+    EXPECT_EQ(err, "") << c.name;
+    ASSERT_EQ(now.ok(), !before.empty()) << c.name << ": " << now.status().ToString();
+    if (now.ok()) {
+      EXPECT_EQ(c.reason, "") << c.name;
+      EXPECT_EQ(MatBytes(*now), MatBytes(before)) << c.name;
+      continue;
+    }
+    ASSERT_NE(c.reason, "") << c.name << ": " << now.status().ToString();
+    EXPECT_EQ(now.status().code(), StatusCode::kInvalidArgument);
+    const std::string message = now.status().message();
+    EXPECT_EQ(message.rfind("jpeg: ", 0), 0u) << c.name << ": " << message;
+    EXPECT_TRUE(message.size() >= c.reason.size() &&
+                message.compare(message.size() - c.reason.size(), c.reason.size(), c.reason) == 0)
+        << c.name << ": " << message;
+  }
+}
+
+TEST(JpegErrorsTest, AScanEndingEarlyDecodesWithTheRestGray) {
+  const std::string jpeg = SmallJpeg();
+  const size_t scan = JpegScanStart(jpeg);
+  const std::string cut = jpeg.substr(0, scan + (jpeg.size() - 2 - scan) / 2) + "\xFF\xD9";
+  StatusOr<cv::Mat> decoded = cv::Mat();
+  EXPECT_EQ(CaptureStderr([&] { decoded = DecodeRgb(Encoded(ImageEncoding::kJpeg, cut), {}); }),
+            "");
+  ASSERT_TRUE(decoded.ok()) << decoded.status().ToString();
+  // The last MCU row (16 lines) lies after the cut: zero coefficients, so gray. Its first lines
+  // also take the chroma of the row above (fancy upsampling).
+  const cv::Mat last_rows = (*decoded)(cv::Rect(0, 56, 64, 8));
+  EXPECT_EQ(cv::countNonZero(last_rows.reshape(1) != 128), 0);
+}
+
+// Whether the FF of the final FF D9 lies inside the last SOS header, so that the data ends
+// inside the scan although it ends with FF D9.
+bool EoiInsideSosHeader(const std::string& jpeg) {
+  size_t end = jpeg.size();
+  while (end > 0 && jpeg[end - 1] == '\0') --end;
+  if (end < 8) return false;
+  const size_t sos = jpeg.rfind("\xFF\xDA", end - 3);
+  if (sos == std::string::npos || sos + 4 > end) return false;
+  return end - 2 < sos + 2 + ((uint8_t(jpeg[sos + 2]) << 8) | uint8_t(jpeg[sos + 3]));
+}
+
+// The one outcome that differs from cv::imdecode. When the data ends inside the scan (the SOS
+// header takes the FF of the final FF D9, so the EOI check passes), jpeg_read_scanlines returns
+// no row; OpenCV ignored that and returned its row buffer, which libjpeg never wrote:
+// uninitialised heap memory (valgrind: "uninitialised value was created by a heap allocation" in
+// libjpeg under cv::imdecode). Refused here.
+TEST(JpegErrorsTest, DataEndingInsideTheScanIsRefused) {
+  const std::string jpeg = SmallJpeg();
+  const size_t scan = JpegScanStart(jpeg);
+  const std::string cases[] = {
+      jpeg.substr(0, scan - 1) + "\xFF\xD9",  // Ah/Al (the SOS header's last byte) is the FF
+      jpeg.substr(0, scan - 2) + "\xFF\xD9",  // the header ends at the end of the data
+  };
+  for (const std::string& bytes : cases) {
+    ASSERT_TRUE(EoiInsideSosHeader(bytes));
+    StatusOr<cv::Mat> decoded = cv::Mat();
+    EXPECT_EQ(CaptureStderr([&] { decoded = DecodeRgb(Encoded(ImageEncoding::kJpeg, bytes), {}); }),
+              "");
+    ASSERT_FALSE(decoded.ok());
+    EXPECT_EQ(decoded.status().code(), StatusCode::kInvalidArgument);
+    EXPECT_EQ(decoded.status().message(), "jpeg: decode failed, corrupt or truncated data (" +
+                                              std::to_string(bytes.size()) +
+                                              " bytes): unexpected end of data");
+  }
+}
+
+// ---- JPEG decoding is what cv::imdecode gave --------------------------------------------------
+
+// Every color space libjpeg stores x sampling factors of the first component (4:4:4, 4:2:2,
+// 4:2:0, 4:4:0, 4:1:1 for YCbCr; the first three for the others) x 5 codings (baseline,
+// progressive, optimized Huffman with restarts, arithmetic, progressive arithmetic) x 3
+// qualities: (5 + 4 x 3) x 5 x 3 = 255.
+std::vector<JpegLayout> AllJpegLayouts() {
+  std::vector<JpegLayout> layouts;
+  const std::pair<int, int> factors[] = {{1, 1}, {2, 1}, {2, 2}, {1, 2}, {4, 1}};
+  for (JpegColor color :
+       {JpegColor::kGray, JpegColor::kYcc, JpegColor::kRgb, JpegColor::kCmyk, JpegColor::kYcck}) {
+    for (const auto& [h, v] : factors) {
+      if (color != JpegColor::kYcc && h * v > 2) continue;
+      for (int coding = 0; coding < 5; ++coding) {
+        for (int quality : {5, 75, 100}) {
+          JpegLayout layout;
+          layout.color = color;
+          layout.h = h;
+          layout.v = v;
+          layout.quality = quality;
+          layout.progressive = coding == 1 || coding == 4;
+          layout.optimize = coding == 2;
+          layout.arithmetic = coding == 3 || coding == 4;
+          layout.restart_rows = coding == 2 ? 1 : 0;
+          layouts.push_back(layout);
+        }
+      }
+    }
+  }
+  return layouts;
+}
+
+TEST(JpegDecodeTest, MatchesTheFormerOpenCvDecodeForEveryLayout) {
+  const std::vector<JpegLayout> layouts = AllJpegLayouts();
+  ASSERT_EQ(layouts.size(), 255u);
+  unsigned seed = 1;
+  for (const JpegLayout& layout : layouts) {
+    for (const auto& [width, height] : {std::pair{37, 19}, std::pair{1, 1}, std::pair{84, 84}}) {
+      const std::string jpeg = RandomJpeg(layout, width, height, seed++);
+      cv::Mat before;
+      const std::string warned = CaptureStderr([&] { before = FormerOpenCvJpegDecode(jpeg); });
+      EXPECT_EQ(warned, "") << LayoutName(layout);  // valid files: no warning before either
+      ASSERT_FALSE(before.empty()) << LayoutName(layout);
+      StatusOr<cv::Mat> decoded = DecodeRgb(Encoded(ImageEncoding::kJpeg, jpeg), {});
+      ASSERT_TRUE(decoded.ok()) << LayoutName(layout) << ": " << decoded.status().ToString();
+      EXPECT_EQ(MatBytes(*decoded), MatBytes(before))
+          << LayoutName(layout) << ", " << width << "x" << height;
+    }
+  }
+}
+
+TEST(JpegDecodeTest, OpenCvEncodedFramesMatchTheFormerDecode) {
+  for (const cv::Mat& rgb : {Pattern(84, 84), Smooth(400, 400), Pattern(101, 67)}) {
+    for (int quality : {10, 50, 75, 90, 95, 100}) {
+      for (int progressive : {0, 1}) {
+        const std::string jpeg = EncodeRgbWithCv(
+            rgb, ".jpg",
+            {cv::IMWRITE_JPEG_QUALITY, quality, cv::IMWRITE_JPEG_PROGRESSIVE, progressive});
+        StatusOr<cv::Mat> decoded = DecodeRgb(Encoded(ImageEncoding::kJpeg, jpeg), {});
+        ASSERT_TRUE(decoded.ok()) << decoded.status().ToString();
+        EXPECT_EQ(MatBytes(*decoded), MatBytes(FormerOpenCvJpegDecode(jpeg)))
+            << rgb.cols << "x" << rgb.rows << " q" << quality << " progressive " << progressive;
+      }
+    }
+  }
+}
+
+// imdecode applies EXIF orientation only without IMREAD_UNCHANGED: the frames were never turned.
+TEST(JpegDecodeTest, ExifOrientationIsNotApplied) {
+  const std::string jpeg = EncodeRgbWithCv(Pattern(16, 8), ".jpg");
+  // APP1 "Exif": a little-endian TIFF header and one IFD entry, orientation (0x0112) = 6.
+  const std::string exif = std::string("Exif\0\0II*\0\x08\0\0\0\x01\0", 16) +
+                           std::string("\x12\x01\x03\0\x01\0\0\0\x06\0\0\0\0\0\0\0", 16);
+  const std::string rotated =
+      jpeg.substr(0, 2) + "\xFF\xE1" + char(0) + char(exif.size() + 2) + exif + jpeg.substr(2);
+  cv::Mat turned;
+  const cv::Mat buffer(1, int(rotated.size()), CV_8U, const_cast<char*>(rotated.data()));
+  turned = cv::imdecode(buffer, cv::IMREAD_COLOR);
+  ASSERT_EQ(turned.size(), cv::Size(8, 16));  // the marker is understood: IMREAD_COLOR turns it
+  StatusOr<cv::Mat> decoded = DecodeRgb(Encoded(ImageEncoding::kJpeg, rotated), {});
+  ASSERT_TRUE(decoded.ok()) << decoded.status().ToString();
+  EXPECT_EQ(decoded->size(), cv::Size(16, 8));
+  EXPECT_EQ(MatBytes(*decoded), MatBytes(FormerOpenCvJpegDecode(rotated)));
+  StatusOr<cv::Mat> plain = DecodeRgb(Encoded(ImageEncoding::kJpeg, jpeg), {});
+  ASSERT_TRUE(plain.ok());
+  EXPECT_EQ(MatBytes(*decoded), MatBytes(*plain));
+}
+
+// Motion-JPEG frames leave out the Huffman tables; libjpeg-turbo supplies the standard ones,
+// which are those OpenCV's encoder wrote.
+TEST(JpegDecodeTest, FramesWithoutHuffmanTablesDecodeAsBefore) {
+  const std::string jpeg = EncodeRgbWithCv(Pattern(48, 32), ".jpg");
+  std::string stripped = jpeg;
+  for (size_t pos; (pos = stripped.find("\xFF\xC4")) < JpegScanStart(stripped);) {
+    stripped.erase(pos, 2 + ((uint8_t(stripped[pos + 2]) << 8) | uint8_t(stripped[pos + 3])));
+  }
+  ASSERT_EQ(stripped.find("\xFF\xC4"), std::string::npos);
+  StatusOr<cv::Mat> decoded = DecodeRgb(Encoded(ImageEncoding::kJpeg, stripped), {});
+  ASSERT_TRUE(decoded.ok()) << decoded.status().ToString();
+  EXPECT_EQ(MatBytes(*decoded), MatBytes(FormerOpenCvJpegDecode(stripped)));
+  StatusOr<cv::Mat> with_tables = DecodeRgb(Encoded(ImageEncoding::kJpeg, jpeg), {});
+  ASSERT_TRUE(with_tables.ok());
+  EXPECT_EQ(MatBytes(*decoded), MatBytes(*with_tables));
+}
+
+// Damaged files are accepted or refused as before, decode to the same pixels when accepted, and
+// print nothing.
+TEST(JpegDecodeTest, MutatedFilesAreJudgedAsBefore) {
+  std::mt19937 rng(5);
+  int accepted = 0;
+  int refused = 0;
+  int warned = 0;
+  int unwritten_before = 0;
+  unsigned seed = 1;
+  const std::vector<JpegLayout> layouts = AllJpegLayouts();
+  for (size_t l = 0; l < layouts.size(); l += 3) {
+    const JpegLayout& layout = layouts[l];
+    const std::string jpeg = RandomJpeg(layout, 29, 21, seed++);
+    for (int i = 0; i < 30; ++i) {
+      std::string bytes = jpeg;
+      const int flips = 1 + static_cast<int>(rng() % 4);
+      for (int f = 0; f < flips; ++f) bytes[2 + rng() % (bytes.size() - 4)] = char(rng());
+      if (rng() % 3 == 0) {  // truncated, with the EOI put back most of the time
+        bytes.resize(2 + rng() % (bytes.size() - 2));
+        if (rng() % 4 != 0) bytes += "\xFF\xD9";
+      }
+      cv::Mat before;
+      if (!CaptureStderr([&] { before = FormerOpenCvJpegDecode(bytes); }).empty()) ++warned;
+      StatusOr<cv::Mat> now = cv::Mat();
+      EXPECT_EQ(CaptureStderr([&] { now = DecodeRgb(Encoded(ImageEncoding::kJpeg, bytes), {}); }),
+                "")
+          << LayoutName(layout) << ", mutation " << i;
+      if (!now.ok() && !before.empty() && EoiInsideSosHeader(bytes)) {
+        ++unwritten_before;  // see DataEndingInsideTheScanIsRefused
+        EXPECT_NE(now.status().message().find("unexpected end of data"), std::string::npos);
+        continue;
+      }
+      ASSERT_EQ(now.ok(), !before.empty())
+          << LayoutName(layout) << ", mutation " << i << ": " << now.status().ToString();
+      if (now.ok()) {
+        ++accepted;
+        ASSERT_EQ(MatBytes(*now), MatBytes(before)) << LayoutName(layout) << ", mutation " << i;
+      } else {
+        ++refused;
+        EXPECT_EQ(now.status().code(), StatusCode::kInvalidArgument);
+      }
+    }
+  }
+  EXPECT_GT(accepted, 0);
+  EXPECT_GT(refused, 0);
+  EXPECT_GT(warned, 0);  // the damage reached libjpeg's warnings, which cv::imdecode printed
+  EXPECT_LT(unwritten_before, accepted / 10);
+}
+
 // ---- real data -------------------------------------------------------------------------------
 
 TEST(RealFileTest, CartPoleFrameDecodes) {
@@ -1134,6 +1556,57 @@ TEST(RealFileTest, CartPoleFrameDecodes) {
   ASSERT_TRUE(
       PrepareFrame(Encoded(ImageEncoding::kPng, bytes, 200, 200), {}, 84, 84, chw.data()).ok());
   for (float v : chw) ASSERT_TRUE(v >= 0.0f && v <= 1.0f) << v;
+}
+
+// The shared dataset has no JPEG: its PNG frames (real renders), encoded as JPEG the ways the
+// clients and the labeler do (OpenCV, 4:2:0) and a few others, decode as before. Every 100th
+// frame (two per task: the 720x720 ones are slow to encode); AR3L_ALL_DATASET_FRAMES=1 takes all
+// 1600.
+TEST(RealFileTest, DatasetFramesAsJpegDecodeAsBefore) {
+  const std::filesystem::path root = AR3L_SHARED_DIR "/datasets/vlm-pairs";
+  if (!std::filesystem::is_directory(root))
+    GTEST_SKIP() << "shared dataset not available at " << root;
+  std::vector<std::filesystem::path> frames;
+  for (const auto& entry : std::filesystem::recursive_directory_iterator(root)) {
+    if (entry.path().extension() == ".png") frames.push_back(entry.path());
+  }
+  std::sort(frames.begin(), frames.end());
+  ASSERT_FALSE(frames.empty());
+  const size_t step = std::getenv("AR3L_ALL_DATASET_FRAMES") != nullptr ? 1 : 100;
+  JpegLayout ycc444;
+  ycc444.h = ycc444.v = 1;
+  ycc444.quality = 95;
+  JpegLayout ycc422_progressive;
+  ycc422_progressive.v = 1;
+  ycc422_progressive.quality = 90;
+  ycc422_progressive.progressive = true;
+  JpegLayout gray;
+  gray.color = JpegColor::kGray;
+  gray.h = gray.v = 1;
+  size_t compared = 0;
+  for (size_t i = 0; i < frames.size(); i += step) {
+    std::ifstream in(frames[i], std::ios::binary);
+    const std::string png((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    StatusOr<cv::Mat> rgb = DecodeRgb(Encoded(ImageEncoding::kPng, png), {});
+    ASSERT_TRUE(rgb.ok()) << frames[i] << ": " << rgb.status().ToString();
+    const std::vector<uint8_t> pixels = MatBytes(*rgb);
+    cv::Mat luma;
+    cv::cvtColor(*rgb, luma, cv::COLOR_RGB2GRAY);
+    const std::string jpegs[] = {
+        EncodeRgbWithCv(*rgb, ".jpg", {cv::IMWRITE_JPEG_QUALITY, 75}),
+        EncodeRgbWithCv(*rgb, ".jpg"),  // OpenCV's default, 95
+        EncodeJpeg(ycc444, rgb->cols, rgb->rows, pixels),
+        EncodeJpeg(ycc422_progressive, rgb->cols, rgb->rows, pixels),
+        EncodeJpeg(gray, rgb->cols, rgb->rows, MatBytes(luma)),
+    };
+    for (const std::string& jpeg : jpegs) {
+      StatusOr<cv::Mat> decoded = DecodeRgb(Encoded(ImageEncoding::kJpeg, jpeg), {});
+      ASSERT_TRUE(decoded.ok()) << frames[i] << ": " << decoded.status().ToString();
+      ASSERT_EQ(MatBytes(*decoded), MatBytes(FormerOpenCvJpegDecode(jpeg))) << frames[i];
+      ++compared;
+    }
+  }
+  EXPECT_GE(compared, 5 * frames.size() / step);
 }
 
 // ---- frames kept as RGB8 for a later batch conversion -----------------------------------------
