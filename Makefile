@@ -6,7 +6,7 @@ JOBS ?= $(shell nproc)
 PYTHON := /usr/bin/python3
 CMAKE_FLAGS ?=
 
-.PHONY: all deps configure build test test-cpp test-python bench demo cartpole format clean sanitize
+.PHONY: all deps configure build test test-cpp test-python bench soak demo cartpole format clean sanitize
 
 all: build
 
@@ -34,6 +34,19 @@ test-python:
 
 bench: build
 	scripts/run-benchmarks $(BUILD)
+
+# The soak test (not in CI): a reward server and a labeler (scripted teacher) on free loopback
+# ports with a temporary database, 8 StreamRewards streams of 4 RingWorld envs for
+# SOAK_MINUTES (30) minutes, the labeler SIGKILLed every 4 minutes and the server restarted
+# (SIGTERM) once at mid-run. Checks: RSS flat after warm-up, no errors but the documented
+# UNAVAILABLE of the restart, every label the server acknowledged in the database, p99 of the
+# last third within 2x the first's; exit 1 when one fails. Figures in demo-results/soak.json.
+# SOAK_ARGS=... passes more flags (tests/soak/run_soak.py --help), e.g.
+# `make soak SOAK_MINUTES=4 SOAK_ARGS="--kill-every 60 --warmup 30"`.
+SOAK_MINUTES ?= 30
+soak: build
+	PYTHONPATH=$(BUILD)/python:clients/python $(PYTHON) tests/soak/run_soak.py \
+	  --build $(BUILD) --minutes $(SOAK_MINUTES) $(SOAK_ARGS)
 
 # The main job: RL on RingWorld with rewards from the AR3L service (the paper's Figure 2). A
 # reward server and a labeler run on free loopback ports with a temporary database (scripted
