@@ -1167,10 +1167,13 @@ class Soak:
 
 
 def open_readonly(db: Path, scratch: Path) -> sqlite3.Connection:
-    """The database read-only; if a WAL is left over (it should not be after a clean stop),
-    a copy of the files is opened instead, so the original is never written."""
+    """The database read-only (immutable: the server has exited, so no -shm/-wal is made);
+    if a WAL is left over (it should not be after a clean stop), a copy of the files is opened
+    instead, so the original is never written."""
     try:
-        conn = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+        if Path(f"{db}-wal").exists():
+            raise sqlite3.OperationalError("a WAL is left over")
+        conn = sqlite3.connect(f"file:{db}?mode=ro&immutable=1", uri=True)
         conn.execute("SELECT count(*) FROM labels").fetchone()
         return conn
     except sqlite3.Error:
