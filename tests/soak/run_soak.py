@@ -449,11 +449,20 @@ class Load:
         positions = rng.integers(0, 12, n)
         steps = np.zeros(n, dtype=np.int64)
         episodes = np.zeros(n, dtype=np.int64)
-        client = ar3l.RewardClient(self.address)  # a trainer of its own: its own channel
+        # A trainer of its own: its own channel and connection (gRPC shares one connection
+        # among a process's channels to the same address unless told otherwise).
+        client = ar3l.RewardClient(self.address,
+                                   channel_options=[("grpc.use_local_subchannel_pool", 1)])
         stream = None
         backoff = 0.1
         period = 1.0 / args.rate if args.rate > 0 else 0.0
+        # Independent trainers are not in step: each stream starts at a random phase of the
+        # period, and takes a new random phase once answered again after errors (after a
+        # restart all streams get their first answer at the same instant, when the channel
+        # reconnects: they would stay phase-locked, sending in bursts of 8).
+        self.stop.wait(float(rng.uniform(0, period)))
         next_send = time.monotonic()
+        rephase = False
         try:
             while not self.stop.is_set():
                 if stream is None:
@@ -478,9 +487,9 @@ class Load:
                     if stream.finished:  # the stream is over: open another one
                         stream = None
                         state.reconnects += 1
-                    self.stop.wait(backoff)  # then send the same step again
+                    self.stop.wait(backoff * float(rng.uniform(0.5, 1.5)))  # then the same step
                     backoff = min(2.0, backoff * 2)
-                    next_send = time.monotonic()
+                    rephase = True
                     continue
                 latency = time.monotonic() - sent
                 backoff = 0.1
@@ -506,11 +515,14 @@ class Load:
                     positions[ended] = rng.integers(0, 12, int(ended.sum()))
                 if period:
                     next_send += period
+                    if rephase:
+                        next_send = time.monotonic() + float(rng.uniform(0, period))
+                        rephase = False
                     delay = next_send - time.monotonic()
                     if delay > 0:
                         self.stop.wait(delay)
                     elif delay < -1.0:  # far behind: do not burst to catch up
-                        next_send = time.monotonic()
+                        next_send = time.monotonic() + float(rng.uniform(0, period))
         finally:
             if stream is not None:
                 try:
@@ -963,9 +975,11 @@ class Soak:
         documented: Counter = Counter()
         undocumented: Counter = Counter()
         examples: List[Dict[str, Any]] = []
+        messages: Counter = Counter()  # of the documented ones
         for e in self.load.errors:
             if e["code"] == "UNAVAILABLE" and self.in_restart_window(e["t"]):
                 documented[e["code"]] += 1
+                messages[e["message"][:120]] += 1
             else:
                 undocumented[e["code"]] += 1
                 if len(examples) < 20:
@@ -1010,6 +1024,7 @@ class Soak:
         stale = [s["stream"] for s in streams if s["last_ok_t"] < end_t - 30 or s["fatal"]]
         return {
             "stream_errors_documented": dict(documented),
+            "stream_errors_documented_messages": dict(messages.most_common(10)),
             "stream_errors_undocumented": dict(undocumented),
             "undocumented_examples": examples,
             "item_errors": dict(item_codes),
