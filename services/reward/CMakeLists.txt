@@ -1,7 +1,9 @@
 # Reward models: networks, the dual rule, training and checkpoints. No gRPC in here.
-# Torch-free pieces (config, rule) form their own library so that callers which only need them
-# do not link or compile against LibTorch.
+# Torch-free pieces (config, rule, the checkpoint envelope) form their own library so that
+# callers which only need them (the fuzz targets among them) do not link or compile against
+# LibTorch.
 add_library(ar3l_reward_rules
+  checkpoint_envelope.cc
   model_config.cc
   dual_rule.cc
 )

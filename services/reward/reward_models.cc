@@ -7,28 +7,17 @@
 #include <torch/serialize/archive.h>
 
 #include <algorithm>
-#include <cstring>
 #include <sstream>
 #include <thread>
 
+#include "services/reward/checkpoint_envelope.h"
 #include "services/reward/compute_pool.h"
 #include "services/reward/nn/model_set.h"
 
 namespace ar3l::reward {
 namespace {
 
-constexpr char kCheckpointMagic[8] = {'A', 'R', '3', 'L', 'C', 'K', 'P', '1'};
-constexpr size_t kHeaderBytes = sizeof(kCheckpointMagic) + 2 * sizeof(uint64_t);
 constexpr int kEvaluateChunk = 256;
-
-uint64_t Fnv1a64(const char* data, size_t size) {
-  uint64_t hash = 1469598103934665603ULL;
-  for (size_t i = 0; i < size; ++i) {
-    hash ^= static_cast<unsigned char>(data[i]);
-    hash *= 1099511628211ULL;
-  }
-  return hash;
-}
 
 // Member seeds differ per ensemble and per member, all derived from one session seed.
 uint64_t MemberSeed(uint64_t seed, int ensemble, int member) {
@@ -116,27 +105,6 @@ int64_t ReadInt(torch::serialize::InputArchive& archive, const std::string& key)
   c10::IValue value;
   archive.read(key, value);
   return value.toInt();
-}
-
-StatusOr<std::string> CheckEnvelope(const std::string& bytes) {
-  if (bytes.size() < kHeaderBytes ||
-      std::memcmp(bytes.data(), kCheckpointMagic, sizeof(kCheckpointMagic)) != 0) {
-    return InvalidArgumentError("checkpoint: not an AR3L checkpoint (" +
-                                std::to_string(bytes.size()) + " bytes, bad magic)");
-  }
-  uint64_t size = 0, hash = 0;
-  std::memcpy(&size, bytes.data() + 8, 8);
-  std::memcpy(&hash, bytes.data() + 16, 8);
-  if (size != bytes.size() - kHeaderBytes) {
-    return InvalidArgumentError("checkpoint: payload is " +
-                                std::to_string(bytes.size() - kHeaderBytes) +
-                                " bytes, header says " + std::to_string(size) + " (truncated?)");
-  }
-  std::string payload = bytes.substr(kHeaderBytes);
-  if (Fnv1a64(payload.data(), payload.size()) != hash) {
-    return InvalidArgumentError("checkpoint: payload checksum mismatch (corrupted)");
-  }
-  return payload;
 }
 
 }  // namespace
@@ -417,15 +385,7 @@ StatusOr<std::string> RewardModels::Serialize() const {
     archive.write("relative", relative);
     std::ostringstream payload_stream;
     archive.save_to(payload_stream);
-    const std::string payload = payload_stream.str();
-
-    std::string bytes(kCheckpointMagic, sizeof(kCheckpointMagic));
-    const uint64_t size = payload.size();
-    const uint64_t hash = Fnv1a64(payload.data(), payload.size());
-    bytes.append(reinterpret_cast<const char*>(&size), sizeof(size));
-    bytes.append(reinterpret_cast<const char*>(&hash), sizeof(hash));
-    bytes += payload;
-    return bytes;
+    return WrapCheckpoint(payload_stream.str());
   } catch (const std::exception& e) {
     return InternalError(std::string("serialize checkpoint: ") + e.what());
   }
@@ -433,7 +393,7 @@ StatusOr<std::string> RewardModels::Serialize() const {
 
 StatusOr<std::unique_ptr<RewardModels>> RewardModels::Deserialize(const std::string& bytes,
                                                                   const ModelConfig* expected) {
-  auto payload = CheckEnvelope(bytes);
+  auto payload = UnwrapCheckpoint(bytes);
   if (!payload.ok()) return payload.status();
   try {
     torch::serialize::InputArchive archive;

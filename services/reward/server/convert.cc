@@ -1,8 +1,8 @@
 #include "services/reward/server/convert.h"
 
+#include <cmath>
 #include <random>
 
-#include "services/common/grpc_support.h"
 #include "services/common/proto_image.h"
 #include "services/reward/engine/stored_frames.h"
 
@@ -141,6 +141,67 @@ void MetricsToProto(const TrainingMetrics& m, v1::TrainingMetrics* out) {
   out->set_absolute_accuracy(m.absolute_accuracy);
   out->set_relative_loss(m.relative_loss);
   out->set_relative_accuracy(m.relative_accuracy);
+}
+
+StatusOr<storage::LabelSubmission> SubmissionFromProto(const v1::LabelRecord& record,
+                                                       const std::string& where) {
+  if (!record.has_label()) return InvalidArgumentError(where + ".label: missing");
+  storage::LabelRecord stored;
+  stored.label = record.label();
+  stored.source_backend = record.source_backend();
+  stored.model = record.model();
+  stored.prompt_style = record.prompt_style();
+  stored.raw_answer = record.raw_answer();
+  stored.latency_ms = record.latency_ms();
+  stored.input_tokens = record.input_tokens();
+  stored.output_tokens = record.output_tokens();
+  switch (record.target_case()) {
+    case v1::LabelRecord::kQueryId:
+      return storage::LabelSubmission(storage::QueryLabel{record.query_id(), stored});
+    case v1::LabelRecord::kInlinePair: {
+      const v1::InlinePair& pair = record.inline_pair();
+      auto first = FrameFromProto(pair.first(), where + ".inline_pair.first");
+      if (!first.ok()) return first.status();
+      auto second = FrameFromProto(pair.second(), where + ".inline_pair.second");
+      if (!second.ok()) return second.status();
+      if (pair.has_ground_truth_first()) first->ground_truth = pair.ground_truth_first();
+      if (pair.has_ground_truth_second()) second->ground_truth = pair.ground_truth_second();
+      second->step = 1;
+      return storage::LabelSubmission(
+          storage::InlineLabel{pair.session_id(), std::move(*first), std::move(*second), stored});
+    }
+    default: return InvalidArgumentError(where + ": set query_id or inline_pair");
+  }
+}
+
+ObservationViews ViewObservations(
+    const google::protobuf::RepeatedPtrField<v1::Observation>& observations) {
+  ObservationViews out;
+  out.invalid.assign(observations.size(), std::nullopt);
+  out.usable.reserve(observations.size());
+  for (int i = 0; i < observations.size(); ++i) {
+    const v1::Observation& obs = observations.Get(i);
+    const std::string where = "observations[" + std::to_string(i) + "]";
+    if (obs.has_ground_truth() && !std::isfinite(obs.ground_truth())) {
+      out.invalid[i] = InvalidArgumentError(where + ".ground_truth: must be finite");
+      continue;
+    }
+    if (obs.has_env_reward() && !std::isfinite(obs.env_reward())) {
+      out.invalid[i] = InvalidArgumentError(where + ".env_reward: must be finite");
+      continue;
+    }
+    auto view = ViewOfProtoImage(obs.frame(), where + ".frame");
+    if (!view.ok()) {
+      out.invalid[i] = view.status();
+      continue;
+    }
+    out.usable.push_back(
+        {obs.env_id(), obs.episode_id(), obs.step(), *view,
+         obs.has_ground_truth() ? std::optional<double>(obs.ground_truth()) : std::nullopt,
+         obs.has_env_reward() ? std::optional<double>(obs.env_reward()) : std::nullopt});
+    out.position.push_back(i);
+  }
+  return out;
 }
 
 }  // namespace ar3l::reward::server

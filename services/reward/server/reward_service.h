@@ -16,6 +16,7 @@
 #include "ar3l/v1/reward_service.grpc.pb.h"
 #include "services/common/metrics.h"
 #include "services/reward/engine/session_manager.h"
+#include "services/reward/server/convert.h"
 
 namespace ar3l::reward::server {
 
@@ -25,15 +26,6 @@ struct ServiceOptions {
   uint32_t max_labels = 1000;                // per IngestLabels / FailQueries call
   uint64_t max_relabel_frames = 1ull << 24;  // observations per RelabelRewards call
   std::string server_version = "0.1.0";
-};
-
-// The observations of a request as the engine takes them: `usable` (with their request
-// positions) and, per request item, the problem that kept it from the engine (non-finite
-// numbers, an unusable encoding), which keeps its place in the response.
-struct ObservationViews {
-  std::vector<ObservationView> usable;
-  std::vector<size_t> position;
-  std::vector<std::optional<Status>> invalid;
 };
 
 class RewardServiceImpl final : public v1::RewardService::Service {
