@@ -77,11 +77,17 @@ std::string HostOf(const std::string& url) {
 
 }  // namespace
 
+// A pooled connection cache: the multi handle keeps the connections (and DNS answers) of the
+// transfers it ran, and each transfer gets a fresh easy handle. An easy handle is never reused:
+// libcurl 7.88 (Debian 12) keeps a pointer to the last header of a handle's previous response,
+// and a response whose first header line is folded (" x: y") then unfolds into that freed
+// header: heap use after free and a realloc of freed memory (curl#11101, fixed in 8.1.0;
+// found by tests/fuzz http_client_reply).
 struct HttpClient::Handle {
   struct Deleter {
-    void operator()(CURL* curl) const { curl_easy_cleanup(curl); }
+    void operator()(CURLM* multi) const { curl_multi_cleanup(multi); }
   };
-  std::unique_ptr<CURL, Deleter> curl{curl_easy_init()};
+  std::unique_ptr<CURLM, Deleter> multi{curl_multi_init()};
 };
 
 const std::string* HttpReply::Header(std::string_view lower_case_name) const {
@@ -124,13 +130,44 @@ StatusOr<HttpReply> HttpClient::Get(const std::string& url) {
   return Perform(request, /*is_get=*/true, nullptr);
 }
 
+namespace {
+
+struct EasyDeleter {
+  void operator()(CURL* curl) const { curl_easy_cleanup(curl); }
+};
+
+// curl_easy_perform on `multi`'s connections: the transfer's result code.
+CURLcode PerformOn(CURLM* multi, CURL* curl) {
+  if (curl_multi_add_handle(multi, curl) != CURLM_OK) return CURLE_FAILED_INIT;
+  CURLcode result = CURLE_FAILED_INIT;
+  for (bool done = false; !done;) {
+    int running = 0;
+    CURLMcode code = curl_multi_perform(multi, &running);
+    int queued = 0;
+    while (CURLMsg* message = curl_multi_info_read(multi, &queued)) {
+      if (message->msg == CURLMSG_DONE && message->easy_handle == curl) {
+        result = message->data.result;
+        done = true;
+      }
+    }
+    if (done || code != CURLM_OK || running == 0) break;
+    // Wakes for socket activity or curl's own timers (timeouts, progress callback).
+    if (curl_multi_poll(multi, nullptr, 0, 1000, nullptr) != CURLM_OK) break;
+  }
+  curl_multi_remove_handle(multi, curl);
+  return result;
+}
+
+}  // namespace
+
 StatusOr<HttpReply> HttpClient::Perform(const HttpPost& post, bool is_get,
                                         const std::atomic<bool>* cancel) {
   std::unique_ptr<Handle> handle = Borrow();
-  if (!handle->curl) return InternalError("curl_easy_init failed");
-  CURL* curl = handle->curl.get();
-  // Reset keeps the handle's live connections and caches; only the options go.
-  curl_easy_reset(curl);
+  if (!handle->multi) return InternalError("curl_multi_init failed");
+  char error_buffer[CURL_ERROR_SIZE] = {0};
+  const std::unique_ptr<CURL, EasyDeleter> easy(curl_easy_init());
+  if (!easy) return InternalError("curl_easy_init failed");
+  CURL* curl = easy.get();
 
   Slist headers;
   for (const auto& [name, value] : post.headers) {
@@ -149,7 +186,6 @@ StatusOr<HttpReply> HttpClient::Perform(const HttpPost& post, bool is_get,
 
   HttpReply reply;
   BodySink sink{&reply.body, options_.max_response_bytes};
-  char error_buffer[CURL_ERROR_SIZE] = {0};
   curl_easy_setopt(curl, CURLOPT_URL, post.url.c_str());
   if (is_get) {
     curl_easy_setopt(curl, CURLOPT_HTTPGET, 1L);
@@ -183,10 +219,7 @@ StatusOr<HttpReply> HttpClient::Perform(const HttpPost& post, bool is_get,
   curl_easy_setopt(curl, CURLOPT_XFERINFOFUNCTION, Progress);
   curl_easy_setopt(curl, CURLOPT_XFERINFODATA, const_cast<std::atomic<bool>*>(cancel));
 
-  const CURLcode code = curl_easy_perform(curl);
-  // Do not keep pointers into this call's buffers on the pooled handle.
-  curl_easy_setopt(curl, CURLOPT_HTTPHEADER, nullptr);
-  curl_easy_setopt(curl, CURLOPT_ERRORBUFFER, nullptr);
+  const CURLcode code = PerformOn(handle->multi.get(), curl);
   if (code != CURLE_OK) {
     const std::string detail = error_buffer[0] != '\0' ? error_buffer : curl_easy_strerror(code);
     const std::string where =

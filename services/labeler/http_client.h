@@ -1,6 +1,7 @@
-// HTTPS POST over libcurl for the VLM backends: a pool of easy handles reused across calls (so
-// connections, TLS sessions and DNS answers are kept alive), connect and total timeouts, TLS
-// verification on. Safe to call from many threads at once: each call borrows its own handle.
+// HTTPS POST over libcurl for the VLM backends: a pool of connection caches (libcurl multi
+// handles) reused across calls, each call a fresh easy handle on one of them (so connections
+// and DNS answers are kept alive), connect and total timeouts, TLS verification on. Safe to
+// call from many threads at once: each call borrows its own connection cache.
 #pragma once
 
 #include <atomic>

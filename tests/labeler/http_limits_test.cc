@@ -1,7 +1,8 @@
 // The cap on a VLM response's decoded size, over real HTTP on loopback: a plain body, a chunked
 // one and a gzip bomb (transparent decompression is on) are cut at --max-response-bytes, and the
 // backend fails the query on it instead of retrying. The fake VLM cannot send such bodies, so a
-// minimal one-shot HTTP server here does.
+// minimal one-shot HTTP server here does. Also: connections kept alive across calls, and a
+// folded first header after another response (a libcurl use after free).
 #include <arpa/inet.h>
 #include <gtest/gtest.h>
 #include <netinet/in.h>
@@ -15,6 +16,7 @@
 #include <cstdint>
 #include <string>
 #include <thread>
+#include <vector>
 
 #include "services/labeler/backends.h"
 #include "services/labeler/http_client.h"
@@ -261,6 +263,111 @@ TEST(HttpBodyLimitTest, BackendFailsTheQueryWithoutRetrying) {
       << answer.status().ToString();
   EXPECT_EQ(server.requests(), 1) << "the same answer would come back: no retry";
   EXPECT_FALSE((*backend)->paused());
+}
+
+// Answers any number of requests per connection (HTTP/1.1 keep-alive), one thread per
+// connection, and counts the connections.
+class KeepAliveServer {
+ public:
+  KeepAliveServer() {
+    listen_fd_ = socket(AF_INET, SOCK_STREAM, 0);
+    sockaddr_in address{};
+    address.sin_family = AF_INET;
+    address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    socklen_t length = sizeof(address);
+    if (listen_fd_ < 0 || bind(listen_fd_, reinterpret_cast<sockaddr*>(&address), length) != 0 ||
+        listen(listen_fd_, 8) != 0 ||
+        getsockname(listen_fd_, reinterpret_cast<sockaddr*>(&address), &length) != 0) {
+      ADD_FAILURE() << "cannot listen on loopback";
+      return;
+    }
+    port_ = ntohs(address.sin_port);
+    thread_ = std::thread([this] {
+      while (!stop_.load()) {
+        pollfd waiting{listen_fd_, POLLIN, 0};
+        if (poll(&waiting, 1, 50) <= 0) continue;
+        const int fd = accept(listen_fd_, nullptr, nullptr);
+        if (fd < 0) continue;
+        connections_.fetch_add(1);
+        workers_.emplace_back([this, fd] { Serve(fd); });
+      }
+      for (std::thread& worker : workers_) worker.join();
+    });
+  }
+
+  ~KeepAliveServer() {
+    stop_.store(true);
+    if (thread_.joinable()) thread_.join();
+    if (listen_fd_ >= 0) close(listen_fd_);
+  }
+
+  std::string url() const { return "http://127.0.0.1:" + std::to_string(port_); }
+  int connections() const { return connections_.load(); }
+
+ private:
+  void Serve(int fd) {
+    std::string input;
+    char buffer[4096];
+    while (!stop_.load()) {
+      const size_t end = input.find("\r\n\r\n");
+      if (end != std::string::npos && input.size() >= end + 6) {  // the requests carry "{}"
+        input.erase(0, end + 6);
+        const std::string response = "HTTP/1.1 200 OK\r\nContent-Length: 2\r\n\r\n{}";
+        if (send(fd, response.data(), response.size(), MSG_NOSIGNAL) <= 0) break;
+        continue;
+      }
+      pollfd readable{fd, POLLIN, 0};
+      if (poll(&readable, 1, 50) <= 0) continue;
+      const ssize_t n = recv(fd, buffer, sizeof(buffer), 0);
+      if (n <= 0) break;
+      input.append(buffer, static_cast<size_t>(n));
+    }
+    close(fd);
+  }
+
+  int listen_fd_ = -1;
+  int port_ = 0;
+  std::atomic<bool> stop_{false};
+  std::atomic<int> connections_{0};
+  std::vector<std::thread> workers_;
+  std::thread thread_;
+};
+
+HttpPost PostTo(const std::string& url) {
+  HttpPost post;
+  post.url = url + "/v1/chat/completions";
+  post.body = "{}";
+  return post;
+}
+
+TEST(HttpClientTest, ConnectionsAreKeptAliveAcrossCalls) {
+  KeepAliveServer server;
+  HttpClient client(Options(1 << 20));
+  for (int i = 0; i < 4; ++i) {
+    StatusOr<HttpReply> reply = client.Post(PostTo(server.url()));
+    ASSERT_TRUE(reply.ok()) << reply.status().ToString();
+    EXPECT_EQ(reply->status, 200);
+    EXPECT_EQ(reply->body, "{}");
+  }
+  EXPECT_EQ(server.connections(), 1);
+}
+
+// libcurl 7.88 (Debian 12) kept a pointer to the last header of an easy handle's previous
+// response; a response whose first header line is folded then unfolded into freed memory
+// (curl#11101; found by tests/fuzz http_client_reply). Each call has a fresh easy handle now,
+// and curl refuses a folded line with nothing before it.
+TEST(HttpClientTest, FoldedFirstHeaderAfterAnotherResponseIsRefused) {
+  CannedHttpServer ok(Response("Content-Length: 2\r\nX-Last: header\r\n", "{}"));
+  CannedHttpServer folded("HTTP/1.1 200 OK\r\n x: y\r\nContent-Length: 2\r\n\r\n{}");
+  HttpClient client(Options(1 << 20));
+  for (int i = 0; i < 3; ++i) {
+    StatusOr<HttpReply> reply = client.Post(PostTo(ok.url()));
+    ASSERT_TRUE(reply.ok()) << reply.status().ToString();
+    EXPECT_EQ(reply->body, "{}");
+    reply = client.Post(PostTo(folded.url()));
+    ASSERT_FALSE(reply.ok());
+    EXPECT_EQ(reply.status().code(), StatusCode::kUnavailable) << reply.status().ToString();
+  }
 }
 
 }  // namespace
