@@ -25,13 +25,33 @@ endif()
 
 add_compile_options(-Wall -Wextra -Wno-unused-parameter)
 
+# AR3L_FUZZ=ON configures only the libFuzzer targets of tests/fuzz (clang; every library they
+# use is compiled with -fsanitize=fuzzer-no-link,address,undefined, the targets are linked
+# with -fsanitize=fuzzer,address,undefined; no LibTorch, GoogleTest or benchmark). `make fuzz`
+# and `make test-fuzz` configure it in build-fuzz/; see tests/fuzz/README.md.
+option(AR3L_FUZZ "Build only the fuzz targets of tests/fuzz (clang, ASan + UBSan)" OFF)
+if(AR3L_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "AR3L_FUZZ needs clang (libFuzzer): configure with "
+                        "-DCMAKE_C_COMPILER=clang -DCMAKE_CXX_COMPILER=clang++")
+  endif()
+  if(AR3L_SANITIZE)
+    message(FATAL_ERROR "AR3L_FUZZ brings its own sanitizers: leave AR3L_SANITIZE empty")
+  endif()
+  # -O1 and line tables: fast enough to fuzz, symbolized reports, a short build.
+  add_compile_options(-O1 -gline-tables-only -fno-omit-frame-pointer
+                      -fsanitize=fuzzer-no-link,address,undefined -fno-sanitize-recover=undefined)
+endif()
+
 # ---- dependencies (all Debian packages, see scripts/packages.txt) ---------------------------
 find_package(Threads REQUIRED)
-find_package(Torch REQUIRED)
-find_package(SQLite3 REQUIRED)
 find_package(CURL REQUIRED)
-find_package(GTest REQUIRED)
-find_package(benchmark REQUIRED)
+if(NOT AR3L_FUZZ)
+  find_package(Torch REQUIRED)
+  find_package(SQLite3 REQUIRED)
+  find_package(GTest REQUIRED)
+  find_package(benchmark REQUIRED)
+endif()
 
 # Debian splits OpenCV into per-module -dev packages; only the umbrella one ships a CMake
 # config, so find the three modules we use directly.
@@ -44,6 +64,16 @@ target_include_directories(ar3l_opencv SYSTEM INTERFACE ${OPENCV_INCLUDE_DIR})
 target_link_libraries(ar3l_opencv INTERFACE
   ${OPENCV_core_LIBRARY} ${OPENCV_imgproc_LIBRARY} ${OPENCV_imgcodecs_LIBRARY})
 
+# The fuzz build: the wire code, the common room and the fuzz targets, which compile the
+# Torch-free sources they need themselves.
+enable_testing()
+if(AR3L_FUZZ)
+  add_subdirectory(proto EXCLUDE_FROM_ALL)
+  add_subdirectory(services/common EXCLUDE_FROM_ALL)
+  add_subdirectory(tests/fuzz)
+  return()
+endif()
+
 # LibTorch as one interface target; only the model translation units link it.
 add_library(ar3l_torch INTERFACE)
 target_link_libraries(ar3l_torch INTERFACE ${TORCH_LIBRARIES})
@@ -53,7 +83,6 @@ target_include_directories(ar3l_torch SYSTEM INTERFACE ${TORCH_INCLUDE_DIRS})
 set(AR3L_SHARED_DIR "${CMAKE_SOURCE_DIR}/../shared" CACHE PATH "Path of the shared/ folder")
 
 # ---- the rooms --------------------------------------------------------------------------------
-enable_testing()
 add_subdirectory(proto)
 add_subdirectory(services/common)
 add_subdirectory(storage)

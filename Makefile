@@ -1,12 +1,25 @@
-# AR3L front door. `make demo` runs the main job, `make test` every test, `make bench` the
-# benchmarks. Each first installs the Debian packages it needs (scripts/install-deps).
+# AR3L front door. `make demo` runs the main job, `make test` every test (the fuzz targets'
+# smoke runs included), `make fuzz` the fuzz targets at length, `make bench` the benchmarks.
+# Each first installs the Debian packages it needs (scripts/install-deps).
 BUILD ?= build
 BUILD_TYPE ?= Release
 JOBS ?= $(shell nproc)
 PYTHON := /usr/bin/python3
 CMAKE_FLAGS ?=
 
-.PHONY: all deps configure build test test-cpp test-python bench demo cartpole format clean sanitize
+# Fuzzing (tests/fuzz/README.md): a clang build with libFuzzer, ASan and UBSan in its own
+# folder. `make fuzz` runs every target FUZZ_SECONDS (default 300 s, 5 minutes; 9 targets, 2 at
+# a time: about 25 minutes), `make test` FUZZ_SMOKE_SECONDS (default 20 s: about 2 minutes),
+# FUZZ_JOBS at a time (default 2); FUZZ_TARGETS="image config_text" runs only those. Each run
+# prints per target its executions, exec/s and coverage (cov:, ft:) and fails on any crash.
+FUZZ_BUILD ?= build-fuzz
+FUZZ_SECONDS ?= 300
+FUZZ_SMOKE_SECONDS ?= 20
+FUZZ_JOBS ?= 2
+FUZZ_TARGETS ?=
+
+.PHONY: all deps configure build test test-cpp test-python test-fuzz bench demo cartpole format \
+        clean sanitize fuzz fuzz-deps fuzz-build fuzz-seeds
 
 all: build
 
@@ -22,7 +35,7 @@ build: configure
 	cmake --build $(BUILD) -j $(JOBS)
 
 test: build
-	@$(MAKE) --no-print-directory test-cpp test-python
+	@$(MAKE) --no-print-directory test-cpp test-python test-fuzz
 
 test-cpp:
 	ctest --test-dir $(BUILD) --output-on-failure -j 2
@@ -31,6 +44,29 @@ test-cpp:
 # self-test.
 test-python:
 	AR3L_BUILD_DIR=$(abspath $(BUILD)) $(PYTHON) -m pytest -q tests/python tests/fake_vlm
+
+# Every fuzz target for FUZZ_SMOKE_SECONDS from its seeds (tests/fuzz/corpus/), which hold the
+# inputs of the defects fixed so far: a regression fails here.
+test-fuzz: fuzz-build
+	tests/fuzz/run-fuzzers $(FUZZ_BUILD) $(FUZZ_SMOKE_SECONDS) $(FUZZ_JOBS) $(FUZZ_TARGETS)
+
+fuzz: fuzz-build
+	tests/fuzz/run-fuzzers $(FUZZ_BUILD) $(FUZZ_SECONDS) $(FUZZ_JOBS) $(FUZZ_TARGETS)
+
+fuzz-deps:
+	@scripts/install-deps --fuzz
+
+$(FUZZ_BUILD)/build.ninja: CMakeLists.txt | fuzz-deps
+	cmake -S . -B $(FUZZ_BUILD) -G Ninja -DCMAKE_BUILD_TYPE=Fuzz -DAR3L_FUZZ=ON \
+	  -DCMAKE_C_COMPILER=clang -DCMAKE_CXX_COMPILER=clang++
+
+fuzz-build: fuzz-deps $(FUZZ_BUILD)/build.ninja
+	cmake --build $(FUZZ_BUILD) -j $(JOBS)
+
+# Rewrites the seeds of tests/fuzz/corpus/ (tests/fuzz/make_seeds.cc).
+fuzz-seeds: fuzz-build
+	cmake --build $(FUZZ_BUILD) --target fuzz_make_seeds
+	ASAN_OPTIONS=detect_leaks=0 $(FUZZ_BUILD)/tests/fuzz/fuzz_make_seeds tests/fuzz/corpus
 
 bench: build
 	scripts/run-benchmarks $(BUILD)
@@ -67,7 +103,7 @@ format:
 	clang-format -i $$(git ls-files '*.cc' '*.h')
 
 clean:
-	rm -rf $(BUILD)
+	rm -rf $(BUILD) $(FUZZ_BUILD)
 
 # The container images (docker/Dockerfile) built with podman, the compose stack
 # (docker/compose.yaml) started, an end-to-end job run against it from the host, and the
