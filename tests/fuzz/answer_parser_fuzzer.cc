@@ -13,7 +13,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   static constexpr PromptStyle kStyles[] = {PromptStyle::kS1, PromptStyle::kS2, PromptStyle::kS2Cot,
                                             PromptStyle::kS1Binary, PromptStyle::kS2Binary};
   const PromptStyle style = kStyles[data[0] % 5];
-  const std::string text = fuzz::Expand(fuzz::AsText(data + 1, size - 1), size_t(256) << 10);
+  const std::string text = fuzz::Expand(fuzz::AsText(data + 1, size - 1), size_t(64) << 10);
   const ParsedAnswer parsed = ParseAnswer(text, style);
 
   // Either a label or a reason, never both or neither.

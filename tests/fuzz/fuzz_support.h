@@ -4,6 +4,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <cstdio>
+#include <algorithm>
 #include <cstdlib>
 #include <string>
 #include <string_view>
@@ -26,6 +27,21 @@ namespace ar3l::fuzz {
 // count times. Everything else is copied as it is. The result is cut at max_bytes.
 inline std::string Expand(std::string_view in, size_t max_bytes = size_t(4) << 20) {
   std::string out;
+  // Sized first: growing a megabyte string step by step costs more than the code under test.
+  size_t total = 0;
+  for (size_t i = 0; i < in.size() && total < max_bytes;) {
+    if (static_cast<unsigned char>(in[i]) != 0xFE || i + 2 >= in.size()) {
+      ++total, ++i;
+      continue;
+    }
+    const size_t count = (size_t(static_cast<unsigned char>(in[i + 1])) << 8) |
+                         static_cast<unsigned char>(in[i + 2]);
+    size_t end = in.find('\xFF', i + 3);
+    if (end == std::string_view::npos) end = in.size();
+    total += count * (end - (i + 3));
+    i = end + 1;
+  }
+  out.reserve(std::min(total, max_bytes));
   size_t i = 0;
   while (i < in.size() && out.size() < max_bytes) {
     const unsigned char c = static_cast<unsigned char>(in[i]);

@@ -36,27 +36,28 @@ std::string_view Trim(std::string_view s) {
   return s;
 }
 
-// How deep objects and arrays nest, brackets inside strings not counted (the parsers refuse
-// bodies deeper than 64 before building any DOM).
-int NestingDepth(std::string_view text) {
-  int depth = 0, deepest = 0;
+// Whether objects and arrays nest deeper than 64 levels, brackets inside strings not counted
+// (the parsers refuse such bodies before building any DOM). Stops at level 65.
+bool DeeperThan64(std::string_view text) {
+  int depth = 0;
   bool in_string = false;
   for (size_t i = 0; i < text.size(); ++i) {
     const char c = text[i];
     if (in_string) {
-      if (c == '\\')
+      if (c == '\\') {
         ++i;
-      else if (c == '"')
+      } else if (c == '"') {
         in_string = false;
+      }
     } else if (c == '"') {
       in_string = true;
     } else if (c == '{' || c == '[') {
-      deepest = std::max(deepest, ++depth);
+      if (++depth > 64) return true;
     } else if ((c == '}' || c == ']') && depth > 0) {
       --depth;
     }
   }
-  return deepest;
+  return false;
 }
 
 }  // namespace
@@ -103,7 +104,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     FUZZ_CHECK(!reply.failure_reason.empty());
   }
   if (reply.blocked) FUZZ_CHECK(!reply.block_reason.empty());
-  if (NestingDepth(http.body) > 64) {  // refused unparsed, and said so
+  if (DeeperThan64(http.body)) {  // refused unparsed, and said so
     FUZZ_CHECK(reply.failure != Failure::kNone && reply.text.empty());
     FUZZ_CHECK(reply.failure_reason.find("JSON nested deeper than 64 levels") != std::string::npos);
   }

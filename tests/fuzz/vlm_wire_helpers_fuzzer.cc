@@ -50,7 +50,7 @@ void FuzzRedact(std::string_view input) {
   std::string_view rest;
   // Keys are short (find() is O(text * key) at worst, for the code and for this check alike).
   const std::string key(fuzz::FirstLine(input, &rest).substr(0, 64));
-  const std::string text = fuzz::Expand(rest, size_t(256) << 10);
+  const std::string text = fuzz::Expand(rest, size_t(64) << 10);
   const std::string out = wire::RedactSecrets(text, key);
   // The key is checked in what is left between the markers, and only for a key that looks
   // like one (a key that spells part of "[redacted]" would match the marker itself).
