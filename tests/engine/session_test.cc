@@ -14,6 +14,7 @@
 #include <string>
 #include <thread>
 
+#include "tests/support/crafted_checkpoints.h"
 #include "tests/support/synthetic_frames.h"
 
 namespace ar3l::reward {
@@ -301,6 +302,23 @@ TEST_F(SessionTest, ImportValidatesAndVersionsMoveForward) {
   ASSERT_TRUE(version.ok()) << version.status().ToString();
   EXPECT_EQ(*version, 1u);
   EXPECT_EQ(session->models()->version(), 1u);
+}
+
+// A newest checkpoint that does not load (here: garbage in a valid envelope) makes Open fail
+// with DATA_LOSS. The session it gives up on used to crash in its destructor
+// (Shutdown checkpointed models that Restore never made): SIGSEGV, and so did the server.
+TEST_F(SessionTest, AnUnreadableStoredCheckpointFailsOpenWithDataLoss) {
+  const SessionSettings settings = Settings();
+  ASSERT_TRUE(Open(settings)->Shutdown().ok());
+  const std::string garbage = ar3l::testing::WrapCheckpoint(std::string(4096, 'Z'));
+  ASSERT_TRUE(db_->checkpoints().Save("s1", 7, garbage, "{}", 0).ok());
+  auto reopened = Session::Open("s1", settings, db_.get(), {}, nullptr);
+  ASSERT_FALSE(reopened.ok());
+  EXPECT_EQ(reopened.status().code(), StatusCode::kDataLoss);
+  EXPECT_EQ(reopened.status().message().rfind(
+                "session s1: newest checkpoint (version 7) does not load: checkpoint: ", 0),
+            0u)
+      << reopened.status().message();
 }
 
 // Callers with two requests in flight each, on a compute pool, so that encoder passes

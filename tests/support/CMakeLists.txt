@@ -1,4 +1,5 @@
-# Shared test helpers: synthetic frames with known ground truth.
-add_library(ar3l_test_support synthetic_frames.cc)
+# Shared test helpers: synthetic frames with known ground truth, crafted checkpoints and peak
+# memory.
+add_library(ar3l_test_support synthetic_frames.cc crafted_checkpoints.cc peak_memory.cc)
 target_include_directories(ar3l_test_support PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(ar3l_test_support PUBLIC ar3l_common)
+target_link_libraries(ar3l_test_support PUBLIC ar3l_common PRIVATE ZLIB::ZLIB)

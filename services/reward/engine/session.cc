@@ -500,8 +500,11 @@ Status Session::Shutdown() {
     }
     if (worker_.joinable()) worker_.join();
     std::lock_guard<std::mutex> lock(trainer_mutex_);
+    // No models when Open's Restore failed (e.g. an unreadable newest checkpoint): nothing to
+    // save, and this runs from the destructor of the session Open gives up on.
     const std::shared_ptr<const RewardModels> snapshot = models();
-    if (snapshot->version() > last_checkpoint_version_) shutdown_status_ = Checkpoint(*snapshot);
+    if (snapshot != nullptr && snapshot->version() > last_checkpoint_version_)
+      shutdown_status_ = Checkpoint(*snapshot);
   });
   return shutdown_status_;
 }
