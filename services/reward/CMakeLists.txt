@@ -8,8 +8,10 @@ add_library(ar3l_reward_rules
 target_include_directories(ar3l_reward_rules PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(ar3l_reward_rules PUBLIC ar3l_common)
 
-# The only translation units that include LibTorch headers.
+# The only translation units that include LibTorch headers (and checkpoint_archive.cc, which
+# checks checkpoints before LibTorch reads them).
 add_library(ar3l_reward_models
+  checkpoint_archive.cc
   comparison_heads.cc
   compute_pool.cc
   nn/encoders.cc
@@ -20,6 +22,6 @@ add_library(ar3l_reward_models
 target_include_directories(ar3l_reward_models PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(ar3l_reward_models
   PUBLIC ar3l_reward_rules
-  PRIVATE ar3l_torch ${CMAKE_DL_LIBS})
+  PRIVATE ar3l_torch ZLIB::ZLIB ${CMAKE_DL_LIBS})
 add_subdirectory(engine)
 add_subdirectory(server)

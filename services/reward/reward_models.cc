@@ -9,10 +9,13 @@
 #include <algorithm>
 #include <cstring>
 #include <sstream>
+#include <string_view>
 #include <thread>
 
+#include "services/reward/checkpoint_archive.h"
 #include "services/reward/compute_pool.h"
 #include "services/reward/nn/model_set.h"
+#include "services/reward/torch_errors.h"
 
 namespace ar3l::reward {
 namespace {
@@ -60,22 +63,47 @@ torch::Tensor BatchInvariantLinear(const torch::nn::Linear& layer, const torch::
   return torch::cat(parts);
 }
 
-using ShapeList = std::vector<std::vector<int64_t>>;
+// Every parameter and buffer: shape and dtype, parameters first.
+using StateLayout = std::vector<std::pair<std::vector<int64_t>, torch::Dtype>>;
 
-ShapeList StateShapes(const torch::nn::Module& module) {
-  ShapeList shapes;
-  for (const auto& p : module.named_parameters()) shapes.push_back(p.value().sizes().vec());
-  for (const auto& b : module.named_buffers()) shapes.push_back(b.value().sizes().vec());
-  return shapes;
+StateLayout LayoutOf(const torch::nn::Module& module) {
+  StateLayout layout;
+  for (const auto& p : module.named_parameters())
+    layout.emplace_back(p.value().sizes().vec(), p.value().scalar_type());
+  for (const auto& b : module.named_buffers())
+    layout.emplace_back(b.value().sizes().vec(), b.value().scalar_type());
+  return layout;
+}
+
+// The byte size of every tensor a checkpoint of these models holds (Module::save writes every
+// parameter and buffer), for CheckpointArchive::CheckTensors.
+ArchiveBudget BudgetOf(const nn::ModelSet& nets) {
+  ArchiveBudget budget;
+  auto add = [&](const torch::nn::Module& module) {
+    for (const auto& p : module.named_parameters())
+      budget.tensor_bytes.push_back(p.value().numel() * p.value().element_size());
+    for (const auto& b : module.named_buffers())
+      budget.tensor_bytes.push_back(b.value().numel() * b.value().element_size());
+  };
+  add(*nets.absolute);
+  add(*nets.relative);
+  return budget;
 }
 
 // Module::load takes whatever tensors the archive holds; a checkpoint must not change shapes,
-// dtypes or smuggle in non-finite weights.
-Status CheckLoadedState(const torch::nn::Module& module, const ShapeList& expected,
+// dtypes or layouts (the packed encoders read raw, dense memory), nor smuggle in non-finite
+// weights.
+Status CheckLoadedState(const torch::nn::Module& module, const StateLayout& expected,
                         const std::string& what) {
-  if (StateShapes(module) != expected) {
+  if (LayoutOf(module) != expected) {
     return InvalidArgumentError("checkpoint: " + what +
                                 " tensors do not have the shapes its config implies");
+  }
+  for (const auto& tensors : {module.named_parameters(), module.named_buffers()}) {
+    for (const auto& t : tensors) {
+      if (!t.value().is_contiguous() || t.value().storage_offset() != 0)
+        return InvalidArgumentError("checkpoint: " + what + " tensor " + t.key() + " is not dense");
+    }
   }
   for (const auto& p : module.named_parameters()) {
     if (p.value().scalar_type() != torch::kFloat32) {
@@ -92,7 +120,7 @@ Status CheckLoadedState(const torch::nn::Module& module, const ShapeList& expect
 
 Status LoadModule(torch::serialize::InputArchive& archive, const std::string& key,
                   torch::nn::Module& module) {
-  const ShapeList expected = StateShapes(module);
+  const StateLayout expected = LayoutOf(module);
   torch::serialize::InputArchive sub;
   if (!archive.try_read(key, sub))
     return InvalidArgumentError("checkpoint: no '" + key + "' models");
@@ -118,7 +146,8 @@ int64_t ReadInt(torch::serialize::InputArchive& archive, const std::string& key)
   return value.toInt();
 }
 
-StatusOr<std::string> CheckEnvelope(const std::string& bytes) {
+// The payload inside the envelope, a view into `bytes` (no copy: payloads reach 512 MiB).
+StatusOr<std::string_view> CheckEnvelope(const std::string& bytes) {
   if (bytes.size() < kHeaderBytes ||
       std::memcmp(bytes.data(), kCheckpointMagic, sizeof(kCheckpointMagic)) != 0) {
     return InvalidArgumentError("checkpoint: not an AR3L checkpoint (" +
@@ -132,7 +161,7 @@ StatusOr<std::string> CheckEnvelope(const std::string& bytes) {
                                 std::to_string(bytes.size() - kHeaderBytes) +
                                 " bytes, header says " + std::to_string(size) + " (truncated?)");
   }
-  std::string payload = bytes.substr(kHeaderBytes);
+  const std::string_view payload = std::string_view(bytes).substr(kHeaderBytes);
   if (Fnv1a64(payload.data(), payload.size()) != hash) {
     return InvalidArgumentError("checkpoint: payload checksum mismatch (corrupted)");
   }
@@ -427,7 +456,7 @@ StatusOr<std::string> RewardModels::Serialize() const {
     bytes += payload;
     return bytes;
   } catch (const std::exception& e) {
-    return InternalError(std::string("serialize checkpoint: ") + e.what());
+    return InternalError("serialize checkpoint: " + ExceptionLine(e));
   }
 }
 
@@ -435,16 +464,31 @@ StatusOr<std::unique_ptr<RewardModels>> RewardModels::Deserialize(const std::str
                                                                   const ModelConfig* expected) {
   auto payload = CheckEnvelope(bytes);
   if (!payload.ok()) return payload.status();
+  // Nothing the archive declares is allocated before it is checked against the models it must
+  // load into: those of the session's config, or of the archive's own without one.
+  auto inspected = CheckpointArchive::Inspect(*payload);
+  if (!inspected.ok()) return inspected.status();
+  auto config = ModelConfig::FromText(inspected->config_text());
+  if (!config.ok()) return InvalidArgumentError("checkpoint: " + config.status().message());
+  if (expected != nullptr) {
+    const std::string mismatch = expected->ArchitectureMismatch(*config, "checkpoint", "session");
+    if (!mismatch.empty()) {
+      return InvalidArgumentError("checkpoint does not match the session's models: " + mismatch);
+    }
+  }
+  ModelConfig model_config = *config;
+  if (expected != nullptr) {  // training settings follow the session, not the file
+    model_config.learning_rate = expected->learning_rate;
+    model_config.batch_size = expected->batch_size;
+    model_config.seed = expected->seed;
+  }
   try {
+    auto nets = std::make_unique<nn::ModelSet>(model_config);
+    AR3L_RETURN_IF_ERROR(inspected->CheckTensors(BudgetOf(*nets)));
     torch::serialize::InputArchive archive;
     archive.load_from(payload->data(), payload->size());
-    auto config = ModelConfig::FromText(ReadString(archive, "config"));
-    if (!config.ok()) return InvalidArgumentError("checkpoint: " + config.status().message());
-    if (expected != nullptr) {
-      const std::string mismatch = expected->ArchitectureMismatch(*config, "checkpoint", "session");
-      if (!mismatch.empty()) {
-        return InvalidArgumentError("checkpoint does not match the session's models: " + mismatch);
-      }
+    if (ReadString(archive, "config") != inspected->config_text()) {
+      return InvalidArgumentError("checkpoint: data.pkl's config reads differently in LibTorch");
     }
     const int64_t version = ReadInt(archive, "version");
     TrainingMetrics metrics;
@@ -455,20 +499,12 @@ StatusOr<std::unique_ptr<RewardModels>> RewardModels::Deserialize(const std::str
     metrics.relative_loss = ReadDouble(archive, "metrics.relative_loss");
     metrics.relative_accuracy = ReadDouble(archive, "metrics.relative_accuracy");
     if (version < 0) return InvalidArgumentError("checkpoint: negative version");
-
-    ModelConfig model_config = *config;
-    if (expected != nullptr) {  // training settings follow the session, not the file
-      model_config.learning_rate = expected->learning_rate;
-      model_config.batch_size = expected->batch_size;
-      model_config.seed = expected->seed;
-    }
-    auto nets = std::make_unique<nn::ModelSet>(model_config);
     AR3L_RETURN_IF_ERROR(LoadModule(archive, "absolute", *nets->absolute));
     AR3L_RETURN_IF_ERROR(LoadModule(archive, "relative", *nets->relative));
     return std::unique_ptr<RewardModels>(
         new RewardModels(std::move(nets), static_cast<uint64_t>(version), metrics));
   } catch (const std::exception& e) {
-    return InvalidArgumentError(std::string("checkpoint: unreadable: ") + e.what());
+    return InvalidArgumentError("checkpoint: unreadable: " + ExceptionLine(e));
   }
 }
 

@@ -9,6 +9,7 @@
 
 #include "services/reward/compute_pool.h"
 #include "services/reward/nn/model_set.h"
+#include "services/reward/torch_errors.h"
 
 namespace ar3l::reward {
 
@@ -109,7 +110,7 @@ StatusOr<std::unique_ptr<PreferenceTrainer>> PreferenceTrainer::FromModels(
     return std::unique_ptr<PreferenceTrainer>(
         new PreferenceTrainer(std::move(state), models.version(), models.metrics()));
   } catch (const std::exception& e) {
-    return InternalError(std::string("creating trainer from models: ") + e.what());
+    return InternalError("creating trainer from models: " + ExceptionLine(e));
   }
 }
 

@@ -15,6 +15,7 @@
 #include <thread>
 
 #include "tests/support/crafted_checkpoints.h"
+#include "tests/support/peak_memory.h"
 #include "tests/support/synthetic_frames.h"
 
 namespace ar3l::reward {
@@ -305,7 +306,7 @@ TEST_F(SessionTest, ImportValidatesAndVersionsMoveForward) {
 }
 
 // A newest checkpoint that does not load (here: garbage in a valid envelope) makes Open fail
-// with DATA_LOSS. The session it gives up on used to crash in its destructor
+// with DATA_LOSS in one line. The session it gives up on used to crash in its destructor
 // (Shutdown checkpointed models that Restore never made): SIGSEGV, and so did the server.
 TEST_F(SessionTest, AnUnreadableStoredCheckpointFailsOpenWithDataLoss) {
   const SessionSettings settings = Settings();
@@ -319,6 +320,41 @@ TEST_F(SessionTest, AnUnreadableStoredCheckpointFailsOpenWithDataLoss) {
                 "session s1: newest checkpoint (version 7) does not load: checkpoint: ", 0),
             0u)
       << reopened.status().message();
+  EXPECT_EQ(reopened.status().message().find('\n'), std::string::npos)
+      << reopened.status().message();
+}
+
+// The restore path bounds what a stored checkpoint may allocate like ImportCheckpoint does: a
+// crafted newest checkpoint (a 1 MiB deflated tensor record declaring 1 GiB, which LibTorch
+// allocated and inflated before loading it) leaves the session unavailable, DATA_LOSS in one line,
+// with the process's peak memory barely moved.
+TEST_F(SessionTest, ACraftedStoredCheckpointIsRefusedWithoutAllocatingIt) {
+  const SessionSettings settings = Settings();
+  auto session = Open(settings);
+  auto exported = session->ExportCheckpoint();
+  ASSERT_TRUE(exported.ok());
+  ASSERT_TRUE(session->Shutdown().ok());
+  session.reset();
+  auto records = ar3l::testing::ReadZip(ar3l::testing::CheckpointPayload(*exported));
+  ar3l::testing::ZipRecord* tensor = ar3l::testing::FindRecord(records, "archive/data/0");
+  ASSERT_NE(tensor, nullptr);
+  *tensor = ar3l::testing::DeflatedZeros(tensor->name, int64_t{1} << 30);
+  const std::string crafted = ar3l::testing::WrapCheckpoint(ar3l::testing::WriteZip(records));
+  ASSERT_TRUE(db_->checkpoints().Save("s1", 99, crafted, "{}", 0).ok());
+
+  ASSERT_TRUE(ar3l::testing::ResetPeakResident());
+  const int64_t before = ar3l::testing::PeakResidentBytes();
+  auto reopened = Session::Open("s1", settings, db_.get(), {}, nullptr);
+  EXPECT_LT(ar3l::testing::PeakResidentBytes() - before, int64_t{100} << 20);
+  ASSERT_FALSE(reopened.ok());
+  const Status& status = reopened.status();
+  EXPECT_EQ(status.code(), StatusCode::kDataLoss) << status.ToString();
+  EXPECT_EQ(status.message().rfind("session s1: newest checkpoint (version 99) does not load: "
+                                   "checkpoint: record 'data/0' declares 1073741824 bytes",
+                                   0),
+            0u)
+      << status.message();
+  EXPECT_EQ(status.message().find('\n'), std::string::npos) << status.message();
 }
 
 // Callers with two requests in flight each, on a compute pool, so that encoder passes

@@ -18,6 +18,8 @@
 #include "storage/database.h"
 #include "tests/client/server_process.h"
 #include "tests/client/test_frames.h"
+#include "tests/support/crafted_checkpoints.h"
+#include "tests/support/peak_memory.h"
 #include "tests/support/synthetic_frames.h"
 
 namespace ar3l::testing {
@@ -504,6 +506,73 @@ TEST_F(ServiceTest, ARestartServesEverySessionWhoseConfigReads) {
   const std::string log = server_.ReadLog();
   EXPECT_NE(log.find("\"event\":\"session_unavailable\""), std::string::npos) << log;
   EXPECT_NE(log.find("\"session\":\"bad\""), std::string::npos) << log;
+}
+
+// A crafted checkpoint (a 1 MiB deflated tensor record declaring 1 GiB, which LibTorch allocated
+// and inflated, then loaded) through ImportCheckpoint: INVALID_ARGUMENT in one line, the
+// server's peak memory barely moved, the session unchanged. Stored as the session's newest
+// checkpoint, the same bytes make the restarted server refuse that session (DATA_LOSS, one
+// line), again without allocating what they declare.
+TEST_F(ServiceTest, ACraftedCheckpointIsRefusedWithoutAllocatingWhatItDeclares) {
+  constexpr int64_t kMiB = 1 << 20;
+  const std::string id = CreateSession("crafted");
+  auto exported = client_->ExportCheckpoint(id);
+  ASSERT_TRUE(exported.ok()) << exported.error().ToString();
+  auto records = ReadZip(CheckpointPayload(exported->data()));
+  ZipRecord* tensor = FindRecord(records, "archive/data/0");
+  ASSERT_NE(tensor, nullptr);
+  *tensor = DeflatedZeros(tensor->name, 1024 * kMiB);
+  v1::Checkpoint crafted;
+  crafted.set_session_id(id);
+  crafted.set_data(WrapCheckpoint(WriteZip(records)));
+  const std::string expected_message = "checkpoint: record 'data/0' declares 1073741824 bytes";
+
+  const int64_t first_run_peak = PeakResidentBytes(server_.pid());
+  ASSERT_GT(first_run_peak, 0);
+  ASSERT_TRUE(ResetPeakResident(server_.pid()));
+  const int64_t before = PeakResidentBytes(server_.pid());
+  auto refused = client_->ImportCheckpoint(crafted);
+  EXPECT_LT(PeakResidentBytes(server_.pid()) - before, 100 * kMiB);
+  ASSERT_FALSE(refused.ok());
+  EXPECT_EQ(refused.error().code, grpc::StatusCode::INVALID_ARGUMENT) << refused.error().ToString();
+  EXPECT_EQ(refused.error().message.rfind(expected_message, 0), 0u) << refused.error().message;
+  EXPECT_EQ(refused.error().message.find('\n'), std::string::npos) << refused.error().message;
+  auto info = client_->GetModelInfo(id);
+  ASSERT_TRUE(info.ok()) << info.error().ToString();
+  EXPECT_EQ(info->model_version(), 0u);
+
+  EXPECT_EQ(server_.Stop(), 0) << server_.ReadLog();
+  {
+    sqlite3* db = nullptr;
+    ASSERT_EQ(sqlite3_open(server_.db_path().c_str(), &db), SQLITE_OK);
+    sqlite3_stmt* insert = nullptr;
+    ASSERT_EQ(sqlite3_prepare_v2(db,
+                                 "INSERT INTO checkpoints (session_id, version, blob, size_bytes, "
+                                 "metrics, created_unix_ms) VALUES (?1, 99, ?2, ?3, '{}', 0)",
+                                 -1, &insert, nullptr),
+              SQLITE_OK)
+        << sqlite3_errmsg(db);
+    sqlite3_bind_text(insert, 1, id.c_str(), -1, SQLITE_TRANSIENT);
+    sqlite3_bind_blob(insert, 2, crafted.data().data(), static_cast<int>(crafted.data().size()),
+                      SQLITE_TRANSIENT);
+    sqlite3_bind_int64(insert, 3, static_cast<int64_t>(crafted.data().size()));
+    EXPECT_EQ(sqlite3_step(insert), SQLITE_DONE) << sqlite3_errmsg(db);
+    sqlite3_finalize(insert);
+    sqlite3_close(db);
+  }
+  ASSERT_TRUE(server_.Start());
+  Connect();
+  auto unavailable = client_->GetModelInfo(id);  // answered once the restore has been tried
+  ASSERT_FALSE(unavailable.ok());
+  EXPECT_EQ(unavailable.error().code, grpc::StatusCode::DATA_LOSS)
+      << unavailable.error().ToString();
+  EXPECT_NE(
+      unavailable.error().message.find(
+          "session crafted: newest checkpoint (version 99) does not load: " + expected_message),
+      std::string::npos)
+      << unavailable.error().message;
+  EXPECT_EQ(unavailable.error().message.find('\n'), std::string::npos);
+  EXPECT_LT(PeakResidentBytes(server_.pid()), first_run_peak + 100 * kMiB);
 }
 
 }  // namespace
