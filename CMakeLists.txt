@@ -45,6 +45,8 @@ endif()
 
 # ---- dependencies (all Debian packages, see scripts/packages.txt) ---------------------------
 find_package(Threads REQUIRED)
+# zlib: inflating a checkpoint's compressed metadata records (checkpoint_archive.cc).
+find_package(ZLIB REQUIRED)
 find_package(CURL REQUIRED)
 if(NOT AR3L_FUZZ)
   find_package(Torch REQUIRED)
