@@ -924,13 +924,15 @@ class Soak:
 
     def data_growth_mb(self, a: Dict[str, Any], b: Dict[str, Any]) -> float:
         """Bytes the session holds by design that grew between samples a and b: replay buffer
-        (GetStats) and the trainer's labelled pairs (2 images x 3 x W x H bytes each)."""
+        (GetStats) and the trainer's frame cache (2 images x 3 x W x H bytes per label, up to
+        the server's --training-frame-cache-mib, 64 MiB by default)."""
         sa, sb = a.get("session"), b.get("session")
         if not sa or not sb:
             return 0.0
         pair = 2 * 3 * self.args.input_side * self.args.input_side
+        cache = 64 * MIB
         replay = sb["replay_bytes"] - sa["replay_bytes"]
-        labels = (sb["labels_loaded"] - sa["labels_loaded"]) * pair
+        labels = min(sb["labels_loaded"] * pair, cache) - min(sa["labels_loaded"] * pair, cache)
         return (replay + labels) / MIB
 
     def latency_summary(self, duration: float) -> Dict[str, Any]:
