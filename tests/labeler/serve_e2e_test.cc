@@ -87,11 +87,13 @@ class ServeTest : public ::testing::Test {
     return stats.ok() ? stats->counters() : v1::Counters();
   }
 
-  // Every sampled query labelled and its label stored; none pending or leased. (The
-  // sampler writes ~50 queries per 1000 env steps; the exact count varies by one or two.)
-  bool AllLabelled(const std::string& session) {
+  // At least `sampled` queries sampled, every one labelled and its label stored; none pending
+  // or leased. (The sampler writes ~50 queries per 1000 env steps, the exact count varies by
+  // one or two, and on a busy machine it runs behind the steps: `labels` counts labels as
+  // they are stored, so without the floor the wait could end before sampling has.)
+  bool AllLabelled(const std::string& session, uint64_t sampled) {
     const v1::Counters c = Counters(session);
-    return c.queries_sampled() > 0 && c.queries_pending() == 0 && c.queries_leased() == 0 &&
+    return c.queries_sampled() >= sampled && c.queries_pending() == 0 && c.queries_leased() == 0 &&
            c.labels() == c.queries_sampled();
   }
 
@@ -133,7 +135,7 @@ TEST_F(ServeTest, ScriptedTeacherLabelsFlowAndTheModelAdvances) {
   ASSERT_TRUE(labeler.Start());
   Run("ring", 4, 1000, 1);  // 4000 env steps: ~200 queries
   // The labeler works asynchronously: wait until it has labelled every sampled query.
-  ASSERT_TRUE(WaitFor([&] { return AllLabelled("ring"); }))
+  ASSERT_TRUE(WaitFor([&] { return AllLabelled("ring", 195); }))
       << Counters("ring").DebugString() << labeler.ReadLog();
   const v1::Counters counters = Counters("ring");
   EXPECT_GE(counters.queries_sampled(), 195u);
@@ -194,7 +196,7 @@ TEST_F(ServeTest, FakeVlmThroughGeminiAndOpenAiBackends) {
          "8", "--lease-wait-ms", "200"}));
     ASSERT_TRUE(labeler.Start());
     Run(session, 4, 500, 3);  // ~100 queries (50 per 1000 env steps)
-    ASSERT_TRUE(WaitFor([&] { return AllLabelled(session); }))
+    ASSERT_TRUE(WaitFor([&] { return AllLabelled(session, 95); }))
         << Counters(session).DebugString() << labeler.ReadLog();
     const uint64_t sampled = Counters(session).queries_sampled();
     EXPECT_GE(sampled, 95u);
@@ -239,7 +241,7 @@ TEST_F(ServeTest, AKilledLabelerLosesNothing) {
                                         "--lease-wait-ms", "200"}));
   ASSERT_TRUE(healthy.Start());
   // Everything sampled ends labelled once: nothing pending, leased, failed or duplicated.
-  ASSERT_TRUE(WaitFor([&] { return AllLabelled("durable"); }))
+  ASSERT_TRUE(WaitFor([&] { return AllLabelled("durable", 95); }))
       << Counters("durable").DebugString() << healthy.ReadLog();
   const v1::Counters counters = Counters("durable");
   EXPECT_GE(counters.queries_sampled(), 95u);

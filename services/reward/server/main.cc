@@ -160,7 +160,7 @@ int Run(const ServerOptions& options) {
   service.BeginDrain();
   const auto grace_end =
       std::chrono::system_clock::now() + std::chrono::seconds(options.shutdown_grace_seconds);
-  bool drained = service.WaitUntilIdle(grace_end);
+  const bool drained = service.WaitUntilIdle(grace_end);
   // How long responses still being written get once gRPC shuts down: a moment (not the whole
   // grace period, which idle streams would otherwise take).
   auto answers_end = std::min(grace_end, std::chrono::system_clock::now() + std::chrono::seconds(1));
@@ -168,10 +168,12 @@ int Run(const ServerOptions& options) {
     Log("warning", "shutdown_grace_expired", "");
     // A Train stops at its next update, checkpoints and answers UNAVAILABLE: wait for that
     // (an update and a checkpoint, normally well under a second) rather than cut it off.
+    // Other calls still running are answered UNAVAILABLE now (EndOpenCalls below).
     service.StopWork();
-    drained = service.WaitUntilIdle(std::chrono::system_clock::now() + kStopWorkWait);
+    const bool stopped =
+        service.WaitForStoppingCalls(std::chrono::system_clock::now() + kStopWorkWait);
     answers_end = std::chrono::system_clock::now();  // what still runs is cancelled at once
-    if (drained) answers_end += std::chrono::seconds(1);
+    if (stopped) answers_end += std::chrono::seconds(1);
   }
   // Open streams (and calls still running now) end UNAVAILABLE with our message, not gRPC's.
   service.EndOpenCalls(/*grace_expired=*/!drained);

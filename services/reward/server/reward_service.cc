@@ -8,6 +8,7 @@
 #include <cctype>
 #include <cmath>
 #include <condition_variable>
+#include <cstring>
 #include <deque>
 #include <mutex>
 #include <optional>
@@ -222,7 +223,8 @@ grpc::Status RewardServiceImpl::Serve(const char* rpc, grpc::ServerContext* cont
   const auto start = Clock::now();
   grpc::Status result;
   result = CheckBearerToken(*context, options_.auth_token);
-  CallScope call(this, context, /*stream=*/counts_work_per_message);
+  CallScope call(this, context, /*stream=*/counts_work_per_message,
+                 /*stops_early=*/std::strcmp(rpc, "Train") == 0);
   std::optional<WorkScope> work;
   if (!counts_work_per_message) work.emplace(this);
   if (result.ok() && draining()) {  // a new call, stream or not
@@ -823,10 +825,11 @@ RewardServiceImpl::WorkScope::~WorkScope() {
 }
 
 RewardServiceImpl::CallScope::CallScope(RewardServiceImpl* service, grpc::ServerContext* context,
-                                        bool stream)
+                                        bool stream, bool stops_early)
     : service_(service) {
   std::lock_guard<std::mutex> lock(service_->calls_mutex_);
-  open_ = service_->open_calls_.insert(service_->open_calls_.end(), OpenCall{context, stream});
+  open_ = service_->open_calls_.insert(service_->open_calls_.end(),
+                                       OpenCall{context, stream, stops_early});
 }
 
 RewardServiceImpl::CallScope::~CallScope() {
@@ -851,6 +854,20 @@ void RewardServiceImpl::BeginDrain() {
 
 void RewardServiceImpl::StopWork() { work_stopped_.store(true); }
 
+bool RewardServiceImpl::WaitForStoppingCalls(std::chrono::system_clock::time_point deadline) {
+  for (;;) {
+    {
+      std::lock_guard<std::mutex> lock(calls_mutex_);
+      if (std::none_of(open_calls_.begin(), open_calls_.end(),
+                       [](const OpenCall& call) { return call.stops_early; })) {
+        return true;
+      }
+    }
+    if (std::chrono::system_clock::now() >= deadline) return false;
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+}
+
 bool RewardServiceImpl::WaitUntilIdle(std::chrono::system_clock::time_point deadline) {
   std::unique_lock<std::mutex> lock(work_mutex_);
   return work_done_.wait_until(lock, deadline, [&] { return work_in_progress_ == 0; });
@@ -860,6 +877,7 @@ void RewardServiceImpl::EndOpenCalls(bool grace_expired) {
   std::lock_guard<std::mutex> lock(calls_mutex_);
   for (OpenCall& call : open_calls_) {
     if (call.ended || !(call.stream || grace_expired)) continue;
+    if (call.stops_early && work_stopped_.load()) continue;  // it answers for itself
     call.ended = true;
     // The transport sends this status at once; a Read the handler is blocked in returns false
     // and the handler ends as at a half-close (its own status is then dropped). A registered

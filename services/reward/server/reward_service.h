@@ -87,6 +87,9 @@ class RewardServiceImpl final : public v1::RewardService::Service {
   // what it did (a Train, between two updates: it publishes and checkpoints the updates run
   // and answers UNAVAILABLE "server shutting down: Train stopped after N of M updates ...").
   void StopWork();
+  // After StopWork: waits until no call that stops early (Train) is open, or `deadline`;
+  // whether none is. EndOpenCalls leaves those calls to answer for themselves.
+  bool WaitForStoppingCalls(std::chrono::system_clock::time_point deadline);
 
  private:
   // Counts one unit of work (a unary call, a stream message) for WaitUntilIdle.
@@ -104,12 +107,14 @@ class RewardServiceImpl final : public v1::RewardService::Service {
   struct OpenCall {
     grpc::ServerContext* context;
     bool stream;
+    bool stops_early;    // Train: after StopWork it answers itself, between two updates
     bool ended = false;  // by EndOpenCalls
   };
   // Registers one call as open while its handler runs.
   class CallScope {
    public:
-    CallScope(RewardServiceImpl* service, grpc::ServerContext* context, bool stream);
+    CallScope(RewardServiceImpl* service, grpc::ServerContext* context, bool stream,
+              bool stops_early);
     ~CallScope();
     CallScope(const CallScope&) = delete;
     CallScope& operator=(const CallScope&) = delete;
