@@ -110,7 +110,9 @@ class RelabelerTest : public ::testing::Test {
         batch.push_back(View({"warm", "w", u, int(u % 12), true}));
       for (const auto& r : session.ComputeRewards(batch)) ASSERT_TRUE(r.ok());
     }
-    for (int i = 0; i < 200 && session.counters().queries_sampled < 100; ++i) {
+    // The worker samples behind the steps; on a loaded machine it took over 10 s, and fewer
+    // labels left the relative model too weak for the checks below (relative_nonzero 3).
+    for (int i = 0; i < 1200 && session.counters().queries_sampled < 100; ++i) {
       std::this_thread::sleep_for(std::chrono::milliseconds(50));
     }
     auto leased = db_->queries().Lease({std::string("s1"), 1000, 60000, "test"}, 2);
