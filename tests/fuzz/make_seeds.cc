@@ -20,6 +20,7 @@
 #include "services/reward/checkpoint_envelope.h"
 #include "services/reward/engine/session_settings.h"
 #include "services/reward/model_config.h"
+#include "tests/fuzz/proto_methods.h"
 
 using namespace ar3l;
 
@@ -404,26 +405,6 @@ void HttpResponses() {
 }
 
 // ---- request messages: method byte, varint length, bytes (see proto_requests_fuzzer.cc) ---
-
-enum Method : uint8_t {
-  kCreateSession,
-  kGetSession,
-  kListSessions,
-  kDeleteSession,
-  kComputeRewards,
-  kStreamRewards,
-  kLeaseQueries,
-  kIngestLabels,
-  kFailQueries,
-  kGetModelInfo,
-  kTrain,
-  kExportCheckpoint,
-  kImportCheckpoint,
-  kRelabelRewards,
-  kGetStats,
-  kLabelPair,
-  kGetLabelerStats
-};
 
 std::string Call(Method method, const google::protobuf::Message& request) {
   std::string out(1, static_cast<char>(method));

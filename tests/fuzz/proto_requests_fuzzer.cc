@@ -36,6 +36,7 @@
 #include "services/reward/engine/batch_input.h"
 #include "services/reward/server/convert.h"
 #include "tests/fuzz/fuzz_support.h"
+#include "tests/fuzz/proto_methods.h"
 #include "tests/fuzz/proto_mutator.h"
 
 using namespace ar3l;
@@ -43,27 +44,6 @@ using namespace ar3l::reward;
 using google::protobuf::Message;
 
 namespace {
-
-enum Method : uint8_t {
-  kCreateSession,
-  kGetSession,
-  kListSessions,
-  kDeleteSession,
-  kComputeRewards,
-  kStreamRewards,
-  kLeaseQueries,
-  kIngestLabels,
-  kFailQueries,
-  kGetModelInfo,
-  kTrain,
-  kExportCheckpoint,
-  kImportCheckpoint,
-  kRelabelRewards,
-  kGetStats,
-  kLabelPair,
-  kGetLabelerStats,
-  kMethods
-};
 
 const Message& Prototype(uint8_t method) {
   static const Message* const kPrototypes[kMethods] = {
