@@ -54,7 +54,7 @@ if(NOT AR3L_FUZZ)
   find_package(GTest REQUIRED)
   find_package(benchmark REQUIRED)
 endif()
-# PNG and JPEG frames are decoded with libpng and libjpeg directly (services/common/image.cc
+# PNG and JPEG frames are decoded with libpng and libjpeg directly (common/image.cc
 # says why).
 find_package(PNG REQUIRED)
 find_package(JPEG REQUIRED)
@@ -75,7 +75,8 @@ target_link_libraries(ar3l_opencv INTERFACE
 enable_testing()
 if(AR3L_FUZZ)
   add_subdirectory(proto EXCLUDE_FROM_ALL)
-  add_subdirectory(services/common EXCLUDE_FROM_ALL)
+  add_subdirectory(common EXCLUDE_FROM_ALL)
+  add_subdirectory(services/server_support EXCLUDE_FROM_ALL)
   add_subdirectory(tests/fuzz)
   return()
 endif()
@@ -90,8 +91,9 @@ set(AR3L_SHARED_DIR "${CMAKE_SOURCE_DIR}/../shared" CACHE PATH "Path of the shar
 
 # ---- the rooms --------------------------------------------------------------------------------
 add_subdirectory(proto)
-add_subdirectory(services/common)
+add_subdirectory(common)
 add_subdirectory(storage)
+add_subdirectory(services/server_support)
 add_subdirectory(services/reward)
 add_subdirectory(services/labeler)
 add_subdirectory(clients/cpp)

@@ -12,7 +12,7 @@
 #include <thread>
 
 #include "bench/flat_json.h"
-#include "services/common/image.h"
+#include "common/image.h"
 #include "services/reward/dual_rule.h"
 #include "services/reward/engine/session.h"
 #include "services/reward/reward_models.h"

@@ -11,7 +11,7 @@
 #include <unordered_set>
 #include <vector>
 
-#include "services/common/status.h"
+#include "common/status.h"
 
 namespace ar3l::storage {
 namespace internal {

@@ -4,7 +4,7 @@
 #include <string>
 #include <vector>
 
-#include "services/common/status.h"
+#include "common/status.h"
 #include "storage/types.h"
 
 namespace ar3l::storage {

@@ -17,7 +17,7 @@
 #include <optional>
 #include <string>
 
-#include "services/common/status.h"
+#include "common/status.h"
 #include "storage/batch_labels.h"
 #include "storage/checkpoints.h"
 #include "storage/database_lock.h"

@@ -8,7 +8,7 @@
 
 #include <string>
 
-#include "services/common/status.h"
+#include "common/status.h"
 
 namespace ar3l::storage {
 

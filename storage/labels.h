@@ -5,7 +5,7 @@
 #include <variant>
 #include <vector>
 
-#include "services/common/status.h"
+#include "common/status.h"
 #include "storage/types.h"
 
 namespace ar3l::storage {

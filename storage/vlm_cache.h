@@ -4,7 +4,7 @@
 #include <optional>
 #include <string>
 
-#include "services/common/status.h"
+#include "common/status.h"
 #include "storage/types.h"
 
 namespace ar3l::storage {

@@ -24,6 +24,7 @@ endfunction()
 
 add_subdirectory(support)
 add_subdirectory(common)
+add_subdirectory(server_support)
 add_subdirectory(storage)
 add_subdirectory(reward)
 add_subdirectory(proto)

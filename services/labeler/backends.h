@@ -12,7 +12,7 @@
 #include <string>
 #include <vector>
 
-#include "services/common/status.h"
+#include "common/status.h"
 #include "services/labeler/http_client.h"
 #include "services/labeler/limits.h"
 #include "services/labeler/prompts.h"
@@ -29,8 +29,8 @@ struct BackendConfig {
   PromptStyle prompt_style = PromptStyle::kS1;
   int max_output_tokens = 512;  // per turn; CoT and two-stage answers need room
   double temperature = 0;
-  std::string system_prompt;  // empty: none (the paper sends none)
-  std::string image_detail;   // OpenAI image detail: "low" | "high" | "auto"; empty: not sent
+  std::string system_prompt;       // empty: none (the paper sends none)
+  std::string image_detail;        // OpenAI image detail: "low" | "high" | "auto"; empty: not sent
   double requests_per_minute = 0;  // 0 = unlimited
   double tokens_per_minute = 0;    // 0 = unlimited
   RetryPolicy retry;
@@ -43,7 +43,7 @@ Status ValidateBackendConfig(const BackendConfig& config);
 
 struct PairTask {
   std::string goal;
-  const VlmImage* first = nullptr;   // as the API will receive it (already re-encoded)
+  const VlmImage* first = nullptr;  // as the API will receive it (already re-encoded)
   const VlmImage* second = nullptr;
   PromptStyle prompt_style = PromptStyle::kS1;
   std::optional<double> ground_truth_first;

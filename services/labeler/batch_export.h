@@ -5,7 +5,7 @@
 #include <string>
 #include <vector>
 
-#include "services/common/status.h"
+#include "common/status.h"
 #include "storage/batch_labels.h"
 
 namespace ar3l::labeler {

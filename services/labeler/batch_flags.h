@@ -9,7 +9,7 @@
 #include <string>
 #include <vector>
 
-#include "services/common/status.h"
+#include "common/status.h"
 #include "services/labeler/backends.h"
 #include "services/labeler/cli_options.h"
 #include "services/labeler/pair_dataset.h"

@@ -11,7 +11,7 @@
 #include <sstream>
 #include <thread>
 
-#include "services/common/codec.h"
+#include "common/codec.h"
 #include "services/labeler/label_pool.h"
 #include "services/labeler/progress.h"
 #include "storage/database.h"

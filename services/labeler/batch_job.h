@@ -9,7 +9,7 @@
 #include <string>
 #include <vector>
 
-#include "services/common/status.h"
+#include "common/status.h"
 #include "services/labeler/labeler.h"
 #include "services/labeler/pair_dataset.h"
 #include "storage/batch_labels.h"

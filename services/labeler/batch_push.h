@@ -8,7 +8,7 @@
 #include <string>
 #include <vector>
 
-#include "services/common/status.h"
+#include "common/status.h"
 #include "services/labeler/pair_dataset.h"
 
 namespace ar3l::storage {

@@ -9,7 +9,7 @@
 #include <utility>
 #include <vector>
 
-#include "services/common/status.h"
+#include "common/status.h"
 #include "services/labeler/backends.h"
 #include "services/labeler/labeler.h"
 
@@ -27,7 +27,7 @@ StatusOr<std::vector<Flag>> ParseFlags(const std::vector<std::string>& args,
 
 struct CommonOptions {
   LabelerOptions labeler;
-  std::vector<BackendConfig> backends;  // at least one (default: scripted)
+  std::vector<BackendConfig> backends;   // at least one (default: scripted)
   std::string db = "./ar3l-labeler.db";  // response cache (and batch results); "off" = none
 };
 

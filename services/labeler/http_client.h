@@ -14,15 +14,15 @@
 #include <utility>
 #include <vector>
 
-#include "services/common/status.h"
+#include "common/status.h"
 
 namespace ar3l::labeler {
 
 struct HttpClientOptions {
   std::chrono::milliseconds connect_timeout{10'000};
   std::chrono::milliseconds total_timeout{120'000};  // per attempt, body included
-  bool verify_tls = true;     // off only for a self-signed local server, never by default
-  std::string ca_file;        // extra CA bundle (PEM); empty = the system's
+  bool verify_tls = true;  // off only for a self-signed local server, never by default
+  std::string ca_file;     // extra CA bundle (PEM); empty = the system's
   std::string user_agent = "ar3l-labeler/1";
   // Cap on a response body once decoded (--max-response-bytes): a gzip bomb must not exhaust
   // memory. A longer body aborts the transfer with RESOURCE_EXHAUSTED.
@@ -64,7 +64,8 @@ class HttpClient {
 
  private:
   struct Handle;
-  StatusOr<HttpReply> Perform(const HttpPost& request, bool is_get, const std::atomic<bool>* cancel);
+  StatusOr<HttpReply> Perform(const HttpPost& request, bool is_get,
+                              const std::atomic<bool>* cancel);
   std::unique_ptr<Handle> Borrow();
   void Return(std::unique_ptr<Handle> handle);
 

@@ -4,7 +4,7 @@
 #include <cmath>
 #include <nlohmann/json.hpp>
 
-#include "services/common/codec.h"
+#include "common/codec.h"
 #include "services/labeler/answer_parser.h"
 #include "storage/database.h"
 
@@ -124,7 +124,8 @@ StatusOr<VlmImage> Labeler::PrepareImage(const ImageView& image, const char* whi
   auto named = [which](const Status& status) {
     return Status(status.code(), std::string(which) + ": " + status.message());
   };
-  if (image.data == nullptr || image.size == 0) return InvalidArgumentError(std::string(which) + ": empty image");
+  if (image.data == nullptr || image.size == 0)
+    return InvalidArgumentError(std::string(which) + ": empty image");
   if (image.encoding != ImageEncoding::kRawRgb8) {
     StatusOr<ImageSize> size = ProbeImageSize(image.data, image.size, image.encoding);
     if (!size.ok()) return named(size.status());
@@ -169,7 +170,7 @@ bool Labeler::FromCache(const std::string& key, PromptStyle style, PairResult& r
 }
 
 Labeler::InFlightTicket Labeler::TakeTicket(const std::string& key,
-                                           const std::atomic<bool>* cancel) {
+                                            const std::atomic<bool>* cancel) {
   std::unique_lock<std::mutex> lock(in_flight_mutex_);
   auto it = in_flight_keys_.find(key);
   if (it == in_flight_keys_.end()) {
@@ -194,9 +195,12 @@ Labeler::InFlightTicket::~InFlightTicket() {
 
 void Labeler::CountLabel(const PairResult& result) {
   if (!result.label) return;
-  if (*result.label == 1) counters_.labels_second_better.fetch_add(1);
-  else if (*result.label == 0) counters_.labels_first_better.fetch_add(1);
-  else counters_.labels_equal.fetch_add(1);
+  if (*result.label == 1)
+    counters_.labels_second_better.fetch_add(1);
+  else if (*result.label == 0)
+    counters_.labels_first_better.fetch_add(1);
+  else
+    counters_.labels_equal.fetch_add(1);
 }
 
 StatusOr<PairResult> Labeler::LabelPair(const PairRequest& request) {
@@ -208,19 +212,23 @@ StatusOr<PairResult> Labeler::LabelPair(const PairRequest& request) {
       if (candidate->config().kind == request.backend) backend = candidate.get();
     }
     if (backend == nullptr) {
-      return InvalidArgumentError("backend: this labeler has no backend \"" + request.backend + "\"");
+      return InvalidArgumentError("backend: this labeler has no backend \"" + request.backend +
+                                  "\"");
     }
   }
   const BackendConfig& config = backend->config();
   PromptStyle style = config.prompt_style;
   if (!request.prompt_style.empty()) {
     StatusOr<PromptStyle> parsed = ParsePromptStyle(request.prompt_style);
-    if (!parsed.ok()) return Status(parsed.status().code(), "prompt_style: " + parsed.status().message());
+    if (!parsed.ok())
+      return Status(parsed.status().code(), "prompt_style: " + parsed.status().message());
     style = *parsed;
   }
-  for (const auto& [name, value] : {std::pair{"ground_truth_first", request.ground_truth_first},
-                                    std::pair{"ground_truth_second", request.ground_truth_second}}) {
-    if (value && !std::isfinite(*value)) return InvalidArgumentError(std::string(name) + ": not finite");
+  for (const auto& [name, value] :
+       {std::pair{"ground_truth_first", request.ground_truth_first},
+        std::pair{"ground_truth_second", request.ground_truth_second}}) {
+    if (value && !std::isfinite(*value))
+      return InvalidArgumentError(std::string(name) + ": not finite");
   }
   StatusOr<VlmImage> first = PrepareImage(request.first, "first");
   if (!first.ok()) return first.status();

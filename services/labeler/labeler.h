@@ -5,18 +5,18 @@
 
 #include <atomic>
 #include <condition_variable>
-#include <mutex>
-#include <set>
-#include <utility>
 #include <cstdint>
 #include <map>
 #include <memory>
+#include <mutex>
 #include <optional>
+#include <set>
 #include <string>
+#include <utility>
 #include <vector>
 
-#include "services/common/image.h"
-#include "services/common/status.h"
+#include "common/image.h"
+#include "common/status.h"
 #include "services/labeler/backends.h"
 #include "services/labeler/limits.h"
 
@@ -120,7 +120,8 @@ class Labeler {
     InFlightTicket(Labeler* labeler, std::string key, bool owner)
         : labeler_(labeler), key(std::move(key)), owner(owner) {}
     InFlightTicket(InFlightTicket&& other) noexcept
-        : labeler_(std::exchange(other.labeler_, nullptr)), key(std::move(other.key)),
+        : labeler_(std::exchange(other.labeler_, nullptr)),
+          key(std::move(other.key)),
           owner(other.owner) {}
     InFlightTicket& operator=(InFlightTicket&&) = delete;
     ~InFlightTicket();

@@ -2,8 +2,8 @@
 
 #include <thread>
 
-#include "services/common/grpc_support.h"
-#include "services/common/proto_image.h"
+#include "services/server_support/grpc_support.h"
+#include "services/server_support/proto_image.h"
 
 namespace ar3l::labeler {
 namespace {
@@ -43,8 +43,9 @@ class CallCancel {
 LabelerServiceImpl::LabelerServiceImpl(Labeler* labeler, MetricsRegistry* metrics,
                                        std::string auth_token)
     : labeler_(labeler), auth_token_(std::move(auth_token)) {
-  auto family = metrics->AddCounter("ar3l_labeler_grpc_requests_total",
-                                    "LabelerService calls by RPC and status code.", {"rpc", "code"});
+  auto family =
+      metrics->AddCounter("ar3l_labeler_grpc_requests_total",
+                          "LabelerService calls by RPC and status code.", {"rpc", "code"});
   if (family.ok()) requests_ = *family;
 }
 
@@ -68,15 +69,18 @@ grpc::Status LabelerServiceImpl::LabelPair(grpc::ServerContext* context,
       pair.second = *second;
       pair.backend = request->backend();
       pair.prompt_style = request->prompt_style();
-      if (request->has_ground_truth_first()) pair.ground_truth_first = request->ground_truth_first();
-      if (request->has_ground_truth_second()) pair.ground_truth_second = request->ground_truth_second();
+      if (request->has_ground_truth_first())
+        pair.ground_truth_first = request->ground_truth_first();
+      if (request->has_ground_truth_second())
+        pair.ground_truth_second = request->ground_truth_second();
       pair.bypass_cache = request->bypass_cache();
       // The client's deadline or cancellation ends the VLM call too (checked by the HTTP
       // client's progress callback and the backoff sleeps).
       CallCancel cancel(context);
       std::atomic<bool> done{false};
       std::thread watcher([&] {
-        while (!done.load() && !cancel.Poll()) std::this_thread::sleep_for(std::chrono::milliseconds(20));
+        while (!done.load() && !cancel.Poll())
+          std::this_thread::sleep_for(std::chrono::milliseconds(20));
       });
       pair.cancel = cancel.flag();
       StatusOr<PairResult> result = labeler_->LabelPair(pair);
@@ -85,8 +89,9 @@ grpc::Status LabelerServiceImpl::LabelPair(grpc::ServerContext* context,
       if (!result.ok()) {
         status = ToGrpcStatus(result.status());
         if (result.status().code() == StatusCode::kCancelled && context->IsCancelled()) {
-          status = grpc::Status(grpc::StatusCode::DEADLINE_EXCEEDED,
-                                "the call was cancelled or its deadline passed while the VLM answered");
+          status =
+              grpc::Status(grpc::StatusCode::DEADLINE_EXCEEDED,
+                           "the call was cancelled or its deadline passed while the VLM answered");
         }
       } else {
         if (result->label) response->set_label(*result->label);
@@ -103,7 +108,8 @@ grpc::Status LabelerServiceImpl::LabelPair(grpc::ServerContext* context,
       }
     }
   }
-  if (requests_ != nullptr) requests_->WithLabels({"LabelPair", CodeName(status.error_code())}).Increment();
+  if (requests_ != nullptr)
+    requests_->WithLabels({"LabelPair", CodeName(status.error_code())}).Increment();
   return status;
 }
 
@@ -161,11 +167,12 @@ void RegisterLabelerMetrics(const Labeler* labeler, MetricsRegistry* metrics) {
   const LabelerCounters* c = &labeler->counters();
   auto add = [&](MetricType type, const char* name, const char* help,
                  std::function<double()> read) {
-    (void)metrics->AddCallbackFamily(type, name, help, {},
-                                     [read] { return std::vector<LabeledValue>{{{}, read()}}; });
+    (void)metrics->AddCallbackFamily(type, name, help, {}, [read] {
+      return std::vector<LabeledValue>{{{}, read()}};
+    });
   };
-  add(MetricType::kCounter, "ar3l_labeler_queries_leased_total", "Queries leased from reward servers.",
-      [c] { return double(c->queries_leased.load()); });
+  add(MetricType::kCounter, "ar3l_labeler_queries_leased_total",
+      "Queries leased from reward servers.", [c] { return double(c->queries_leased.load()); });
   add(MetricType::kCounter, "ar3l_labeler_queries_failed_total", "Queries given back unlabelled.",
       [c] { return double(c->queries_failed.load()); });
   add(MetricType::kCounter, "ar3l_labeler_cache_hits_total", "Answers found in the response cache.",
@@ -201,18 +208,23 @@ void RegisterLabelerMetrics(const Labeler* labeler, MetricsRegistry* metrics) {
        [](const Backend& b) { return double(b.counters().requests.load()); }, MetricType::kCounter},
       {"ar3l_labeler_labels_total", "Pairs answered with a valid label.",
        [](const Backend& b) { return double(b.counters().labels.load()); }, MetricType::kCounter},
-      {"ar3l_labeler_invalid_answers_total", "Answers without a label (unparseable, blocked, skip).",
-       [](const Backend& b) { return double(b.counters().invalid_answers.load()); }, MetricType::kCounter},
+      {"ar3l_labeler_invalid_answers_total",
+       "Answers without a label (unparseable, blocked, skip).",
+       [](const Backend& b) { return double(b.counters().invalid_answers.load()); },
+       MetricType::kCounter},
       {"ar3l_labeler_failures_total", "Pairs that failed for good.",
        [](const Backend& b) { return double(b.counters().failures.load()); }, MetricType::kCounter},
       {"ar3l_labeler_retries_total", "Retries after retryable errors.",
        [](const Backend& b) { return double(b.counters().retries.load()); }, MetricType::kCounter},
       {"ar3l_labeler_rate_limited_total", "HTTP 429 responses.",
-       [](const Backend& b) { return double(b.counters().rate_limited.load()); }, MetricType::kCounter},
+       [](const Backend& b) { return double(b.counters().rate_limited.load()); },
+       MetricType::kCounter},
       {"ar3l_labeler_input_tokens_total", "Prompt tokens billed.",
-       [](const Backend& b) { return double(b.counters().input_tokens.load()); }, MetricType::kCounter},
+       [](const Backend& b) { return double(b.counters().input_tokens.load()); },
+       MetricType::kCounter},
       {"ar3l_labeler_output_tokens_total", "Output tokens billed.",
-       [](const Backend& b) { return double(b.counters().output_tokens.load()); }, MetricType::kCounter},
+       [](const Backend& b) { return double(b.counters().output_tokens.load()); },
+       MetricType::kCounter},
       {"ar3l_labeler_backend_paused", "1 while the backend is paused after a non-retryable error.",
        [](const Backend& b) { return b.paused() ? 1.0 : 0.0; }, MetricType::kGauge},
   };

@@ -6,7 +6,7 @@
 #include <string>
 
 #include "ar3l/v1/labeler_service.grpc.pb.h"
-#include "services/common/metrics.h"
+#include "common/metrics.h"
 #include "services/labeler/labeler.h"
 
 namespace ar3l::labeler {

@@ -11,7 +11,7 @@
 #include <random>
 #include <string>
 
-#include "services/common/status.h"
+#include "common/status.h"
 
 namespace ar3l::labeler {
 

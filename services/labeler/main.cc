@@ -8,8 +8,8 @@
 #include <string>
 #include <vector>
 
-#include "services/common/mapped_file_fault.h"
 #include "services/labeler/commands.h"
+#include "services/server_support/mapped_file_fault.h"
 
 namespace {
 

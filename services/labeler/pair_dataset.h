@@ -9,8 +9,8 @@
 #include <string>
 #include <vector>
 
-#include "services/common/image.h"
-#include "services/common/status.h"
+#include "common/image.h"
+#include "common/status.h"
 
 namespace ar3l::storage {
 class Database;

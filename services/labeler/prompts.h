@@ -6,7 +6,7 @@
 #include <string_view>
 #include <vector>
 
-#include "services/common/status.h"
+#include "common/status.h"
 
 namespace ar3l::labeler {
 

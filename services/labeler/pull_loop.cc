@@ -2,8 +2,8 @@
 
 #include <chrono>
 
-#include "services/common/log.h"
-#include "services/common/proto_image.h"
+#include "common/log.h"
+#include "services/server_support/proto_image.h"
 
 namespace ar3l::labeler {
 namespace {
@@ -110,10 +110,9 @@ void PullLoop::LeaseLoop(Server* server) {
       if (stopping_.load()) break;
       free_slots = options_.in_flight - busy_ - static_cast<int>(queue_.size());
     }
-    auto leased = server->client->LeaseQueries(options_.session_id,
-                                               static_cast<uint32_t>(std::min(free_slots, 1000)),
-                                               options_.lease_ms, options_.labeler_id,
-                                               options_.max_wait_ms);
+    auto leased = server->client->LeaseQueries(
+        options_.session_id, static_cast<uint32_t>(std::min(free_slots, 1000)), options_.lease_ms,
+        options_.labeler_id, options_.max_wait_ms);
     if (!leased.ok()) {
       Log("warning", "lease_failed",
           "\"server\":" + JsonQuoted(server->address) +
@@ -215,7 +214,8 @@ void PullLoop::Handle(Work& work) {
         case client::LabelOutcome::Kind::kRejected:
           labeler_->counters().labels_rejected.fetch_add(1);
           Log("warning", "label_rejected",
-              "\"query_id\":" + std::to_string(query.id) + ",\"reason\":" + JsonQuoted(outcome.reason));
+              "\"query_id\":" + std::to_string(query.id) +
+                  ",\"reason\":" + JsonQuoted(outcome.reason));
           break;
       }
       return;

@@ -9,14 +9,14 @@
 #include <cstdio>
 #include <thread>
 
-#include "services/common/grpc_support.h"
-#include "services/common/http_server.h"
-#include "services/common/log.h"
-#include "services/common/metrics.h"
+#include "common/log.h"
+#include "common/metrics.h"
 #include "services/labeler/cli_options.h"
 #include "services/labeler/commands.h"
 #include "services/labeler/labeler_service.h"
 #include "services/labeler/pull_loop.h"
+#include "services/server_support/grpc_support.h"
+#include "services/server_support/http_server.h"
 #include "storage/database.h"
 
 namespace ar3l::labeler {

@@ -5,7 +5,7 @@
 #include <ctime>
 #include <nlohmann/json.hpp>
 
-#include "services/common/codec.h"
+#include "common/codec.h"
 #include "services/labeler/prompts.h"
 
 namespace ar3l::labeler {

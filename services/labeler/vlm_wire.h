@@ -11,7 +11,7 @@
 #include <string_view>
 #include <vector>
 
-#include "services/common/status.h"
+#include "common/status.h"
 #include "services/labeler/http_client.h"
 
 namespace ar3l::labeler {
@@ -57,9 +57,9 @@ struct ChatReply {
   uint32_t output_tokens = 0;
 
   Failure failure = Failure::kNone;
-  StatusCode failure_code = StatusCode::kOk;  // the gRPC code a caller should see
-  std::string failure_reason;                 // provider's message, API keys redacted
-  bool rate_limited = false;                  // HTTP 429 (any kind)
+  StatusCode failure_code = StatusCode::kOk;             // the gRPC code a caller should see
+  std::string failure_reason;                            // provider's message, API keys redacted
+  bool rate_limited = false;                             // HTTP 429 (any kind)
   std::optional<std::chrono::milliseconds> retry_after;  // the server's hint, when given
 };
 

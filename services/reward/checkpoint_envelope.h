@@ -7,7 +7,7 @@
 #include <cstdint>
 #include <string>
 
-#include "services/common/status.h"
+#include "common/status.h"
 
 namespace ar3l::reward {
 

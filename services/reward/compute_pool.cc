@@ -8,7 +8,7 @@
 
 #include <algorithm>
 
-#include "services/common/thread_name.h"
+#include "common/thread_name.h"
 
 namespace ar3l::reward {
 

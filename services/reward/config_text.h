@@ -10,7 +10,7 @@
 #include <system_error>
 #include <type_traits>
 
-#include "services/common/status.h"
+#include "common/status.h"
 
 namespace ar3l::reward {
 

@@ -8,7 +8,7 @@
 #include <string>
 #include <vector>
 
-#include "services/common/status.h"
+#include "common/status.h"
 #include "services/reward/comparison_heads.h"
 #include "services/reward/compute_pool.h"
 #include "services/reward/dual_rule.h"

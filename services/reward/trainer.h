@@ -9,7 +9,7 @@
 #include <memory>
 #include <vector>
 
-#include "services/common/status.h"
+#include "common/status.h"
 #include "services/reward/model_config.h"
 #include "services/reward/reward_models.h"
 #include "services/reward/training_frames.h"

@@ -16,7 +16,7 @@
 #include <unordered_map>
 #include <vector>
 
-#include "services/common/status.h"
+#include "common/status.h"
 
 namespace ar3l::reward {
 

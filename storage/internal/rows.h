@@ -6,7 +6,7 @@
 #include <string>
 #include <string_view>
 
-#include "services/common/status.h"
+#include "common/status.h"
 #include "storage/internal/sqlite.h"
 #include "storage/options.h"
 #include "storage/types.h"

@@ -3,7 +3,7 @@
 
 #include <vector>
 
-#include "services/common/status.h"
+#include "common/status.h"
 #include "storage/internal/sqlite.h"
 
 namespace ar3l::storage::internal {

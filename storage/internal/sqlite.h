@@ -12,7 +12,7 @@
 #include <string_view>
 #include <unordered_map>
 
-#include "services/common/status.h"
+#include "common/status.h"
 
 // Evaluates `expr` (a StatusOr<T>); returns its status on error, else moves the value into
 // `lhs`, which may be a declaration ("auto x") or an existing variable.

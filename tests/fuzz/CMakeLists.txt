@@ -54,7 +54,7 @@ ar3l_add_fuzzer(vlm_wire_helpers SOURCES vlm_wire_helpers_fuzzer.cc LIBS ar3l_fu
 ar3l_add_fuzzer(http_client_reply SOURCES http_client_reply_fuzzer.cc LIBS ar3l_fuzz_labeler)
 ar3l_add_fuzzer(answer_parser SOURCES answer_parser_fuzzer.cc LIBS ar3l_fuzz_labeler)
 ar3l_add_fuzzer(image SOURCES image_fuzzer.cc LIBS ar3l_common)
-ar3l_add_fuzzer(http_request_head SOURCES http_request_head_fuzzer.cc LIBS ar3l_common)
+ar3l_add_fuzzer(http_request_head SOURCES http_request_head_fuzzer.cc LIBS ar3l_server_support)
 ar3l_add_fuzzer(config_text SOURCES config_text_fuzzer.cc LIBS ar3l_fuzz_reward)
 ar3l_add_fuzzer(checkpoint_envelope SOURCES checkpoint_envelope_fuzzer.cc LIBS ar3l_fuzz_reward)
 ar3l_add_fuzzer(proto_requests SOURCES proto_requests_fuzzer.cc proto_mutator.cc

@@ -1,5 +1,5 @@
-// The metrics/health HTTP server's request parsing (services/common/http_server.cc): our own
-// HTTP/1.1 code, facing whatever reaches the metrics port.
+// The metrics/health HTTP server's request parsing (services/server_support/http_server.cc): our
+// own HTTP/1.1 code, facing whatever reaches the metrics port.
 //
 // Input: a first byte picking the mode, then the bytes a client sends:
 //   'P' <head>    ParseHttpRequestHead(head) (the head without its blank line)
@@ -17,8 +17,8 @@
 #include <cctype>
 #include <memory>
 
-#include "services/common/http_server.h"
-#include "services/common/metrics.h"
+#include "common/metrics.h"
+#include "services/server_support/http_server.h"
 #include "tests/fuzz/fuzz_support.h"
 
 using namespace ar3l;

@@ -1,4 +1,4 @@
-// Frame probing, decoding and preparation (services/common/image.cc): ProbeImageSize,
+// Frame probing, decoding and preparation (common/image.cc): ProbeImageSize,
 // DecodeRgb, PrepareFrame, PrepareFrameRgb, and EncodeRgb of what decoded.
 //
 // Input: byte 0 = encoding (bits 0-1: 0 raw, 1 png, 2 jpeg, 3 png), bit 2 = for raw frames,
@@ -11,7 +11,7 @@
 #include <opencv2/core/utility.hpp>
 #include <vector>
 
-#include "services/common/image.h"
+#include "common/image.h"
 #include "tests/fuzz/fuzz_support.h"
 
 using namespace ar3l;

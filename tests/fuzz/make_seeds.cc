@@ -16,7 +16,7 @@
 
 #include "ar3l/v1/labeler_service.pb.h"
 #include "ar3l/v1/reward_service.pb.h"
-#include "services/common/image.h"
+#include "common/image.h"
 #include "services/reward/checkpoint_envelope.h"
 #include "services/reward/engine/session_settings.h"
 #include "services/reward/model_config.h"

@@ -30,11 +30,11 @@
 
 #include "ar3l/v1/labeler_service.pb.h"
 #include "ar3l/v1/reward_service.pb.h"
-#include "services/common/image.h"
-#include "services/common/proto_image.h"
+#include "common/image.h"
 #include "services/reward/checkpoint_envelope.h"
 #include "services/reward/engine/batch_input.h"
 #include "services/reward/server/convert.h"
+#include "services/server_support/proto_image.h"
 #include "tests/fuzz/fuzz_support.h"
 #include "tests/fuzz/proto_methods.h"
 #include "tests/fuzz/proto_mutator.h"

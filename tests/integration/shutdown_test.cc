@@ -14,7 +14,7 @@
 #include <vector>
 
 #include "ar3l/v1/reward_service.grpc.pb.h"
-#include "services/common/image.h"
+#include "common/image.h"
 #include "tests/client/server_process.h"
 #include "tests/client/test_frames.h"
 

@@ -10,7 +10,7 @@
 #include <opencv2/core.hpp>
 #include <set>
 
-#include "services/common/image.h"
+#include "common/image.h"
 #include "services/labeler/batch_export.h"
 #include "services/labeler/batch_job.h"
 #include "services/labeler/eval_report.h"

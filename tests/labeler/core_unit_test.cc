@@ -7,7 +7,7 @@
 #include <regex>
 #include <thread>
 
-#include "services/common/codec.h"
+#include "common/codec.h"
 #include "services/labeler/cli_options.h"
 #include "services/labeler/limits.h"
 #include "services/labeler/scripted_teacher.h"
@@ -51,7 +51,7 @@ TEST(ScriptedTeacherTest, CyclicGroundTruthIsRingWorldsRule) {
   EXPECT_EQ(*teacher.Label(3, 4)->label, 1);   // one step clockwise
   EXPECT_EQ(*teacher.Label(11, 0)->label, 1);  // across the wrap
   EXPECT_EQ(*teacher.Label(4, 3)->label, 0);
-  EXPECT_EQ(*teacher.Label(0, 6)->label, 0);   // exactly half a turn is not "ahead"
+  EXPECT_EQ(*teacher.Label(0, 6)->label, 0);  // exactly half a turn is not "ahead"
   EXPECT_EQ(*teacher.Label(0, 5)->label, 1);
   EXPECT_EQ(*teacher.Label(0, 7)->label, 0);
 }
@@ -130,16 +130,19 @@ TEST(WireFormatTest, OpenAiAndAnthropicRequestShapes) {
   auto openai = MakeWireFormat("openai");
   const HttpPost o = (*openai)->BuildRequest(TwoTurnRequest(a, b), "http://localhost:11434/v1", "");
   EXPECT_EQ(o.url, "http://localhost:11434/v1/chat/completions");  // no doubled /v1
-  for (const auto& header : o.headers) EXPECT_NE(header.first, "Authorization");  // no key, none sent
+  for (const auto& header : o.headers)
+    EXPECT_NE(header.first, "Authorization");  // no key, none sent
   const json ob = json::parse(o.body);
-  EXPECT_EQ(ob["messages"][0]["content"][1]["image_url"]["url"], "data:image/png;base64," + Base64Encode("AAA"));
+  EXPECT_EQ(ob["messages"][0]["content"][1]["image_url"]["url"],
+            "data:image/png;base64," + Base64Encode("AAA"));
   EXPECT_EQ(ob["messages"][1]["role"], "assistant");
   EXPECT_EQ(ob["max_tokens"], 64);
   EXPECT_EQ(ob["max_completion_tokens"], 64);
   EXPECT_EQ(ob["temperature"], 0);
 
   auto anthropic = MakeWireFormat("anthropic");
-  const HttpPost an = (*anthropic)->BuildRequest(TwoTurnRequest(a, b), "https://api.anthropic.com", "K");
+  const HttpPost an =
+      (*anthropic)->BuildRequest(TwoTurnRequest(a, b), "https://api.anthropic.com", "K");
   EXPECT_EQ(an.url, "https://api.anthropic.com/v1/messages");
   const json ab = json::parse(an.body);
   EXPECT_EQ(ab["max_tokens"], 64);
@@ -160,14 +163,16 @@ HttpReply Reply(long status, const std::string& body,
 
 TEST(WireFormatTest, GeminiRepliesAndErrors) {
   auto format = MakeWireFormat("gemini").value();
-  ChatReply ok = format->ParseReply(Reply(200, R"({"candidates":[{"content":{"parts":[{"text":"2"}]},
+  ChatReply ok =
+      format->ParseReply(Reply(200, R"({"candidates":[{"content":{"parts":[{"text":"2"}]},
       "finishReason":"STOP"}],"usageMetadata":{"promptTokenCount":530,"candidatesTokenCount":1}})"));
   EXPECT_EQ(ok.failure, Failure::kNone);
   EXPECT_EQ(ok.text, "2");
   EXPECT_EQ(ok.input_tokens, 530u);
   EXPECT_EQ(ok.output_tokens, 1u);
 
-  ChatReply blocked = format->ParseReply(Reply(200, R"({"promptFeedback":{"blockReason":"SAFETY"}})"));
+  ChatReply blocked =
+      format->ParseReply(Reply(200, R"({"promptFeedback":{"blockReason":"SAFETY"}})"));
   EXPECT_TRUE(blocked.blocked);
   EXPECT_EQ(blocked.block_reason, "SAFETY");
 
@@ -185,16 +190,19 @@ TEST(WireFormatTest, GeminiRepliesAndErrors) {
   EXPECT_EQ(daily.failure, Failure::kBackendPaused);
   EXPECT_EQ(daily.failure_code, StatusCode::kResourceExhausted);
 
-  ChatReply bad_key = format->ParseReply(Reply(400, R"({"error":{"code":400,"message":"API key not valid"}})"));
+  ChatReply bad_key =
+      format->ParseReply(Reply(400, R"({"error":{"code":400,"message":"API key not valid"}})"));
   EXPECT_EQ(bad_key.failure, Failure::kQueryFailed);
   EXPECT_EQ(format->ParseReply(Reply(401, "{}")).failure, Failure::kBackendPaused);
   EXPECT_EQ(format->ParseReply(Reply(503, "overloaded")).failure, Failure::kRetryable);
-  EXPECT_EQ(format->ParseReply(Reply(200, R"({"candidates":[{"content":)")).failure, Failure::kRetryable);
+  EXPECT_EQ(format->ParseReply(Reply(200, R"({"candidates":[{"content":)")).failure,
+            Failure::kRetryable);
 }
 
 TEST(WireFormatTest, OpenAiAndAnthropicErrors) {
   auto openai = MakeWireFormat("openai").value();
-  ChatReply quota = openai->ParseReply(Reply(429, R"({"error":{"message":"You exceeded your current quota",
+  ChatReply quota =
+      openai->ParseReply(Reply(429, R"({"error":{"message":"You exceeded your current quota",
       "type":"insufficient_quota","param":null,"code":"insufficient_quota"}})"));
   EXPECT_EQ(quota.failure, Failure::kBackendPaused);
   ChatReply limited = openai->ParseReply(
@@ -229,7 +237,8 @@ TEST(WireFormatTest, RedactsKeysAndParsesHints) {
   EXPECT_EQ(wire::RedactSecrets("Incorrect API key provided: sk-abc123456789xyz."),
             "Incorrect API key provided: [redacted].");
   EXPECT_EQ(wire::RedactSecrets("key AIzaSyA1234567890abcdef is bad"), "key [redacted] is bad");
-  EXPECT_EQ(wire::RedactSecrets("token my-secret-token here", "my-secret-token"), "token [redacted] here");
+  EXPECT_EQ(wire::RedactSecrets("token my-secret-token here", "my-secret-token"),
+            "token [redacted] here");
   EXPECT_EQ(wire::ParseDurationString("48s")->count(), 48000);
   EXPECT_FALSE(wire::ParseDurationString("48").has_value());
   EXPECT_FALSE(wire::ParseDurationString("-1s").has_value());

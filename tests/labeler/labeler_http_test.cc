@@ -11,7 +11,7 @@
 #include <sstream>
 #include <thread>
 
-#include "services/common/codec.h"
+#include "common/codec.h"
 #include "services/labeler/labeler.h"
 #include "storage/database.h"
 #include "tests/labeler/fake_vlm.h"
@@ -53,7 +53,9 @@ class LabelerHttpTest : public ::testing::Test {
   BackendConfig Backend(const std::string& kind) {
     BackendConfig config;
     config.kind = kind;
-    config.model = kind == "gemini" ? "gemini-2.0-flash" : kind == "openai" ? "gpt-4.1-nano" : "claude-x";
+    config.model = kind == "gemini"   ? "gemini-2.0-flash"
+                   : kind == "openai" ? "gpt-4.1-nano"
+                                      : "claude-x";
     config.base_url = fake_.base_url();
     config.api_key = kKey;
     config.max_output_tokens = 64;
@@ -102,7 +104,8 @@ TEST_F(LabelerHttpTest, EveryProviderAndPromptStyleGivesTheFakesVerdict) {
         fake_.Configure({{"unknown_answer", answer}});
         auto result = labeler->LabelPair(Pair(style));
         ASSERT_TRUE(result.ok()) << kind << " " << style << ": " << result.status().ToString();
-        ASSERT_TRUE(result->label.has_value()) << kind << " " << style << ": " << result->invalid_reason;
+        ASSERT_TRUE(result->label.has_value())
+            << kind << " " << style << ": " << result->invalid_reason;
         EXPECT_EQ(*result->label, answer == "second" ? 1 : 0) << kind << " " << style;
         EXPECT_EQ(result->raw_answers.size(), size_t(turns)) << kind << " " << style;
         EXPECT_EQ(result->attempts, uint32_t(turns));

@@ -8,7 +8,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <random>
 
-#include "services/common/image.h"
+#include "common/image.h"
 #include "services/reward/reward_models.h"
 #include "services/reward/trainer.h"
 #include "tests/support/synthetic_frames.h"

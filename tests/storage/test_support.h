@@ -9,7 +9,7 @@
 #include <memory>
 #include <string>
 
-#include "services/common/status.h"
+#include "common/status.h"
 #include "storage/database.h"
 
 namespace ar3l::storage::testing {

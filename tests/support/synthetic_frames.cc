@@ -5,7 +5,7 @@
 #include <random>
 #include <stdexcept>
 
-#include "services/common/image.h"
+#include "common/image.h"
 
 namespace ar3l::testing {
 

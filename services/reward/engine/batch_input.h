@@ -7,8 +7,8 @@
 #include <cstdint>
 #include <vector>
 
-#include "services/common/image.h"
-#include "services/common/status.h"
+#include "common/image.h"
+#include "common/status.h"
 #include "services/reward/compute_pool.h"
 #include "services/reward/engine/pass_scoring.h"
 #include "services/reward/model_config.h"

@@ -4,7 +4,7 @@
 #include <cstddef>
 #include <cstdint>
 
-#include "services/common/image.h"
+#include "common/image.h"
 #include "services/reward/compute_pool.h"
 
 namespace ar3l::reward {

@@ -9,8 +9,8 @@
 #include <string_view>
 #include <vector>
 
-#include "services/common/image.h"
-#include "services/common/status.h"
+#include "common/image.h"
+#include "common/status.h"
 #include "services/reward/dual_rule.h"
 #include "services/reward/engine/env_streams.h"
 #include "services/reward/reward_models.h"

@@ -10,7 +10,7 @@
 #include <memory>
 #include <vector>
 
-#include "services/common/status.h"
+#include "common/status.h"
 #include "services/reward/engine/engine_limits.h"
 #include "services/reward/engine/env_streams.h"
 #include "services/reward/engine/pass_scoring.h"

@@ -10,7 +10,7 @@
 #include <unordered_map>
 #include <vector>
 
-#include "services/common/image.h"
+#include "common/image.h"
 
 namespace ar3l::reward {
 

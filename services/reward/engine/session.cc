@@ -5,7 +5,7 @@
 #include <cstdio>
 #include <iterator>
 
-#include "services/common/thread_name.h"
+#include "common/thread_name.h"
 #include "services/reward/engine/stored_frames.h"
 #include "services/reward/trainer.h"
 

@@ -18,8 +18,8 @@
 #include <thread>
 #include <vector>
 
-#include "services/common/image.h"
-#include "services/common/status.h"
+#include "common/image.h"
+#include "common/status.h"
 #include "services/reward/compute_pool.h"
 #include "services/reward/engine/batch_input.h"
 #include "services/reward/engine/engine_limits.h"

@@ -2,7 +2,7 @@
 
 #include <random>
 
-#include "services/common/thread_name.h"
+#include "common/thread_name.h"
 #include "services/reward/engine/stored_frames.h"
 
 namespace ar3l::reward {

@@ -5,7 +5,7 @@
 #include <cstdint>
 #include <string>
 
-#include "services/common/status.h"
+#include "common/status.h"
 #include "services/reward/dual_rule.h"
 #include "services/reward/model_config.h"
 

@@ -1,7 +1,7 @@
 // Frames as storage keeps them, seen through the image module's types.
 #pragma once
 
-#include "services/common/image.h"
+#include "common/image.h"
 #include "storage/types.h"
 
 namespace ar3l::reward {

@@ -3,8 +3,8 @@
 #include <cmath>
 #include <random>
 
-#include "services/common/proto_image.h"
 #include "services/reward/engine/stored_frames.h"
+#include "services/server_support/proto_image.h"
 
 namespace ar3l::reward::server {
 

@@ -9,8 +9,8 @@
 #include <vector>
 
 #include "ar3l/v1/reward_service.pb.h"
-#include "services/common/image.h"
-#include "services/common/status.h"
+#include "common/image.h"
+#include "common/status.h"
 #include "services/reward/engine/pass_scoring.h"
 #include "services/reward/engine/session_settings.h"
 #include "services/reward/reward_models.h"

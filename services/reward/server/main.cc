@@ -15,14 +15,14 @@
 #include <sstream>
 #include <thread>
 
-#include "services/common/grpc_support.h"
-#include "services/common/http_server.h"
-#include "services/common/log.h"
-#include "services/common/mapped_file_fault.h"
-#include "services/common/metrics.h"
+#include "common/log.h"
+#include "common/metrics.h"
 #include "services/reward/engine/session_manager.h"
 #include "services/reward/server/reward_service.h"
 #include "services/reward/server/server_options.h"
+#include "services/server_support/grpc_support.h"
+#include "services/server_support/http_server.h"
+#include "services/server_support/mapped_file_fault.h"
 
 namespace ar3l::reward::server {
 namespace {
@@ -163,7 +163,8 @@ int Run(const ServerOptions& options) {
   const bool drained = service.WaitUntilIdle(grace_end);
   // How long responses still being written get once gRPC shuts down: a moment (not the whole
   // grace period, which idle streams would otherwise take).
-  auto answers_end = std::min(grace_end, std::chrono::system_clock::now() + std::chrono::seconds(1));
+  auto answers_end =
+      std::min(grace_end, std::chrono::system_clock::now() + std::chrono::seconds(1));
   if (!drained) {
     Log("warning", "shutdown_grace_expired", "");
     // A Train stops at its next update, checkpoints and answers UNAVAILABLE: wait for that

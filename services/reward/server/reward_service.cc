@@ -16,10 +16,10 @@
 #include <string>
 #include <thread>
 
-#include "services/common/grpc_support.h"
-#include "services/common/proto_image.h"
 #include "services/reward/engine/batch_input.h"
 #include "services/reward/server/convert.h"
+#include "services/server_support/grpc_support.h"
+#include "services/server_support/proto_image.h"
 
 namespace ar3l::reward::server {
 namespace {

@@ -15,7 +15,7 @@
 #include <vector>
 
 #include "ar3l/v1/reward_service.grpc.pb.h"
-#include "services/common/metrics.h"
+#include "common/metrics.h"
 #include "services/reward/engine/session_manager.h"
 #include "services/reward/server/convert.h"
 

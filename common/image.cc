@@ -1,4 +1,4 @@
-#include "services/common/image.h"
+#include "common/image.h"
 
 #include <png.h>
 

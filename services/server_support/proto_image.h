@@ -4,8 +4,8 @@
 #include <string>
 
 #include "ar3l/v1/common.pb.h"
-#include "services/common/image.h"
-#include "services/common/status.h"
+#include "common/image.h"
+#include "common/status.h"
 
 namespace ar3l {
 

@@ -8,7 +8,7 @@
 #include <opencv2/core.hpp>
 #include <string>
 
-#include "services/common/status.h"
+#include "common/status.h"
 
 namespace ar3l {
 

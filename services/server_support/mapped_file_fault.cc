@@ -1,4 +1,4 @@
-#include "services/common/mapped_file_fault.h"
+#include "services/server_support/mapped_file_fault.h"
 
 #include <fcntl.h>
 #include <signal.h>

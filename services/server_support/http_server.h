@@ -22,7 +22,7 @@
 #include <utility>
 #include <vector>
 
-#include "services/common/status.h"
+#include "common/status.h"
 
 namespace ar3l {
 

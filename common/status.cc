@@ -1,4 +1,4 @@
-#include "services/common/status.h"
+#include "common/status.h"
 
 namespace ar3l {
 

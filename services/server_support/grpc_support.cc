@@ -1,4 +1,4 @@
-#include "services/common/grpc_support.h"
+#include "services/server_support/grpc_support.h"
 
 #include <grpcpp/impl/server_builder_option.h>
 #include <grpcpp/impl/server_builder_plugin.h>

@@ -1,4 +1,4 @@
-#include "services/common/http_server.h"
+#include "services/server_support/http_server.h"
 
 #include <arpa/inet.h>
 #include <gtest/gtest.h>
@@ -17,7 +17,7 @@
 #include <utility>
 #include <vector>
 
-#include "services/common/metrics.h"
+#include "common/metrics.h"
 
 namespace ar3l {
 namespace {

@@ -18,7 +18,7 @@
 #include <string_view>
 #include <vector>
 
-#include "services/common/status.h"
+#include "common/status.h"
 
 namespace ar3l {
 

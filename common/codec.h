@@ -5,7 +5,7 @@
 #include <string>
 #include <string_view>
 
-#include "services/common/status.h"
+#include "common/status.h"
 
 namespace ar3l {
 

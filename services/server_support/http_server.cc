@@ -1,4 +1,4 @@
-#include "services/common/http_server.h"
+#include "services/server_support/http_server.h"
 
 #include <arpa/inet.h>
 #include <fcntl.h>
@@ -18,7 +18,7 @@
 #include <mutex>
 #include <thread>
 
-#include "services/common/metrics.h"
+#include "common/metrics.h"
 
 namespace ar3l {
 namespace {

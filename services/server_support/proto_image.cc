@@ -1,4 +1,4 @@
-#include "services/common/proto_image.h"
+#include "services/server_support/proto_image.h"
 
 namespace ar3l {
 

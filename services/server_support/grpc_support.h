@@ -13,8 +13,8 @@
 #include <string>
 #include <utility>
 
-#include "services/common/http_server.h"
-#include "services/common/status.h"
+#include "common/status.h"
+#include "services/server_support/http_server.h"
 
 namespace ar3l {
 

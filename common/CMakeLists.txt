@@ -1,0 +1,14 @@
+# ar3l_common: what storage/ and services/ both stand on: error values (status.h), image
+# probe/decode/resize/encode (image.h), base64 and SHA-256 (codec.h), JSON-line logs (log.h),
+# the Prometheus registry (metrics.h) and thread names (thread_name.h). Nothing here knows
+# gRPC, SQLite or LibTorch.
+add_library(ar3l_common
+  status.cc
+  codec.cc
+  log.cc
+  image.cc
+  metrics.cc
+)
+target_include_directories(ar3l_common PUBLIC ${PROJECT_SOURCE_DIR})
+find_package(OpenSSL REQUIRED)
+target_link_libraries(ar3l_common PUBLIC ar3l_opencv PRIVATE OpenSSL::Crypto PNG::PNG JPEG::JPEG)
