@@ -25,6 +25,18 @@ endif()
 
 add_compile_options(-Wall -Wextra -Wno-unused-parameter)
 
+# AR3L_THREAD_SAFETY=ON (clang) checks the AR3L_GUARDED_BY / AR3L_REQUIRES annotations
+# (common/thread_annotations.h) as errors. `make thread-safety` builds the product's libraries
+# and binaries so in build-tsa/; it is part of `make test`.
+option(AR3L_THREAD_SAFETY "clang -Wthread-safety as errors" OFF)
+if(AR3L_THREAD_SAFETY)
+  if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "AR3L_THREAD_SAFETY needs clang: configure with "
+                        "-DCMAKE_C_COMPILER=clang -DCMAKE_CXX_COMPILER=clang++")
+  endif()
+  add_compile_options(-Wthread-safety -Werror=thread-safety)
+endif()
+
 # AR3L_FUZZ=ON configures only the libFuzzer targets of tests/fuzz (clang; every library they
 # use is compiled with -fsanitize=fuzzer-no-link,address,undefined, the targets are linked
 # with -fsanitize=fuzzer,address,undefined; no LibTorch, GoogleTest or benchmark). `make fuzz`

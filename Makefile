@@ -18,8 +18,13 @@ FUZZ_SMOKE_SECONDS ?= 20
 FUZZ_JOBS ?= 2
 FUZZ_TARGETS ?=
 
+# The thread-safety check: the product's libraries and binaries built with clang and
+# -Wthread-safety as errors (AR3L_THREAD_SAFETY, top-level CMakeLists.txt), Debug so it builds
+# quickly; nothing is run. Part of `make test`.
+TSA_BUILD ?= build-tsa
+
 .PHONY: all deps configure build test test-cpp test-python test-fuzz bench soak demo cartpole \
-        format clean sanitize fuzz fuzz-deps fuzz-build fuzz-seeds
+        format clean sanitize fuzz fuzz-deps fuzz-build fuzz-seeds thread-safety
 
 all: build
 
@@ -35,7 +40,7 @@ build: configure
 	cmake --build $(BUILD) -j $(JOBS)
 
 test: build
-	@$(MAKE) --no-print-directory test-cpp test-python test-fuzz
+	@$(MAKE) --no-print-directory test-cpp test-python test-fuzz thread-safety
 
 test-cpp:
 	ctest --test-dir $(BUILD) --output-on-failure -j 2
@@ -52,6 +57,13 @@ test-fuzz: fuzz-build
 
 fuzz: fuzz-build
 	tests/fuzz/run-fuzzers $(FUZZ_BUILD) $(FUZZ_SECONDS) $(FUZZ_JOBS) $(FUZZ_TARGETS)
+
+$(TSA_BUILD)/build.ninja: CMakeLists.txt | fuzz-deps
+	cmake -S . -B $(TSA_BUILD) -G Ninja -DCMAKE_BUILD_TYPE=Debug -DAR3L_THREAD_SAFETY=ON \
+	  -DCMAKE_C_COMPILER=clang -DCMAKE_CXX_COMPILER=clang++
+
+thread-safety: fuzz-deps $(TSA_BUILD)/build.ninja
+	cmake --build $(TSA_BUILD) -j $(JOBS) --target ar3l-reward-server ar3l-labeler
 
 fuzz-deps:
 	@scripts/install-deps --fuzz
@@ -116,7 +128,7 @@ format:
 	clang-format -i $$(git ls-files '*.cc' '*.h')
 
 clean:
-	rm -rf $(BUILD) $(FUZZ_BUILD)
+	rm -rf $(BUILD) $(FUZZ_BUILD) $(TSA_BUILD)
 
 # The container images (docker/Dockerfile) built with podman, the compose stack
 # (docker/compose.yaml) started, an end-to-end job run against it from the host, and the
