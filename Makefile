@@ -23,7 +23,7 @@ FUZZ_TARGETS ?=
 # quickly; nothing is run. Part of `make test`.
 TSA_BUILD ?= build-tsa
 
-.PHONY: all deps configure build test test-cpp test-python test-fuzz bench soak demo cartpole \
+.PHONY: all deps configure build build-job test test-cpp test-python test-fuzz bench soak demo cartpole \
         format clean sanitize fuzz fuzz-deps fuzz-build fuzz-seeds thread-safety
 
 all: build
@@ -38,6 +38,12 @@ configure: deps $(BUILD)/build.ninja
 
 build: configure
 	cmake --build $(BUILD) -j $(JOBS)
+
+# What `make demo`, `make cartpole` and `make soak` run: the two servers and the Python stubs,
+# not the test suites and benchmarks (those are ~40% of a full build).
+JOB_TARGETS := ar3l-reward-server ar3l-labeler ar3l_proto_python
+build-job: configure
+	cmake --build $(BUILD) -j $(JOBS) --target $(JOB_TARGETS)
 
 test: build
 	@$(MAKE) --no-print-directory test-cpp test-python test-fuzz thread-safety
@@ -92,7 +98,7 @@ bench: build
 # SOAK_ARGS=... passes more flags (tests/soak/run_soak.py --help), e.g.
 # `make soak SOAK_MINUTES=4 SOAK_ARGS="--kill-every 60 --warmup 30"`.
 SOAK_MINUTES ?= 30
-soak: build
+soak: build-job
 	PYTHONPATH=$(BUILD)/python:clients/python $(PYTHON) tests/soak/run_soak.py \
 	  --build $(BUILD) --minutes $(SOAK_MINUTES) $(SOAK_ARGS)
 
@@ -103,7 +109,7 @@ soak: build
 # absolute, relative and dual rewards (3 seeds each), and the results go to demo-results/
 # (ringworld.json, ringworld.png). DEMO_ARGS=... passes more flags (run_demo.py --help).
 # See examples/ringworld/README.md.
-demo: build
+demo: build-job
 	PYTHONPATH=$(BUILD)/python:clients/python $(PYTHON) examples/ringworld/run_demo.py \
 	  --build $(BUILD) $(if $(VLM),--vlm $(VLM)) $(if $(VLM_MODEL),--model $(VLM_MODEL)) $(DEMO_ARGS)
 
@@ -115,7 +121,7 @@ demo: build
 # the oracle (ground-truth reward) and random rows, 3 seeds each; the table, then
 # demo-results/cartpole.json and cartpole.png. About 40 minutes on 2 cores.
 # CARTPOLE_ARGS=... passes more flags (run_cartpole.py --help). See examples/cartpole/README.md.
-cartpole: build
+cartpole: build-job
 	PYTHONPATH=$(BUILD)/python:clients/python $(PYTHON) examples/cartpole/run_cartpole.py \
 	  --build $(BUILD) $(if $(VLM),--vlm $(VLM)) $(if $(VLM_MODEL),--model $(VLM_MODEL)) $(CARTPOLE_ARGS)
 
