@@ -12,3 +12,9 @@ add_library(ar3l_common
 target_include_directories(ar3l_common PUBLIC ${PROJECT_SOURCE_DIR})
 find_package(OpenSSL REQUIRED)
 target_link_libraries(ar3l_common PUBLIC ar3l_opencv PRIVATE OpenSSL::Crypto PNG::PNG JPEG::JPEG)
+# log.cc: spdlog (Debian libspdlog-dev, with its fmt from libfmt-dev) compiled in header-only,
+# both spdlog and fmt, so that the binaries need no libspdlog/libfmt at run time (nothing to add
+# to scripts/runtime-packages.txt). Only log.cc includes spdlog; log.h does not.
+find_package(spdlog CONFIG REQUIRED)
+target_compile_definitions(ar3l_common PRIVATE SPDLOG_HEADER_ONLY SPDLOG_FMT_EXTERNAL)
+target_link_libraries(ar3l_common PRIVATE fmt::fmt-header-only)

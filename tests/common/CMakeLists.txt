@@ -3,3 +3,6 @@ ar3l_add_test(common_image_tests SOURCES image_test.cc LIBS ar3l_common PNG::PNG
 
 # Prometheus metrics registry and text rendering.
 ar3l_add_test(common_metrics_tests SOURCES metrics_test.cc LIBS ar3l_common)
+
+# JSON-line logs on spdlog: exact lines of both LogEvent overloads, JsonQuoted, the threshold.
+ar3l_add_test(common_log_tests SOURCES log_test.cc LIBS ar3l_common)
