@@ -12,7 +12,10 @@
 #                         service: #include "grpc/health/v1/health.grpc.pb.h". Separate from
 #                         ar3l_proto because servers get the health service from grpc++ itself.
 #   ar3l_proto_python     (ALL) Python modules in ${CMAKE_BINARY_DIR}/python/ar3l_pb/v1/,
-#                         imported as `from ar3l_pb.v1 import reward_service_pb2`.
+#                         imported as `from ar3l_pb.v1 import reward_service_pb2`, and the
+#                         grpc.health.v1 ones in .../ar3l_pb/grpc_health/v1/ (`from
+#                         ar3l_pb.grpc_health.v1 import health_pb2, health_pb2_grpc`), which
+#                         the Python client's health_check uses.
 #   ar3l_proto_descriptor_set
 #                         ${CMAKE_CURRENT_BINARY_DIR}/ar3l_v1.desc: a FileDescriptorSet with
 #                         source info (the doc comments), for docs/api.md and the proto test.
@@ -134,21 +137,31 @@ endforeach()
 foreach(module IN LISTS py_modules)
   list(APPEND py_outputs "${py_out_dir}/${module}")
 endforeach()
+# grpc.health.v1 (for the client's health_check), as the subpackage ar3l_pb.grpc_health.v1.
+set(py_health_dir "${AR3L_PYTHON_DIR}/ar3l_pb/grpc_health")
+set(py_health_modules health_pb2.py health_pb2.pyi health_pb2_grpc.py)
+list(APPEND py_outputs "${py_health_dir}/__init__.py" "${py_health_dir}/v1/__init__.py")
+foreach(module IN LISTS py_health_modules)
+  list(APPEND py_outputs "${py_health_dir}/v1/${module}")
+endforeach()
 
 add_custom_command(
   OUTPUT ${py_outputs}
   COMMAND "${CMAKE_COMMAND}" -E rm -rf "${py_raw_dir}"
   COMMAND "${CMAKE_COMMAND}" -E make_directory "${py_raw_dir}"
   COMMAND "${AR3L_PROTOC}" "--proto_path=${AR3L_PROTO_ROOT}" "--python_out=${py_raw_dir}"
-          "--pyi_out=${py_raw_dir}" ${AR3L_PROTO_FILES}
+          "--pyi_out=${py_raw_dir}" ${AR3L_PROTO_FILES} ${health_proto_file}
   COMMAND "${AR3L_PROTOC}" "--proto_path=${AR3L_PROTO_ROOT}" "--grpc_python_out=${py_raw_dir}"
           "--plugin=protoc-gen-grpc_python=${AR3L_GRPC_PYTHON_PLUGIN}"
-          ${AR3L_PROTO_SERVICE_FILES}
+          ${AR3L_PROTO_SERVICE_FILES} ${health_proto_file}
   COMMAND "${CMAKE_COMMAND}" "-DIN_DIR=${py_raw_dir}/ar3l/v1" "-DOUT_DIR=${AR3L_PYTHON_DIR}"
           "-DMODULES=${py_modules}" -P "${CMAKE_CURRENT_SOURCE_DIR}/cmake/python_package.cmake"
+  COMMAND "${CMAKE_COMMAND}" "-DIN_DIR=${py_raw_dir}/grpc/health/v1" "-DOUT_DIR=${AR3L_PYTHON_DIR}"
+          "-DMODULES=${py_health_modules}" -DPROTO_PACKAGE=grpc.health.v1
+          -DSUBPACKAGE=grpc_health.v1 -P "${CMAKE_CURRENT_SOURCE_DIR}/cmake/python_package.cmake"
   WORKING_DIRECTORY "${AR3L_PROTO_ROOT}"
-  DEPENDS ${proto_sources} "${AR3L_PROTOC}" "${AR3L_GRPC_PYTHON_PLUGIN}"
-          "${CMAKE_CURRENT_SOURCE_DIR}/cmake/python_package.cmake"
-  COMMENT "Generating Python stubs of ar3l.v1 (package ar3l_pb)"
+  DEPENDS ${proto_sources} "${AR3L_PROTO_ROOT}/${health_proto_file}" "${AR3L_PROTOC}"
+          "${AR3L_GRPC_PYTHON_PLUGIN}" "${CMAKE_CURRENT_SOURCE_DIR}/cmake/python_package.cmake"
+  COMMENT "Generating Python stubs of ar3l.v1 and grpc.health.v1 (package ar3l_pb)"
   VERBATIM)
 add_custom_target(ar3l_proto_python ALL DEPENDS ${py_outputs})

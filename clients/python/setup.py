@@ -5,12 +5,16 @@ The package imports the generated stubs of ``proto/ar3l/v1`` as the top-level pa
 ``build_py`` generates them into the wheel with ``protoc --python_out`` and
 ``protoc --grpc_python_out --plugin=protoc-gen-grpc_python=$(which grpc_python_plugin)``, and
 rewrites the module paths ``ar3l.v1`` -> ``ar3l_pb.v1`` exactly like the CMake build
-(``proto/cmake/python_package.cmake``), so that the stubs do not clash with this package.
+(``proto/cmake/python_package.cmake``), so that the stubs do not clash with this package. The
+standard ``grpc.health.v1`` (``proto/grpc/health/v1/health.proto``, used by
+``RewardClient.health_check``) goes the same way into ``ar3l_pb.grpc_health.v1``, with a
+descriptor pool of its own (so that grpcio-health-checking's copy may be imported too).
 
 Where things come from:
 
-* the .proto files: ``$AR3L_PROTO_DIR``, else ``proto/`` beside this file (in an sdist),
-  else ``../../proto`` (the repository);
+* the .proto files (``ar3l/v1/*.proto``, ``grpc/health/v1/health.proto``):
+  ``$AR3L_PROTO_DIR``, else ``proto/`` beside this file (in an sdist), else ``../../proto``
+  (the repository);
 * protoc: ``$PROTOC``, else ``protoc`` on PATH (Debian: protobuf-compiler);
 * the gRPC plugin: ``$GRPC_PYTHON_PLUGIN``, else ``grpc_python_plugin`` on PATH (Debian:
   protobuf-compiler-grpc). Without protoc or the plugin, ``python -m grpc_tools.protoc`` is used
@@ -40,16 +44,19 @@ PROTO_FILES = [
     "ar3l/v1/labeler_service.proto",
 ]
 SERVICE_FILES = ["ar3l/v1/reward_service.proto", "ar3l/v1/labeler_service.proto"]
+HEALTH_FILE = "grpc/health/v1/health.proto"
+# (proto package, subpackage of ar3l_pb, own descriptor pool), as proto/cmake/python_package.cmake
+PACKAGES = [("ar3l.v1", "v1", False), ("grpc.health.v1", "grpc_health.v1", True)]
 
 
 def proto_root() -> Path:
-    """The directory that holds ``ar3l/v1/*.proto``."""
+    """The directory that holds ``ar3l/v1/*.proto`` and ``grpc/health/v1/health.proto``."""
     candidates = []
     if os.environ.get("AR3L_PROTO_DIR"):
         candidates.append(Path(os.environ["AR3L_PROTO_DIR"]))
     candidates += [HERE / "proto", HERE.parent.parent / "proto"]
     for candidate in candidates:
-        if all((candidate / f).is_file() for f in PROTO_FILES):
+        if all((candidate / f).is_file() for f in PROTO_FILES + [HEALTH_FILE]):
             return candidate.resolve()
     raise SystemExit(
         "ar3l: cannot find proto/ar3l/v1/*.proto (looked in "
@@ -77,6 +84,7 @@ def _protoc_commands(root: Path, out: Path) -> List[List[str]]:
                 f"--python_out={out}",
                 f"--pyi_out={out}",
                 *PROTO_FILES,
+                HEALTH_FILE,
             ],
             [
                 protoc,
@@ -84,6 +92,7 @@ def _protoc_commands(root: Path, out: Path) -> List[List[str]]:
                 f"--grpc_python_out={out}",
                 f"--plugin=protoc-gen-grpc_python={plugin}",
                 *SERVICE_FILES,
+                HEALTH_FILE,
             ],
         ]
     if importlib.util.find_spec("grpc_tools") is None:
@@ -95,13 +104,14 @@ def _protoc_commands(root: Path, out: Path) -> List[List[str]]:
         )
     base = [sys.executable, "-m", "grpc_tools.protoc", f"--proto_path={root}"]
     return [
-        base + [f"--python_out={out}", f"--pyi_out={out}", *PROTO_FILES],
-        base + [f"--grpc_python_out={out}", *SERVICE_FILES],
+        base + [f"--python_out={out}", f"--pyi_out={out}", *PROTO_FILES, HEALTH_FILE],
+        base + [f"--grpc_python_out={out}", *SERVICE_FILES, HEALTH_FILE],
     ]
 
 
 def generate_stubs(target: Path) -> List[Path]:
-    """Generates the package ``ar3l_pb`` (``ar3l_pb/v1/*_pb2*.py``, ``*.pyi``) under `target`.
+    """Generates the package ``ar3l_pb`` (``ar3l_pb/v1/*_pb2*.py``, ``*.pyi``, and
+    ``ar3l_pb/grpc_health/v1/health_pb2*``) under `target`.
 
     Returns:
         The files written.
@@ -113,22 +123,38 @@ def generate_stubs(target: Path) -> List[Path]:
         raw_dir = Path(raw)
         for command in _protoc_commands(root, raw_dir):
             _run(command)
-        (package / "v1").mkdir(parents=True, exist_ok=True)
-        for source in sorted((raw_dir / "ar3l" / "v1").iterdir()):
-            if source.suffix not in (".py", ".pyi"):
-                continue
-            text = source.read_text(encoding="utf-8")
-            text = re.sub(r"(^|\n)from ar3l\.v1 import ", r"\1from ar3l_pb.v1 import ", text)
-            text = re.sub(r"'ar3l\.v1\.([A-Za-z0-9_]+_pb2)'", r"'ar3l_pb.v1.\1'", text)
-            destination = package / "v1" / source.name
-            destination.write_text(text, encoding="utf-8")
-            written.append(destination)
+        for proto_package, subpackage, own_pool in PACKAGES:
+            sub_dir = package.joinpath(*subpackage.split("."))
+            sub_dir.mkdir(parents=True, exist_ok=True)
+            escaped = re.escape(proto_package)
+            for source in sorted(raw_dir.joinpath(*proto_package.split(".")).iterdir()):
+                if source.suffix not in (".py", ".pyi"):
+                    continue
+                text = source.read_text(encoding="utf-8")
+                text = re.sub(
+                    rf"(^|\n)from {escaped} import ", rf"\1from ar3l_pb.{subpackage} import ", text
+                )
+                text = re.sub(
+                    rf"'{escaped}\.([A-Za-z0-9_]+_pb2)'", rf"'ar3l_pb.{subpackage}.\1'", text
+                )
+                if own_pool:
+                    text = text.replace(
+                        "DESCRIPTOR = _descriptor_pool.Default().",
+                        "_pool = _descriptor_pool.DescriptorPool()\nDESCRIPTOR = _pool.",
+                    )
+                destination = sub_dir / source.name
+                destination.write_text(text, encoding="utf-8")
+                written.append(destination)
     inits = {
         package / "__init__.py": '"""Generated gRPC stubs of the AR3L wire contract '
         '(proto/ar3l/v1). Do not edit."""\n',
         package / "v1" / "__init__.py": '"""ar3l.v1 messages (*_pb2) and gRPC stubs '
         '(*_pb2_grpc), generated by protoc."""\n',
         package / "py.typed": "",
+        package / "grpc_health" / "__init__.py": '"""grpc.health.v1 '
+        '(proto/grpc/health/v1/health.proto), generated. Do not edit."""\n',
+        package / "grpc_health" / "v1" / "__init__.py": '"""grpc.health.v1 messages '
+        '(health_pb2) and stubs (health_pb2_grpc), generated by protoc."""\n',
     }
     for path, text in inits.items():
         path.write_text(text, encoding="utf-8")
@@ -158,7 +184,7 @@ class SdistWithProtos(sdist):
     def make_release_tree(self, base_dir: str, files: List[str]) -> None:
         super().make_release_tree(base_dir, files)
         root: Optional[Path] = proto_root()
-        for name in PROTO_FILES:
+        for name in PROTO_FILES + [HEALTH_FILE]:
             destination = Path(base_dir) / "proto" / name
             destination.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(root / name, destination)

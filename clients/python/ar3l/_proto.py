@@ -1,8 +1,9 @@
-"""Import of the generated ``ar3l.v1`` stubs (package ``ar3l_pb``), with a helpful error.
+"""Import of the generated ``ar3l.v1`` and ``grpc.health.v1`` stubs (package ``ar3l_pb``), with
+a helpful error.
 
 The stubs are not part of this source tree: they are generated from ``proto/ar3l/v1/*.proto``
-by ``protoc`` and ``grpc_python_plugin``, either by the CMake build (into ``build/python``) or
-by ``pip install clients/python`` (into the wheel).
+and ``proto/grpc/health/v1/health.proto`` by ``protoc`` and ``grpc_python_plugin``, either by
+the CMake build (into ``build/python``) or by ``pip install clients/python`` (into the wheel).
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ _HELP = (
 )
 
 try:
+    from ar3l_pb.grpc_health.v1 import health_pb2 as health_pb2
+    from ar3l_pb.grpc_health.v1 import health_pb2_grpc as health_pb2_grpc
     from ar3l_pb.v1 import common_pb2 as common_pb2
     from ar3l_pb.v1 import labeler_service_pb2 as labeler_service_pb2
     from ar3l_pb.v1 import labeler_service_pb2_grpc as labeler_service_pb2_grpc
@@ -28,6 +31,8 @@ except ModuleNotFoundError as error:  # pragma: no cover - exercised by users wi
 
 __all__ = [
     "common_pb2",
+    "health_pb2",
+    "health_pb2_grpc",
     "labeler_service_pb2",
     "labeler_service_pb2_grpc",
     "reward_service_pb2",
