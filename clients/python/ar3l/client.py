@@ -26,9 +26,16 @@ from typing import (
 import grpc
 import numpy as np
 
-from ._proto import common_pb2, reward_service_pb2, reward_service_pb2_grpc
-from .errors import AR3LError, ItemError, invalid_argument, status_code
-from .frames import FramesLike, _as_id, _as_step, _per_item, build_request, split_frames, to_image
+from ._proto import (
+    common_pb2,
+    health_pb2,
+    health_pb2_grpc,
+    reward_service_pb2,
+    reward_service_pb2_grpc,
+)
+from .errors import AR3LError, ItemError, invalid_argument, out_of_order, status_code
+from . import _normalize
+from .frames import FramesLike, build_request, checked_frames, fill_raw_rgb8, to_image
 from .stream import RewardStream
 from .types import (
     FailOutcome,
@@ -53,7 +60,6 @@ LabelLike = Union[QueryLabel, PairLabel, "common_pb2.LabelRecord"]
 FailureLike = Union[QueryFailure, Tuple[int, str]]
 
 _SESSION_METADATA_KEY = "ar3l-session-id"
-_HEALTH_STATUS = {0: "UNKNOWN", 1: "SERVING", 2: "NOT_SERVING", 3: "SERVICE_UNKNOWN"}
 _ENCODINGS = {
     "png": common_pb2.Image.PNG,
     "jpeg": common_pb2.Image.JPEG,
@@ -149,55 +155,15 @@ def _label_chunks(
     """(first index, records) runs of at most _MAX_LABELS_PER_CALL records and about
     ``max_bytes`` serialized; a single larger record goes alone (the server then says why).
     Always yields at least one (possibly empty) run."""
-    start, chunk, size = 0, [], 0
-    for i, record in enumerate(records):
-        record_bytes = record.ByteSize() + 8  # + field tag and length
-        if chunk and (len(chunk) == _MAX_LABELS_PER_CALL or size + record_bytes > max_bytes):
-            yield start, chunk
-            start, chunk, size = i, [], 0
-        chunk.append(record)
-        size += record_bytes
-    yield start, chunk
+    sizes = [record.ByteSize() + 8 for record in records]  # + field tag and length
+    for start, end in _message_bounds(sizes, _MAX_LABELS_PER_CALL, max_bytes):
+        yield start, records[start:end]
 
 
 # The server takes at most this many observations per reward request or relabel message.
 _MAX_OBSERVATIONS_PER_MESSAGE = 4096
 # Bytes of an Observation besides its frame data and ids (tags, lengths, step, width, height).
 _OBSERVATION_OVERHEAD = 40
-
-
-def _frame_bytes(frame: Any, where: str) -> int:
-    """Checks one frame the way :func:`ar3l.to_image` does, without copying its pixels, and
-    returns the size of its image data on the wire."""
-    if isinstance(frame, np.ndarray):
-        if frame.dtype != np.uint8 or frame.ndim != 3 or frame.shape[2] != 3:
-            to_image(frame, where)  # raises (it checks dtype and shape before copying)
-        return int(frame.size)
-    if isinstance(frame, common_pb2.Image):
-        return int(frame.ByteSize())
-    if isinstance(frame, (bytes, bytearray, memoryview)):
-        data = bytes(frame[:8])
-        if not (data.startswith(b"\x89PNG\r\n\x1a\n") or data.startswith(b"\xff\xd8\xff")):
-            to_image(frame, where)  # raises
-        return len(frame)
-    to_image(frame, where)  # raises for any other type
-    return 0  # pragma: no cover
-
-
-def _steps_array(steps: Any, n: int) -> List[int]:
-    """Steps as a list of ints (fast path for integer numpy arrays)."""
-    if steps is None:
-        raise invalid_argument("steps: required (the index of each frame within its episode)")
-    if isinstance(steps, np.ndarray) and steps.ndim == 1 and steps.dtype.kind in "iu":
-        if len(steps) != n:
-            raise invalid_argument(f"steps: {len(steps)} values for {n} frames")
-        if n and steps.dtype.kind == "i" and int(steps.min()) < 0:
-            bad = int(np.flatnonzero(steps < 0)[0])
-            raise invalid_argument(
-                f"steps[{bad}]: {int(steps[bad])} is not a valid step (0..2^64-1)"
-            )
-        return steps.astype(np.uint64).tolist()
-    return _per_item(steps, n, "steps", lambda i: 0, _as_step)
 
 
 def _message_bounds(sizes: Sequence[int], max_count: int, max_bytes: int) -> List[Tuple[int, int]]:
@@ -306,11 +272,7 @@ class RewardClient:
         else:
             self._channel = grpc.insecure_channel(address, options=options)
         self._stub = reward_service_pb2_grpc.RewardServiceStub(self._channel)
-        self._health = self._channel.unary_unary(
-            "/grpc.health.v1.Health/Check",
-            request_serializer=_encode_health_request,
-            response_deserializer=_decode_health_response,
-        )
+        self._health = health_pb2_grpc.HealthStub(self._channel)
 
     # ---- plumbing --------------------------------------------------------------------------
     @property
@@ -386,7 +348,19 @@ class RewardClient:
         Raises:
             AR3LError: e.g. NOT_FOUND for a service the server does not know.
         """
-        return self._call(self._health, service)
+        try:
+            if not isinstance(service, str):
+                raise TypeError(service)
+            request = health_pb2.HealthCheckRequest(service=service)
+        except (TypeError, ValueError):  # not a str, or not UTF-8: what gRPC says when the
+            # request does not serialize
+            raise AR3LError(grpc.StatusCode.INTERNAL, "Exception serializing request!") from None
+        response = self._call(self._health.Check, request)
+        status = int(response.status)
+        try:
+            return health_pb2.HealthCheckResponse.ServingStatus.Name(status)
+        except ValueError:  # a status newer than this proto
+            return f"STATUS_{status}"
 
     # ---- sessions --------------------------------------------------------------------------
     def create_session(
@@ -607,32 +581,19 @@ class RewardClient:
         if int(chunk_bytes) <= 0:
             raise invalid_argument("chunk_bytes: must be positive")
         if min_version is not None:
-            min_version = _as_step(min_version, "min_version")
+            min_version = _normalize.as_step(min_version, "min_version")
 
         # Everything is checked before anything is sent; pixels are copied message by message.
-        if isinstance(frames, np.ndarray) and frames.ndim == 4:
-            if frames.dtype != np.uint8 or frames.shape[3] != 3:
-                raise invalid_argument(
-                    f"frames: expected a uint8 (N, H, W, 3) RGB batch, got dtype {frames.dtype} "
-                    f"shape {frames.shape}"
-                )
-            items: Sequence[Any] = frames
-            n = len(frames)
-            frame_sizes: Sequence[int] = [int(np.prod(frames.shape[1:]))] * n
-        else:
-            items = split_frames(frames)
-            n = len(items)
-            frame_sizes = [_frame_bytes(f, f"frames[{i}]") for i, f in enumerate(items)]
-        envs = _per_item(env_ids, n, "env_ids", str, _as_id)
-        episodes = _per_item(episode_ids, n, "episode_ids", lambda i: "", _as_id)
-        step_list = _steps_array(steps, n)
+        items, frame_sizes = checked_frames(frames)
+        n = len(items)
+        envs, episodes = _normalize.ids(env_ids, episode_ids, n)
+        step_list = _normalize.steps_list(steps, n)
         sizes = [
             frame_sizes[i] + len(envs[i]) + len(episodes[i]) + _OBSERVATION_OVERHEAD
             for i in range(n)
         ]
         bounds = _message_bounds(sizes, int(chunk_frames), int(chunk_bytes))
 
-        raw = common_pb2.Image.RAW_RGB8
         generator_error: List[BaseException] = []
         stop = threading.Event()
 
@@ -653,11 +614,7 @@ class RewardClient:
                         )
                         frame = items[i]
                         if isinstance(frame, np.ndarray):
-                            image = obs.frame
-                            image.encoding = raw
-                            image.height = int(frame.shape[0])
-                            image.width = int(frame.shape[1])
-                            image.data = np.ascontiguousarray(frame).tobytes()
+                            fill_raw_rgb8(obs.frame, frame)
                         else:
                             obs.frame.CopyFrom(to_image(frame, f"frames[{i}]"))
                     yield request
@@ -683,12 +640,7 @@ class RewardClient:
                     )
                 start, end = bounds[received]
                 if int(response.request_id) != received:
-                    raise AR3LError(
-                        grpc.StatusCode.INTERNAL,
-                        f"RelabelRewards answered request_id {response.request_id} where "
-                        f"{received} was next: responses out of request order",
-                        request_id=int(response.request_id),
-                    )
+                    raise out_of_order("RelabelRewards", response.request_id, received)
                 if len(response.items) != end - start:
                     raise AR3LError(
                         grpc.StatusCode.INTERNAL,
@@ -1141,59 +1093,3 @@ class Session:
     def stats(self) -> "reward_service_pb2.Stats":
         """This session's counters and gauges; see :meth:`RewardClient.stats`."""
         return self._client.stats(self._id)
-
-
-# ---- grpc.health.v1 by hand (Debian ships no grpc_health module) ---------------------------
-def _encode_varint(value: int) -> bytes:
-    out = bytearray()
-    while True:
-        byte = value & 0x7F
-        value >>= 7
-        if value:
-            out.append(byte | 0x80)
-        else:
-            out.append(byte)
-            return bytes(out)
-
-
-def _encode_health_request(service: str) -> bytes:
-    """``HealthCheckRequest{service = 1}``."""
-    data = service.encode("utf-8")
-    return (b"\x0a" + _encode_varint(len(data)) + data) if data else b""
-
-
-def _decode_health_response(data: bytes) -> str:
-    """``HealthCheckResponse{status = 1 (enum)}`` -> the status name."""
-    status = 0
-    pos = 0
-    while pos < len(data):
-        key, pos = _decode_varint(data, pos)
-        field, wire = key >> 3, key & 7
-        if wire == 0:
-            value, pos = _decode_varint(data, pos)
-            if field == 1:
-                status = value
-        elif wire == 2:
-            length, pos = _decode_varint(data, pos)
-            pos += length
-        elif wire == 1:
-            pos += 8
-        elif wire == 5:
-            pos += 4
-        else:
-            raise ValueError(f"HealthCheckResponse: unsupported wire type {wire}")
-    return _HEALTH_STATUS.get(status, f"STATUS_{status}")
-
-
-def _decode_varint(data: bytes, pos: int) -> Tuple[int, int]:
-    result = 0
-    shift = 0
-    while True:
-        if pos >= len(data):
-            raise ValueError("HealthCheckResponse: truncated varint")
-        byte = data[pos]
-        pos += 1
-        result |= (byte & 0x7F) << shift
-        if not byte & 0x80:
-            return result, pos
-        shift += 7

@@ -100,3 +100,13 @@ def _rebuild_error(
 def invalid_argument(message: str) -> AR3LError:
     """An INVALID_ARGUMENT AR3LError for input the client rejects before sending."""
     return AR3LError(grpc.StatusCode.INVALID_ARGUMENT, message)
+
+
+def out_of_order(call: str, request_id: int, expected: int) -> AR3LError:
+    """INTERNAL: the stream of `call` answered `request_id` where `expected` was next."""
+    return AR3LError(
+        grpc.StatusCode.INTERNAL,
+        f"{call} answered request_id {request_id} where {expected} was next: responses out "
+        "of request order",
+        request_id=int(request_id),
+    )

@@ -14,10 +14,11 @@ A batch of frames is a ``uint8`` array of shape ``(N, H, W, 3)`` or a sequence o
 
 from __future__ import annotations
 
-from typing import Any, Callable, List, Optional, Sequence, Union
+from typing import Any, List, Sequence, Tuple, Union
 
 import numpy as np
 
+from . import _normalize
 from ._proto import common_pb2, reward_service_pb2
 from .errors import invalid_argument
 
@@ -30,7 +31,6 @@ FramesLike = Union[np.ndarray, Sequence[FrameLike]]
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _JPEG_SIGNATURE = b"\xff\xd8\xff"
-_UINT64_MAX = (1 << 64) - 1
 
 
 def to_image(frame: FrameLike, where: str = "frame") -> "common_pb2.Image":
@@ -55,19 +55,14 @@ def to_image(frame: FrameLike, where: str = "frame") -> "common_pb2.Image":
             raise invalid_argument(
                 f"{where}: expected a uint8 (H, W, 3) RGB array, got shape {frame.shape}"
             )
-        height, width = int(frame.shape[0]), int(frame.shape[1])
-        return Image(
-            encoding=Image.RAW_RGB8,
-            data=np.ascontiguousarray(frame).tobytes(),
-            width=width,
-            height=height,
-        )
+        image = Image()
+        fill_raw_rgb8(image, frame)
+        return image
     if isinstance(frame, (bytes, bytearray, memoryview)):
         data = bytes(frame)
-        if data.startswith(_PNG_SIGNATURE):
-            return Image(encoding=Image.PNG, data=data)
-        if data.startswith(_JPEG_SIGNATURE):
-            return Image(encoding=Image.JPEG, data=data)
+        encoding = _encoded_kind(data)
+        if encoding is not None:
+            return Image(encoding=encoding, data=data)
         raise invalid_argument(
             f"{where}: {len(data)} bytes that are neither a PNG nor a JPEG file (raw pixels "
             "must be a uint8 (H, W, 3) numpy array)"
@@ -78,6 +73,54 @@ def to_image(frame: FrameLike, where: str = "frame") -> "common_pb2.Image":
         f"{where}: expected a uint8 (H, W, 3) numpy array, PNG/JPEG bytes or an ar3l.v1.Image, "
         f"got {type(frame).__name__}"
     )
+
+
+def fill_raw_rgb8(image: "common_pb2.Image", frame: np.ndarray) -> None:
+    """Sets `image` to the RAW_RGB8 pixels of a checked uint8 ``(H, W, 3)`` array."""
+    image.encoding = Image.RAW_RGB8
+    image.height = int(frame.shape[0])
+    image.width = int(frame.shape[1])
+    image.data = np.ascontiguousarray(frame).tobytes()
+
+
+def _encoded_kind(data: bytes) -> Any:
+    """Image.PNG or Image.JPEG by the file signature at the start of `data`, else None."""
+    if data.startswith(_PNG_SIGNATURE):
+        return Image.PNG
+    if data.startswith(_JPEG_SIGNATURE):
+        return Image.JPEG
+    return None
+
+
+def frame_wire_bytes(frame: Any, where: str) -> int:
+    """Checks one frame the way :func:`to_image` does, without copying its pixels, and
+    returns the size of its image data on the wire."""
+    if isinstance(frame, np.ndarray):
+        if frame.dtype != np.uint8 or frame.ndim != 3 or frame.shape[2] != 3:
+            to_image(frame, where)  # raises (it checks dtype and shape before copying)
+        return int(frame.size)
+    if isinstance(frame, Image):
+        return int(frame.ByteSize())
+    if isinstance(frame, (bytes, bytearray, memoryview)):
+        if _encoded_kind(bytes(frame[:8])) is None:
+            to_image(frame, where)  # raises
+        return len(frame)
+    to_image(frame, where)  # raises for any other type
+    return 0  # pragma: no cover
+
+
+def checked_frames(frames: FramesLike) -> Tuple[Sequence[Any], List[int]]:
+    """The frames of a batch, all checked, and the wire size of each, without copying pixels:
+    a uint8 ``(N, H, W, 3)`` array stays one array (its rows are the frames)."""
+    if isinstance(frames, np.ndarray) and frames.ndim == 4:
+        if frames.dtype != np.uint8 or frames.shape[3] != 3:
+            raise invalid_argument(
+                f"frames: expected a uint8 (N, H, W, 3) RGB batch, got dtype {frames.dtype} "
+                f"shape {frames.shape}"
+            )
+        return frames, [int(np.prod(frames.shape[1:]))] * len(frames)
+    items = split_frames(frames)
+    return items, [frame_wire_bytes(f, f"frames[{i}]") for i, f in enumerate(items)]
 
 
 def split_frames(frames: FramesLike) -> List[FrameLike]:
@@ -99,60 +142,6 @@ def split_frames(frames: FramesLike) -> List[FrameLike]:
             f"frames: expected an array or a sequence of frames, got {type(frames).__name__}"
         )
     return list(frames)
-
-
-def _per_item(
-    value: Any, n: int, name: str, default: Callable[[int], Any], convert: Callable[[Any, str], Any]
-) -> List[Any]:
-    """Expands `value` to n items: None -> default(i); a scalar (or str) -> n copies; a
-    sequence -> its n items."""
-    if value is None:
-        return [default(i) for i in range(n)]
-    if isinstance(value, (str, bytes, int, float, np.generic)) or (
-        isinstance(value, np.ndarray) and value.ndim == 0
-    ):
-        item = convert(value, name)
-        return [item] * n
-    try:
-        items = list(value)
-    except TypeError:
-        raise invalid_argument(
-            f"{name}: expected a value or a sequence, got {type(value).__name__}"
-        ) from None
-    if len(items) != n:
-        raise invalid_argument(f"{name}: {len(items)} values for {n} frames")
-    return [convert(item, f"{name}[{i}]") for i, item in enumerate(items)]
-
-
-def _as_id(value: Any, where: str) -> str:
-    if isinstance(value, str):
-        return value
-    if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
-        return str(int(value))
-    raise invalid_argument(f"{where}: expected a str (or int) id, got {type(value).__name__}")
-
-
-def _as_step(value: Any, where: str) -> int:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-        if isinstance(value, (float, np.floating)) and float(value).is_integer():
-            value = int(value)
-        else:
-            raise invalid_argument(f"{where}: expected a non-negative int, got {value!r}")
-    step = int(value)
-    if step < 0 or step > _UINT64_MAX:
-        raise invalid_argument(f"{where}: {step} is not a valid step (0..2^64-1)")
-    return step
-
-
-def _as_optional_float(value: Any, where: str) -> Optional[float]:
-    if value is None:
-        return None
-    if isinstance(value, (bool, np.bool_)):
-        raise invalid_argument(f"{where}: expected a float or None, got {value!r}")
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        raise invalid_argument(f"{where}: expected a float or None, got {value!r}")
 
 
 def build_observations(
@@ -180,13 +169,10 @@ def build_observations(
     """
     items = split_frames(frames)
     n = len(items)
-    env = _per_item(env_ids, n, "env_ids", str, _as_id)
-    episodes = _per_item(episode_ids, n, "episode_ids", lambda i: "", _as_id)
-    if steps is None:
-        raise invalid_argument("steps: required (the index of each frame within its episode)")
-    step_list = _per_item(steps, n, "steps", lambda i: 0, _as_step)
-    truths = _per_item(ground_truth, n, "ground_truth", lambda i: None, _as_optional_float)
-    rewards = _per_item(env_rewards, n, "env_rewards", lambda i: None, _as_optional_float)
+    env, episodes = _normalize.ids(env_ids, episode_ids, n)
+    step_list = _normalize.steps_list(steps, n)
+    truths = _normalize.optional_floats(ground_truth, n, "ground_truth")
+    rewards = _normalize.optional_floats(env_rewards, n, "env_rewards")
     observations = []
     for i, frame in enumerate(items):
         obs = common_pb2.Observation(
@@ -214,7 +200,7 @@ def build_request(
 ) -> "reward_service_pb2.ComputeRewardsRequest":
     """Builds a ``ComputeRewardsRequest`` (see :func:`build_observations` for the arguments)."""
     request = reward_service_pb2.ComputeRewardsRequest(
-        session_id=session_id, request_id=_as_step(request_id, "request_id")
+        session_id=session_id, request_id=_normalize.as_step(request_id, "request_id")
     )
     request.observations.extend(
         build_observations(

@@ -10,7 +10,7 @@ from typing import Any, Deque, Iterator, Optional, Sequence, Tuple
 import grpc
 
 from ._proto import reward_service_pb2
-from .errors import AR3LError, status_code
+from .errors import AR3LError, out_of_order, status_code
 from .frames import FramesLike, build_request
 from .types import RewardBatch
 
@@ -157,12 +157,7 @@ class RewardStream:
                 raise AR3LError.from_rpc_error(rpc_error) from None
             expected = self._expected.popleft()
             if response.request_id != expected:
-                raise AR3LError(
-                    grpc.StatusCode.INTERNAL,
-                    f"stream answered request_id {response.request_id} where {expected} was "
-                    "next: responses out of request order",
-                    request_id=int(response.request_id),
-                )
+                raise out_of_order("stream", response.request_id, expected)
             if response.HasField("error"):
                 raise AR3LError(
                     status_code(response.error.code),
