@@ -6,11 +6,13 @@ stops the server with SIGTERM and exits with the command's status (1 if the serv
 """
 import argparse
 import os
-import signal
 import subprocess
 import sys
 import tempfile
-import time
+
+# The server launcher shared with the Python tests' fixtures (tests/python/conftest.py).
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "support"))
+from reward_server_process import RewardServerProcess, ServerStartError  # noqa: E402
 
 
 def main() -> int:
@@ -24,18 +26,14 @@ def main() -> int:
     if not command:
         parser.error("no command")
     with tempfile.TemporaryDirectory(prefix="ar3l-docs-") as tmp:
-        port_file = os.path.join(tmp, "port")
-        server = subprocess.Popen(
-            [args.server, "--listen", "127.0.0.1:0", "--port-file", port_file,
-             "--db", os.path.join(tmp, "docs.db"), "--metrics-listen", "off"])
+        server = RewardServerProcess(args.server, tmp, db_name="docs.db", start_timeout_s=60,
+                                     stop_timeout_s=30)
         try:
-            deadline = time.monotonic() + 60
-            while not (os.path.exists(port_file) and open(port_file).read().strip()):
-                if server.poll() is not None or time.monotonic() > deadline:
-                    print("run_with_server: the server did not start", file=sys.stderr)
-                    return 1
-                time.sleep(0.05)
-            address = "127.0.0.1:" + open(port_file).read().strip()
+            try:
+                address = server.start().address
+            except ServerStartError:
+                print("run_with_server: the server did not start", file=sys.stderr)
+                return 1
             env = dict(os.environ)
             for item in args.env:
                 name, _, value = item.partition("=")
@@ -43,15 +41,9 @@ def main() -> int:
             result = subprocess.run([part.replace("{address}", address) for part in command],
                                     env=env, timeout=args.timeout)
         finally:
-            if server.poll() is None:
-                server.send_signal(signal.SIGTERM)
-                try:
-                    server.wait(timeout=30)
-                except subprocess.TimeoutExpired:
-                    server.kill()
-                    server.wait()
-        if server.returncode != 0:
-            print(f"run_with_server: the server exited with {server.returncode}", file=sys.stderr)
+            code = server.stop()
+        if code != 0:
+            print(f"run_with_server: the server exited with {code}", file=sys.stderr)
             return 1
         return result.returncode
 

@@ -8,15 +8,11 @@ directory (the generated ``ar3l_pb`` stubs) and ``<repo>/clients/python`` go on 
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import os
-import signal
-import subprocess
 import sys
-import time
 import uuid
 from pathlib import Path
-from typing import Any, Dict, Iterator, List, Optional, Sequence
+from typing import Any, Dict, Iterator, List, Sequence
 
 import pytest
 
@@ -24,11 +20,21 @@ REPO = Path(__file__).resolve().parents[2]
 BUILD = Path(os.environ.get("AR3L_BUILD_DIR", str(REPO / "build"))).resolve()
 SERVER_BINARY = BUILD / "services" / "reward" / "server" / "ar3l-reward-server"
 
-for entry in (str(REPO / "clients" / "python"), str(BUILD / "python")):
+# tests/support: the server launcher shared with tests/docs/run_with_server.py.
+for entry in (
+    str(REPO / "tests" / "support"),
+    str(REPO / "clients" / "python"),
+    str(BUILD / "python"),
+):
     if entry not in sys.path:
         sys.path.insert(0, entry)
 
 import numpy as np  # noqa: E402
+from reward_server_process import (  # noqa: E402
+    RewardServerProcess,
+    ServerStartError,
+    environment_without,
+)
 
 import ar3l  # noqa: E402
 from toy_envs import POSITIONS, dot_frame, position_of  # noqa: E402
@@ -48,37 +54,19 @@ START_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 15.0
 
 
-def _die_with_parent() -> None:  # pragma: no cover - runs in the child
-    """preexec_fn: the server gets SIGKILL if the test process dies without stopping it."""
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except OSError:
-        pass
-
-
-class ServerProcess:
-    """One ``ar3l-reward-server`` child process (``--listen 127.0.0.1:0 --port-file``)."""
+class ServerProcess(RewardServerProcess):
+    """One ``ar3l-reward-server`` of the build tree (SERVER_BINARY) with its log in
+    ``<directory>/server.log`` and without AR3L_AUTH_TOKEN; start() fails the test on errors."""
 
     def __init__(self, directory: Path, extra_args: Sequence[str] = ()) -> None:
-        self.directory = directory
-        self.directory.mkdir(parents=True, exist_ok=True)
-        self.db_path = directory / "ar3l.db"
-        self.port_file = directory / "port"
-        self.log_path = directory / "server.log"
-        self.extra_args = list(extra_args)
-        self.process: Optional[subprocess.Popen] = None
-        self.port = 0
-
-    @property
-    def address(self) -> str:
-        return f"127.0.0.1:{self.port}"
-
-    def log(self, max_chars: int = 4000) -> str:
-        try:
-            text = self.log_path.read_text(errors="replace")
-        except OSError:
-            return ""
-        return text if len(text) <= max_chars else "..." + text[-max_chars:]
+        super().__init__(
+            SERVER_BINARY,
+            directory,
+            extra_args,
+            log_path=directory / "server.log",
+            start_timeout_s=START_TIMEOUT_S,
+            stop_timeout_s=STOP_TIMEOUT_S,
+        )
 
     def start(self) -> "ServerProcess":
         if not SERVER_BINARY.is_file():
@@ -87,65 +75,12 @@ class ServerProcess:
                 "`make build` (or `ninja -C build`), or point AR3L_BUILD_DIR at a build tree",
                 pytrace=False,
             )
-        if self.port_file.exists():
-            self.port_file.unlink()
-        env = {k: v for k, v in os.environ.items() if k != "AR3L_AUTH_TOKEN"}
-        args = [
-            str(SERVER_BINARY),
-            "--listen", "127.0.0.1:0",
-            "--port-file", str(self.port_file),
-            "--db", str(self.db_path),
-            "--metrics-listen", "off",
-            *self.extra_args,
-        ]  # fmt: skip
-        with open(self.log_path, "ab") as log:
-            self.process = subprocess.Popen(
-                args,
-                stdout=log,
-                stderr=subprocess.STDOUT,
-                stdin=subprocess.DEVNULL,
-                env=env,
-                preexec_fn=_die_with_parent,
-            )
-        deadline = time.monotonic() + START_TIMEOUT_S
-        while time.monotonic() < deadline:
-            text = self.port_file.read_text().strip() if self.port_file.exists() else ""
-            if text.isdigit() and int(text) > 0:
-                self.port = int(text)
-                return self
-            code = self.process.poll()
-            if code is not None:
-                pytest.fail(
-                    f"ar3l-reward-server exited with {code} before serving; log:\n{self.log()}",
-                    pytrace=False,
-                )
-            time.sleep(0.02)
-        self.kill()
-        pytest.fail(
-            f"ar3l-reward-server wrote no port file within {START_TIMEOUT_S} s; log:\n"
-            f"{self.log()}",
-            pytrace=False,
-        )
-
-    def stop(self) -> Optional[int]:
-        """SIGTERM, then SIGKILL after STOP_TIMEOUT_S. Returns the exit code."""
-        if self.process is None:
-            return None
-        process, self.process = self.process, None
-        if process.poll() is None:
-            process.send_signal(signal.SIGTERM)
-            try:
-                return process.wait(timeout=STOP_TIMEOUT_S)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                return process.wait()
-        return process.returncode
-
-    def kill(self) -> None:
-        if self.process is not None and self.process.poll() is None:
-            self.process.kill()
-            self.process.wait()
-        self.process = None
+        self.env = environment_without("AR3L_AUTH_TOKEN")
+        try:
+            super().start()
+        except ServerStartError as error:
+            pytest.fail(str(error), pytrace=False)
+        return self
 
 
 @contextlib.contextmanager
