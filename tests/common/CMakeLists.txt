@@ -3,3 +3,6 @@ ar3l_add_test(common_image_tests SOURCES image_test.cc LIBS ar3l_common PNG::PNG
 
 # Prometheus metrics registry and text rendering.
 ar3l_add_test(common_metrics_tests SOURCES metrics_test.cc LIBS ar3l_common)
+
+# Base64 (over OpenSSL, with our strict validation) and SHA-256 hex.
+ar3l_add_test(common_codec_tests SOURCES codec_test.cc LIBS ar3l_common)
