@@ -11,4 +11,4 @@ add_library(ar3l_common
 )
 target_include_directories(ar3l_common PUBLIC ${PROJECT_SOURCE_DIR})
 find_package(OpenSSL REQUIRED)
-target_link_libraries(ar3l_common PUBLIC ar3l_opencv PRIVATE OpenSSL::Crypto PNG::PNG JPEG::JPEG)
+target_link_libraries(ar3l_common PUBLIC ar3l_opencv PRIVATE OpenSSL::Crypto PNG::PNG JPEG::JPEG ZLIB::ZLIB)

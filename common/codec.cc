@@ -2,77 +2,74 @@
 
 #include <openssl/evp.h>
 
+#include <algorithm>
 #include <array>
-#include <memory>
 
 namespace ar3l {
 namespace {
 
-constexpr char kAlphabet[] = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-
-int DecodeChar(char c) {
-  if (c >= 'A' && c <= 'Z') return c - 'A';
-  if (c >= 'a' && c <= 'z') return c - 'a' + 26;
-  if (c >= '0' && c <= '9') return c - '0' + 52;
-  if (c == '+') return 62;
-  if (c == '/') return 63;
-  return -1;
+bool IsBase64Symbol(char c) {
+  return (c >= 'A' && c <= 'Z') || (c >= 'a' && c <= 'z') || (c >= '0' && c <= '9') || c == '+' ||
+         c == '/';
 }
+
+bool IsBase64Whitespace(char c) { return c == ' ' || c == '\n' || c == '\r' || c == '\t'; }
+
+// EVP_EncodeBlock/EVP_DecodeBlock take an int length: larger inputs go in chunks of this many
+// input bytes (a multiple of 3 to encode, of 4 to decode, so the chunks join seamlessly).
+constexpr size_t kChunk = size_t{3} << 24;
 
 }  // namespace
 
 std::string Base64Encode(std::string_view bytes) {
-  std::string out;
-  out.reserve((bytes.size() + 2) / 3 * 4);
-  size_t i = 0;
-  for (; i + 2 < bytes.size(); i += 3) {
-    const uint32_t v = (uint32_t(uint8_t(bytes[i])) << 16) |
-                       (uint32_t(uint8_t(bytes[i + 1])) << 8) | uint32_t(uint8_t(bytes[i + 2]));
-    out += kAlphabet[(v >> 18) & 63];
-    out += kAlphabet[(v >> 12) & 63];
-    out += kAlphabet[(v >> 6) & 63];
-    out += kAlphabet[v & 63];
+  std::string out((bytes.size() + 2) / 3 * 4 + 1, '\0');  // + EVP_EncodeBlock's NUL
+  size_t written = 0;
+  for (size_t i = 0; i < bytes.size(); i += kChunk) {
+    const size_t n = std::min(kChunk, bytes.size() - i);
+    written += static_cast<size_t>(EVP_EncodeBlock(
+        reinterpret_cast<unsigned char*>(out.data() + written),
+        reinterpret_cast<const unsigned char*>(bytes.data() + i), static_cast<int>(n)));
   }
-  const size_t rest = bytes.size() - i;
-  if (rest > 0) {
-    uint32_t v = uint32_t(uint8_t(bytes[i])) << 16;
-    if (rest == 2) v |= uint32_t(uint8_t(bytes[i + 1])) << 8;
-    out += kAlphabet[(v >> 18) & 63];
-    out += kAlphabet[(v >> 12) & 63];
-    out += rest == 2 ? kAlphabet[(v >> 6) & 63] : '=';
-    out += '=';
-  }
+  out.resize(written);
   return out;
 }
 
+// EVP_DecodeBlock skips whitespace only at the ends, decodes '=' anywhere as zero bits and
+// wants whole 4-symbol groups, so a pass first applies our rules (whitespace skipped anywhere,
+// padding optional but only at the end and at most "=="); it leaves the symbols, padded.
 StatusOr<std::string> Base64Decode(std::string_view text) {
-  std::string out;
-  out.reserve(text.size() / 4 * 3);
-  uint32_t buffer = 0;
-  int bits = 0;
-  int padding = 0;
-  size_t symbols = 0;
-  for (char c : text) {
-    if (c == ' ' || c == '\n' || c == '\r' || c == '\t') continue;
+  std::string symbols;
+  symbols.reserve(text.size() + 2);
+  size_t padding = 0;
+  for (const char c : text) {
+    if (IsBase64Whitespace(c)) continue;
     if (c == '=') {
       ++padding;
-      ++symbols;
+      symbols.push_back(c);
       continue;
     }
     if (padding > 0) return InvalidArgumentError("base64: data after padding");
-    const int value = DecodeChar(c);
-    if (value < 0) return InvalidArgumentError("base64: invalid character");
-    ++symbols;
-    buffer = (buffer << 6) | uint32_t(value);
-    bits += 6;
-    if (bits >= 8) {
-      bits -= 8;
-      out += static_cast<char>((buffer >> bits) & 0xFF);
-    }
+    if (!IsBase64Symbol(c)) return InvalidArgumentError("base64: invalid character");
+    symbols.push_back(c);
   }
-  if (padding > 2 || (padding > 0 && symbols % 4 != 0) || symbols % 4 == 1) {
+  if (padding > 2 || (padding > 0 && symbols.size() % 4 != 0) || symbols.size() % 4 == 1) {
     return InvalidArgumentError("base64: bad length or padding");
   }
+  while (symbols.size() % 4 != 0) {  // unpadded input
+    symbols.push_back('=');
+    ++padding;
+  }
+  std::string out(symbols.size() / 4 * 3, '\0');
+  size_t written = 0;
+  for (size_t i = 0; i < symbols.size(); i += kChunk / 3 * 4) {
+    const size_t n = std::min(kChunk / 3 * 4, symbols.size() - i);
+    const int decoded = EVP_DecodeBlock(reinterpret_cast<unsigned char*>(out.data() + written),
+                                        reinterpret_cast<const unsigned char*>(symbols.data() + i),
+                                        static_cast<int>(n));
+    if (decoded < 0) return InvalidArgumentError("base64: invalid character");  // not reached
+    written += static_cast<size_t>(decoded);
+  }
+  out.resize(written - padding);  // EVP_DecodeBlock decodes each '=' as a zero byte
   return out;
 }
 

@@ -1,6 +1,7 @@
 #include "common/image.h"
 
 #include <png.h>
+#include <zlib.h>
 
 #include <algorithm>
 #include <climits>
@@ -29,16 +30,6 @@ uint16_t ReadBe16(const uint8_t* p) { return static_cast<uint16_t>((p[0] << 8) |
 
 uint32_t ReadBe32(const uint8_t* p) {
   return (uint32_t{p[0]} << 24) | (uint32_t{p[1]} << 16) | (uint32_t{p[2]} << 8) | p[3];
-}
-
-// Bitwise CRC-32 (PNG/zlib polynomial); it only ever runs over the 17 IHDR bytes.
-uint32_t Crc32(const uint8_t* p, size_t n) {
-  uint32_t crc = 0xFFFFFFFFu;
-  for (size_t i = 0; i < n; ++i) {
-    crc ^= p[i];
-    for (int k = 0; k < 8; ++k) crc = (crc >> 1) ^ (0xEDB88320u & (0u - (crc & 1u)));
-  }
-  return ~crc;
 }
 
 bool LooksLikePng(const uint8_t* data, size_t size) {
@@ -82,7 +73,7 @@ StatusOr<ImageSize> ProbePng(const uint8_t* data, size_t size) {
   if (ReadBe32(data + 8) != 13 || std::memcmp(data + 12, "IHDR", 4) != 0) {
     return InvalidArgumentError("png: first chunk is not a 13-byte IHDR");
   }
-  if (Crc32(data + 12, 4 + 13) != ReadBe32(data + 29)) {
+  if (crc32(0L, data + 12, 4 + 13) != ReadBe32(data + 29)) {  // zlib: the PNG CRC-32
     return InvalidArgumentError("png: IHDR CRC mismatch, corrupt header");
   }
   return ImageSize{ReadBe32(data + 16), ReadBe32(data + 20)};
