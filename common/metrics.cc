@@ -157,7 +157,7 @@ class CallbackFamily final : public metrics_internal::FamilyBase {
 
   // After this returns the callback is never called again.
   void Disable() {
-    std::lock_guard<std::mutex> lock(mutex_);
+    MutexLock lock(&mutex_);
     callback_ = nullptr;
   }
 
@@ -175,7 +175,7 @@ class CallbackFamily final : public metrics_internal::FamilyBase {
 
  private:
   std::vector<LabeledValue> Collect() const {
-    std::lock_guard<std::mutex> lock(mutex_);
+    MutexLock lock(&mutex_);
     if (!callback_) return {};
     try {
       return callback_();
@@ -187,8 +187,8 @@ class CallbackFamily final : public metrics_internal::FamilyBase {
     return {};
   }
 
-  mutable std::mutex mutex_;  // serializes calls with Disable()
-  SampleCallback callback_;
+  mutable Mutex mutex_;  // serializes calls with Disable()
+  SampleCallback callback_ AR3L_GUARDED_BY(mutex_);
 };
 
 }  // namespace
@@ -279,12 +279,9 @@ MetricFamily<T>::MetricFamily(std::string name, std::string help, MetricType typ
 
 template <typename T>
 T& MetricFamily<T>::WithLabels(const std::vector<std::string>& label_values) {
-  {
-    std::shared_lock<std::shared_mutex> lock(mutex_);
-    const auto it = children_.find(label_values);
-    if (it != children_.end()) return *it->second.metric;
-  }
-  std::unique_lock<std::shared_mutex> lock(mutex_);
+  MutexLock lock(&mutex_);
+  const auto found = children_.find(label_values);
+  if (found != children_.end()) return *found->second.metric;
   if (label_values.size() != label_names().size()) {
     if (!arity_error_reported_) {
       std::fprintf(stderr, "metrics: %s takes %zu label values, got %zu; update dropped\n",
@@ -301,9 +298,14 @@ T& MetricFamily<T>::WithLabels(const std::vector<std::string>& label_values) {
 
 template <typename T>
 void MetricFamily<T>::RenderSamples(std::string* out) const {
-  std::shared_lock<std::shared_mutex> lock(mutex_);
-  for (const auto& entry : children_) {
-    AppendSamples(name(), entry.second.label_pairs, *entry.second.metric, out);
+  std::vector<const Child*> children;  // rendered without the lock: children are never erased
+  {
+    MutexLock lock(&mutex_);
+    children.reserve(children_.size());
+    for (const auto& entry : children_) children.push_back(&entry.second);
+  }
+  for (const Child* child : children) {
+    AppendSamples(name(), child->label_pairs, *child->metric, out);
   }
 }
 
@@ -333,7 +335,7 @@ StatusOr<std::shared_ptr<MetricFamily<T>>> MakeFamily(const std::string& name,
 
 Status MetricsRegistry::Register(std::shared_ptr<metrics_internal::FamilyBase> family) {
   const std::vector<std::string> series = SeriesNames(family->name(), family->type());
-  std::lock_guard<std::mutex> lock(mutex_);
+  MutexLock lock(&mutex_);
   for (const std::string& s : series) {
     if (series_names_.count(s) > 0) {
       return AlreadyExistsError("metric " + family->name() + ": series " + s +
@@ -406,7 +408,7 @@ Status MetricsRegistry::AddCallbackGauge(const std::string& name, const std::str
 Status MetricsRegistry::RemoveCallback(const std::string& name) {
   std::shared_ptr<CallbackFamily> family;
   {
-    std::lock_guard<std::mutex> lock(mutex_);
+    MutexLock lock(&mutex_);
     const auto it = families_.find(name);
     if (it != families_.end()) family = std::dynamic_pointer_cast<CallbackFamily>(it->second);
     if (!family) return NotFoundError("no callback metric named " + name);
@@ -420,7 +422,7 @@ Status MetricsRegistry::RemoveCallback(const std::string& name) {
 std::string MetricsRegistry::RenderText() const {
   std::vector<std::shared_ptr<const metrics_internal::FamilyBase>> families;
   {
-    std::lock_guard<std::mutex> lock(mutex_);
+    MutexLock lock(&mutex_);
     families.reserve(families_.size());
     for (const auto& entry : families_) families.push_back(entry.second);
   }

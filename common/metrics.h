@@ -3,7 +3,8 @@
 // and hands families (or the children it looked up once) to the code that updates them.
 //
 // Hot path: look a child up once with WithLabels() and keep the reference; updating it is one
-// atomic operation. WithLabels() itself takes a shared lock (exclusive only to create a child).
+// atomic operation. WithLabels() itself holds the family's mutex for one map lookup (a scrape
+// holds it only to list the children, not to render them).
 #pragma once
 
 #include <atomic>
@@ -11,14 +12,14 @@
 #include <functional>
 #include <map>
 #include <memory>
-#include <mutex>
 #include <set>
-#include <shared_mutex>
 #include <string>
 #include <string_view>
 #include <vector>
 
+#include "common/mutex.h"
 #include "common/status.h"
+#include "common/thread_annotations.h"
 
 namespace ar3l {
 
@@ -144,10 +145,11 @@ class MetricFamily final : public metrics_internal::FamilyBase {
   };
 
   const Factory factory_;
-  mutable std::shared_mutex mutex_;
-  std::map<std::vector<std::string>, Child> children_;  // sorted: stable output order
-  std::unique_ptr<T> detached_;
-  bool arity_error_reported_ = false;
+  mutable Mutex mutex_;
+  // Sorted: stable output order. Never erased, so a child's address is stable.
+  std::map<std::vector<std::string>, Child> children_ AR3L_GUARDED_BY(mutex_);
+  std::unique_ptr<T> detached_ AR3L_GUARDED_BY(mutex_);
+  bool arity_error_reported_ AR3L_GUARDED_BY(mutex_) = false;
 };
 
 using CounterFamily = MetricFamily<Counter>;
@@ -206,9 +208,11 @@ class MetricsRegistry {
  private:
   Status Register(std::shared_ptr<metrics_internal::FamilyBase> family);
 
-  mutable std::mutex mutex_;
-  std::map<std::string, std::shared_ptr<metrics_internal::FamilyBase>> families_;
-  std::set<std::string> series_names_;  // every name a sample line may start with
+  mutable Mutex mutex_;
+  std::map<std::string, std::shared_ptr<metrics_internal::FamilyBase>> families_
+      AR3L_GUARDED_BY(mutex_);
+  // Every name a sample line may start with.
+  std::set<std::string> series_names_ AR3L_GUARDED_BY(mutex_);
 };
 
 // ---- helpers, exposed for the tests and for callers that build bucket lists ------------------

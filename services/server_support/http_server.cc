@@ -15,10 +15,11 @@
 #include <cstring>
 #include <exception>
 #include <map>
-#include <mutex>
 #include <thread>
 
 #include "common/metrics.h"
+#include "common/mutex.h"
+#include "common/thread_annotations.h"
 
 namespace ar3l {
 namespace {
@@ -359,12 +360,13 @@ class HttpServer::Impl {
   std::map<std::string, HttpHandler> handlers_;  // immutable once started
   std::atomic<uint16_t> port_{0};
 
-  std::mutex mutex_;  // guards the lifecycle below
-  bool started_ = false;
-  bool stop_signalled_ = false;
-  std::thread thread_;
+  Mutex mutex_;  // guards the lifecycle below
+  bool started_ AR3L_GUARDED_BY(mutex_) = false;
+  bool stop_signalled_ AR3L_GUARDED_BY(mutex_) = false;
+  std::thread thread_ AR3L_GUARDED_BY(mutex_);
+  UniqueFd wake_write_ AR3L_GUARDED_BY(mutex_);
+  // Set by Start() before the serving thread starts, then read by that thread only.
   UniqueFd wake_read_;
-  UniqueFd wake_write_;
 
   // Serving thread only.
   UniqueFd listen_fd_;
@@ -374,7 +376,7 @@ class HttpServer::Impl {
 };
 
 Status HttpServer::Impl::Handle(const std::string& path, HttpHandler handler) {
-  std::lock_guard<std::mutex> lock(mutex_);
+  MutexLock lock(&mutex_);
   if (started_) return FailedPreconditionError("http: handlers must be added before Start()");
   if (path.empty() || path.front() != '/') {
     return InvalidArgumentError("http: path must start with '/': " + path);
@@ -387,7 +389,7 @@ Status HttpServer::Impl::Handle(const std::string& path, HttpHandler handler) {
 }
 
 Status HttpServer::Impl::Start() {
-  std::lock_guard<std::mutex> lock(mutex_);
+  MutexLock lock(&mutex_);
   if (started_) return FailedPreconditionError("http: server already started");
   StatusOr<UniqueFd> listen_fd = Listen(options_.address, options_.port, options_.listen_backlog);
   if (!listen_fd.ok()) return listen_fd.status();
@@ -403,7 +405,7 @@ Status HttpServer::Impl::Start() {
 }
 
 void HttpServer::Impl::Stop() {
-  std::lock_guard<std::mutex> lock(mutex_);
+  MutexLock lock(&mutex_);
   started_ = true;  // a stopped server never starts
   if (!thread_.joinable()) return;
   if (!stop_signalled_) {
