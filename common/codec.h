@@ -1,5 +1,5 @@
 // Byte encodings shared by the services: standard base64 (RFC 4648, with padding) and
-// SHA-256 digests as lower-case hex.
+// SHA-256 digests as lower-case hex, over OpenSSL's EVP functions.
 #pragma once
 
 #include <string>

@@ -2,6 +2,11 @@
 // text exposition format 0.0.4. There is no global registry: the server owns a MetricsRegistry
 // and hands families (or the children it looked up once) to the code that updates them.
 //
+// Ours rather than prometheus-cpp (1.0.1): its TextSerializer orders labels by name instead of
+// as declared, writes a histogram's _count and _sum before its buckets, prints 16 significant
+// digits (0.30000000000000004 -> 0.3) and "Nan", and leaves HELP texts and invalid UTF-8 as they
+// are; the exposition below (tests/common/metrics_test.cc) is the contract.
+//
 // Hot path: look a child up once with WithLabels() and keep the reference; updating it is one
 // atomic operation. WithLabels() itself holds the family's mutex for one map lookup (a scrape
 // holds it only to list the children, not to render them).

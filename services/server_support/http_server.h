@@ -10,6 +10,11 @@
 // request not complete before the read timeout; 503 (best effort) a connection still sending
 // its request when evicted for a new one; 505 an HTTP version other than 1.0/1.1; 500 a
 // handler that threw or returned an invalid response.
+//
+// Ours rather than civetweb (1.15) or cpp-httplib (0.11.4): both serve a connection per thread
+// of a fixed pool and evict nothing, so slow clients keep a scrape waiting; neither answers 431
+// (oversized heads get 400) or 408 (civetweb closes a silent client and answers a late one 400;
+// cpp-httplib's timeout is per read, so a client trickling bytes is served whenever it is done).
 #pragma once
 
 #include <chrono>
