@@ -6,3 +6,6 @@ ar3l_add_test(common_metrics_tests SOURCES metrics_test.cc LIBS ar3l_common)
 
 # JSON-line logs on spdlog: exact lines of both LogEvent overloads, JsonQuoted, the threshold.
 ar3l_add_test(common_log_tests SOURCES log_test.cc LIBS ar3l_common)
+
+# Base64 (over OpenSSL, with our strict validation) and SHA-256 hex.
+ar3l_add_test(common_codec_tests SOURCES codec_test.cc LIBS ar3l_common)
