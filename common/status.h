@@ -41,6 +41,8 @@ class [[nodiscard]] Status {
   const std::string& message() const { return message_; }
   // "INVALID_ARGUMENT: frame: 10 bytes, expected 12 (2x2x3)"
   std::string ToString() const;
+  // The same code with `prefix` in front of the message: "prefix: message". OK stays OK.
+  Status WithPrefix(const std::string& prefix) const;
 
  private:
   StatusCode code_ = StatusCode::kOk;
@@ -98,3 +100,23 @@ class [[nodiscard]] StatusOr {
     ::ar3l::Status ar3l_status_ = (expr);        \
     if (!ar3l_status_.ok()) return ar3l_status_; \
   } while (0)
+
+// The same, with `prefix` (evaluated only on error) in front of the message:
+// AR3L_RETURN_IF_ERROR_WITH_PREFIX(Check(x), "labels[3]") returns "labels[3]: <message>".
+#define AR3L_RETURN_IF_ERROR_WITH_PREFIX(expr, prefix)              \
+  do {                                                              \
+    ::ar3l::Status ar3l_status_ = (expr);                           \
+    if (!ar3l_status_.ok()) return ar3l_status_.WithPrefix(prefix); \
+  } while (0)
+
+// `lhs` (a declaration such as `auto x` or `std::string x`, or an lvalue) = the value of
+// `expr` (a StatusOr); returns its status from the enclosing function when it is an error.
+// One per line (the temporary is named after the line).
+#define AR3L_ASSIGN_OR_RETURN(lhs, expr) \
+  AR3L_ASSIGN_OR_RETURN_IMPL_(AR3L_STATUS_CONCAT_(ar3l_status_or_, __LINE__), lhs, expr)
+#define AR3L_ASSIGN_OR_RETURN_IMPL_(status_or, lhs, expr) \
+  auto status_or = (expr);                                \
+  if (!status_or.ok()) return status_or.status();         \
+  lhs = std::move(status_or).value()
+#define AR3L_STATUS_CONCAT_(a, b) AR3L_STATUS_CONCAT_INNER_(a, b)
+#define AR3L_STATUS_CONCAT_INNER_(a, b) a##b

@@ -3,3 +3,6 @@ ar3l_add_test(common_image_tests SOURCES image_test.cc LIBS ar3l_common PNG::PNG
 
 # Prometheus metrics registry and text rendering.
 ar3l_add_test(common_metrics_tests SOURCES metrics_test.cc LIBS ar3l_common)
+
+# Status, StatusOr and their macros (AR3L_ASSIGN_OR_RETURN, AR3L_RETURN_IF_ERROR_WITH_PREFIX).
+ar3l_add_test(common_status_tests SOURCES status_test.cc LIBS ar3l_common)
