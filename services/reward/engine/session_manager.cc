@@ -8,11 +8,9 @@
 namespace ar3l::reward {
 namespace {
 
-Status CheckInlineFrame(const storage::Frame& frame, const DecodeLimits& limits,
-                        const std::string& where) {
-  auto decoded = DecodeRgb(ViewOf(frame), limits);
-  if (!decoded.ok()) return InvalidArgumentError(where + ": " + decoded.status().message());
-  return Status::Ok();
+// The rejection's reason is what counts (LabelOutcome keeps the message only).
+Status CheckInlineFrame(const storage::Frame& frame, const DecodeLimits& limits) {
+  return DecodeRgb(ViewOf(frame), limits).status();
 }
 
 }  // namespace
@@ -38,26 +36,29 @@ StatusOr<std::unique_ptr<SessionManager>> SessionManager::Open(storage::Database
   if (!stored.ok()) return stored.status();
   // A session that cannot be read is set aside, not fatal: one bad row must not keep every
   // other session of the database from being served. It stays stored, untouched.
-  for (const storage::Session& row : *stored) {
-    auto settings = SessionSettings::FromText(row.config);
-    if (!settings.ok()) {
-      manager->unavailable_.emplace(
-          row.id, DataLossError("session " + row.id +
-                                ": stored config unreadable: " + settings.status().message()));
-      continue;
+  {
+    MutexLock lock(&manager->mutex_);  // no other thread sees it yet
+    for (const storage::Session& row : *stored) {
+      auto settings = SessionSettings::FromText(row.config);
+      if (!settings.ok()) {
+        manager->unavailable_.emplace(
+            row.id, DataLossError("session " + row.id +
+                                  ": stored config unreadable: " + settings.status().message()));
+        continue;
+      }
+      auto session = Session::Open(row.id, *settings, db, limits, manager->clock_);
+      if (!session.ok()) {
+        // DATA_LOSS is this session's own data (its newest checkpoint); anything else, e.g.
+        // the database failing, would fail the others too.
+        if (session.status().code() != StatusCode::kDataLoss) return session.status();
+        const std::string message = session.status().message();
+        const std::string named = "session " + row.id + ": ";
+        manager->unavailable_.emplace(
+            row.id, DataLossError(message.rfind(named, 0) == 0 ? message : named + message));
+        continue;
+      }
+      manager->sessions_.emplace(row.id, std::move(*session));
     }
-    auto session = Session::Open(row.id, *settings, db, limits, manager->clock_);
-    if (!session.ok()) {
-      // DATA_LOSS is this session's own data (its newest checkpoint); anything else, e.g.
-      // the database failing, would fail the others too.
-      if (session.status().code() != StatusCode::kDataLoss) return session.status();
-      const std::string message = session.status().message();
-      const std::string named = "session " + row.id + ": ";
-      manager->unavailable_.emplace(
-          row.id, DataLossError(message.rfind(named, 0) == 0 ? message : named + message));
-      continue;
-    }
-    manager->sessions_.emplace(row.id, std::move(*session));
   }
   manager->sweeper_ = std::thread([m = manager.get()] { m->SweepLeases(); });
   NameThread(manager->sweeper_, "ar3l-leases");
@@ -86,7 +87,7 @@ StatusOr<std::shared_ptr<Session>> SessionManager::Create(const std::string& req
   if (reread->ToText() != config) {
     return InternalError("config: the stored text would read back as a different config");
   }
-  std::lock_guard<std::mutex> lock(mutex_);
+  MutexLock lock(&mutex_);
   const std::string id = requested_id.empty() ? NewId() : requested_id;
   if (!ValidId(id)) {
     return InvalidArgumentError("session_id '" + id + "': use 1-128 of [A-Za-z0-9._-]");
@@ -113,7 +114,7 @@ StatusOr<std::shared_ptr<Session>> SessionManager::Create(const std::string& req
 }
 
 StatusOr<std::shared_ptr<Session>> SessionManager::Get(const std::string& id) const {
-  std::lock_guard<std::mutex> lock(mutex_);
+  MutexLock lock(&mutex_);
   auto it = sessions_.find(id);
   if (it != sessions_.end()) return it->second;
   auto unavailable = unavailable_.find(id);
@@ -122,21 +123,21 @@ StatusOr<std::shared_ptr<Session>> SessionManager::Get(const std::string& id) co
 }
 
 std::vector<std::shared_ptr<Session>> SessionManager::List() const {
-  std::lock_guard<std::mutex> lock(mutex_);
+  MutexLock lock(&mutex_);
   std::vector<std::shared_ptr<Session>> out;
   for (const auto& [id, session] : sessions_) out.push_back(session);
   return out;
 }
 
 std::map<std::string, Status> SessionManager::Unavailable() const {
-  std::lock_guard<std::mutex> lock(mutex_);
+  MutexLock lock(&mutex_);
   return unavailable_;
 }
 
 Status SessionManager::Delete(const std::string& id) {
   std::shared_ptr<Session> session;
   {
-    std::lock_guard<std::mutex> lock(mutex_);
+    MutexLock lock(&mutex_);
     auto it = sessions_.find(id);
     if (it != sessions_.end()) {
       session = std::move(it->second);
@@ -172,14 +173,13 @@ StatusOr<std::vector<storage::LabelOutcome>> SessionManager::Ingest(
   std::vector<size_t> passed_index;
   for (size_t i = 0; i < submissions.size(); ++i) {
     if (const auto* pair = std::get_if<storage::InlineLabel>(&submissions[i])) {
-      Status status = Get(pair->session_id).status();
+      Status status = Get(pair->session_id).status().WithPrefix("inline_pair.session_id");
       const bool unknown_session = !status.ok();
-      if (unknown_session) {
-        status = Status(status.code(), "inline_pair.session_id: " + status.message());
-      }
-      if (status.ok()) status = CheckInlineFrame(pair->first, limits_.decode, "inline_pair.first");
       if (status.ok()) {
-        status = CheckInlineFrame(pair->second, limits_.decode, "inline_pair.second");
+        status = CheckInlineFrame(pair->first, limits_.decode).WithPrefix("inline_pair.first");
+      }
+      if (status.ok()) {
+        status = CheckInlineFrame(pair->second, limits_.decode).WithPrefix("inline_pair.second");
       }
       if (!status.ok()) {
         early[i] = storage::LabelOutcome{storage::LabelOutcome::Kind::kRejected, 0,
@@ -221,18 +221,50 @@ StatusOr<std::vector<storage::LabelOutcome>> SessionManager::Ingest(
   return outcomes;
 }
 
+StatusOr<storage::Query> SessionManager::FailQuery(int64_t query_id, const std::string& reason,
+                                                   bool count_attempt) {
+  return db_->queries().Fail(query_id, reason, clock_(), count_attempt);
+}
+
+StatusOr<storage::QueryStatusCounts> SessionManager::CountQueries(
+    const std::optional<std::string>& session_id) const {
+  return session_id ? db_->queries().CountByStatus(*session_id) : db_->queries().CountAllByStatus();
+}
+
+StatusOr<int64_t> SessionManager::CountLabels(const std::string& session_id) const {
+  return db_->labels().CountForSession(session_id);
+}
+
+StatusOr<int64_t> SessionManager::CreatedUnixMs(const std::string& session_id) const {
+  AR3L_ASSIGN_OR_RETURN(const storage::Session row, db_->sessions().Get(session_id));
+  return row.created_unix_ms;
+}
+
+StatusOr<std::optional<int64_t>> SessionManager::LatestCheckpointVersion(
+    const std::string& session_id) const {
+  AR3L_ASSIGN_OR_RETURN(const auto versions, db_->checkpoints().ListVersions(session_id));
+  if (versions.empty()) return std::optional<int64_t>();
+  return std::optional<int64_t>(versions.back().version);
+}
+
+StatusOr<storage::Checkpoint> SessionManager::LoadCheckpoint(const std::string& session_id,
+                                                             int64_t version) const {
+  return db_->checkpoints().Load(session_id, version);
+}
+
 void SessionManager::SweepLeases() {
-  std::unique_lock<std::mutex> lock(sweeper_mutex_);
-  while (!sweeper_wake_.wait_for(lock, std::chrono::seconds(1), [&] { return stopping_; })) {
+  MutexLock lock(&sweeper_mutex_);
+  while (!sweeper_wake_.WaitFor(&sweeper_mutex_, std::chrono::seconds(1),
+                                [&]() AR3L_REQUIRES(sweeper_mutex_) { return stopping_; })) {
     (void)db_->queries().ReclaimExpiredLeases(clock_());
   }
 }
 
 Status SessionManager::Shutdown() {
   {
-    std::lock_guard<std::mutex> lock(sweeper_mutex_);
+    MutexLock lock(&sweeper_mutex_);
     stopping_ = true;
-    sweeper_wake_.notify_all();
+    sweeper_wake_.SignalAll();
   }
   if (sweeper_.joinable() && sweeper_.get_id() != std::this_thread::get_id()) sweeper_.join();
   Status first_error;

@@ -1,16 +1,17 @@
 // All sessions of one reward server over one database: create, find, list, delete, restore
-// on start; label ingestion and query leasing across sessions. Knows nothing of gRPC.
+// on start; label ingestion, query leasing and failing across sessions, and what storage
+// holds about them (counts, creation times, checkpoints). Knows nothing of gRPC; the
+// database is reached through it only.
 #pragma once
 
-#include <condition_variable>
 #include <map>
 #include <memory>
-#include <mutex>
 #include <optional>
 #include <string>
 #include <thread>
 #include <vector>
 
+#include "common/mutex.h"
 #include "services/reward/engine/session.h"
 #include "storage/database.h"
 
@@ -50,15 +51,29 @@ class SessionManager {
   // id 7"): the caller knows where the item was in its request and names it.
   StatusOr<std::vector<storage::LabelOutcome>> Ingest(
       const std::vector<storage::LabelSubmission>& submissions);
+  // A labeler gives a leased query back: one failed attempt (PENDING again, or FAILED at the
+  // cap), or with `count_attempt` false a release that costs no attempt. At the manager's
+  // clock; the query as it is now.
+  StatusOr<storage::Query> FailQuery(int64_t query_id, const std::string& reason,
+                                     bool count_attempt);
 
-  storage::Database* db() const { return db_; }
+  // What storage holds about sessions. Queries by status: of one session, or (nullopt) of all.
+  StatusOr<storage::QueryStatusCounts> CountQueries(
+      const std::optional<std::string>& session_id) const;
+  StatusOr<int64_t> CountLabels(const std::string& session_id) const;
+  StatusOr<int64_t> CreatedUnixMs(const std::string& session_id) const;
+  // The newest stored checkpoint's version; nullopt when there is none.
+  StatusOr<std::optional<int64_t>> LatestCheckpointVersion(const std::string& session_id) const;
+  StatusOr<storage::Checkpoint> LoadCheckpoint(const std::string& session_id,
+                                               int64_t version) const;
+
   const EngineLimits& limits() const { return limits_; }
   // Stops every session (final checkpoints). Idempotent.
   Status Shutdown();
 
  private:
   SessionManager(storage::Database* db, EngineLimits limits, Clock clock);
-  std::string NewId();
+  std::string NewId() AR3L_REQUIRES(mutex_);
   // Returns expired leases to pending about once a second, so counts and metrics are
   // current even when no labeler calls Lease (which reclaims too).
   void SweepLeases();
@@ -66,14 +81,15 @@ class SessionManager {
   storage::Database* const db_;
   const EngineLimits limits_;
   const Clock clock_;
-  mutable std::mutex mutex_;
-  std::map<std::string, std::shared_ptr<Session>> sessions_;
-  std::map<std::string, Status> unavailable_;  // stored but not opened, and why
-  uint64_t id_counter_ = 0;
+  mutable Mutex mutex_;
+  std::map<std::string, std::shared_ptr<Session>> sessions_ AR3L_GUARDED_BY(mutex_);
+  // Stored but not opened, and why.
+  std::map<std::string, Status> unavailable_ AR3L_GUARDED_BY(mutex_);
+  uint64_t id_counter_ AR3L_GUARDED_BY(mutex_) = 0;
 
-  std::mutex sweeper_mutex_;
-  std::condition_variable sweeper_wake_;
-  bool stopping_ = false;
+  Mutex sweeper_mutex_;
+  CondVar sweeper_wake_;
+  bool stopping_ AR3L_GUARDED_BY(sweeper_mutex_) = false;
   std::thread sweeper_;
 };
 

@@ -1,12 +1,27 @@
 #include "services/reward/server/convert.h"
 
+#include <google/protobuf/descriptor.h>
+
+#include <cctype>
 #include <cmath>
 #include <random>
+#include <stdexcept>
 
+#include "services/reward/engine/batch_input.h"
 #include "services/reward/engine/stored_frames.h"
 #include "services/server_support/proto_image.h"
 
 namespace ar3l::reward::server {
+
+Status RequireSessionId(const std::string& id) {
+  return id.empty() ? InvalidArgumentError("session_id: must not be empty") : Status::Ok();
+}
+
+Status CheckLabelerId(const std::string& labeler_id) {
+  if (labeler_id.size() <= kMaxIdBytes) return Status::Ok();
+  return InvalidArgumentError("labeler_id: " + std::to_string(labeler_id.size()) +
+                              " bytes; at most " + std::to_string(kMaxIdBytes));
+}
 
 StatusOr<SessionSettings> SettingsFromProto(const v1::SessionConfig& c) {
   SessionSettings s;
@@ -145,9 +160,8 @@ void MetricsToProto(const TrainingMetrics& m, v1::TrainingMetrics* out) {
   out->set_relative_accuracy(m.relative_accuracy);
 }
 
-StatusOr<storage::LabelSubmission> SubmissionFromProto(const v1::LabelRecord& record,
-                                                       const std::string& where) {
-  if (!record.has_label()) return InvalidArgumentError(where + ".label: missing");
+StatusOr<storage::LabelSubmission> SubmissionFromProto(const v1::LabelRecord& record) {
+  if (!record.has_label()) return InvalidArgumentError("label: missing");
   storage::LabelRecord stored;
   stored.label = record.label();
   stored.source_backend = record.source_backend();
@@ -162,18 +176,44 @@ StatusOr<storage::LabelSubmission> SubmissionFromProto(const v1::LabelRecord& re
       return storage::LabelSubmission(storage::QueryLabel{record.query_id(), stored});
     case v1::LabelRecord::kInlinePair: {
       const v1::InlinePair& pair = record.inline_pair();
-      auto first = FrameFromProto(pair.first(), where + ".inline_pair.first");
-      if (!first.ok()) return first.status();
-      auto second = FrameFromProto(pair.second(), where + ".inline_pair.second");
-      if (!second.ok()) return second.status();
-      if (pair.has_ground_truth_first()) first->ground_truth = pair.ground_truth_first();
-      if (pair.has_ground_truth_second()) second->ground_truth = pair.ground_truth_second();
-      second->step = 1;
+      AR3L_ASSIGN_OR_RETURN(storage::Frame first,
+                            FrameFromProto(pair.first(), "inline_pair.first"));
+      AR3L_ASSIGN_OR_RETURN(storage::Frame second,
+                            FrameFromProto(pair.second(), "inline_pair.second"));
+      if (pair.has_ground_truth_first()) first.ground_truth = pair.ground_truth_first();
+      if (pair.has_ground_truth_second()) second.ground_truth = pair.ground_truth_second();
+      second.step = 1;
       return storage::LabelSubmission(
-          storage::InlineLabel{pair.session_id(), std::move(*first), std::move(*second), stored});
+          storage::InlineLabel{pair.session_id(), std::move(first), std::move(second), stored});
     }
-    default: return InvalidArgumentError(where + ": set query_id or inline_pair");
+    default: return InvalidArgumentError("set query_id or inline_pair");
   }
+}
+
+StatusOr<storage::LabelSubmission> SubmissionFromProto(const v1::LabelRecord& record,
+                                                       const std::string& where) {
+  StatusOr<storage::LabelSubmission> submission = SubmissionFromProto(record);
+  if (submission.ok()) return submission;
+  return Status(submission.status().code(), ItemReason(where, submission.status().message()));
+}
+
+v1::IngestLabelsResponse::Item::Outcome OutcomeToProto(storage::LabelOutcome::Kind kind) {
+  switch (kind) {
+    case storage::LabelOutcome::Kind::kAccepted: return v1::IngestLabelsResponse::Item::ACCEPTED;
+    case storage::LabelOutcome::Kind::kDuplicate: return v1::IngestLabelsResponse::Item::DUPLICATE;
+    case storage::LabelOutcome::Kind::kRejected: break;
+  }
+  return v1::IngestLabelsResponse::Item::REJECTED;
+}
+
+std::string ItemReason(const std::string& where, const std::string& reason) {
+  size_t end = 0;
+  while (end < reason.size() && (std::islower(static_cast<unsigned char>(reason[end])) ||
+                                 reason[end] == '_' || reason[end] == '.')) {
+    ++end;
+  }
+  const bool field_path = end > 0 && reason.compare(end, 2, ": ") == 0;
+  return where + (field_path ? "." : ": ") + reason;
 }
 
 ObservationViews ViewObservations(
@@ -183,16 +223,15 @@ ObservationViews ViewObservations(
   out.usable.reserve(observations.size());
   for (int i = 0; i < observations.size(); ++i) {
     const v1::Observation& obs = observations.Get(i);
-    const std::string where = "observations[" + std::to_string(i) + "]";
     if (obs.has_ground_truth() && !std::isfinite(obs.ground_truth())) {
-      out.invalid[i] = InvalidArgumentError(where + ".ground_truth: must be finite");
+      out.invalid[i] = InvalidArgumentError("ground_truth: must be finite");
       continue;
     }
     if (obs.has_env_reward() && !std::isfinite(obs.env_reward())) {
-      out.invalid[i] = InvalidArgumentError(where + ".env_reward: must be finite");
+      out.invalid[i] = InvalidArgumentError("env_reward: must be finite");
       continue;
     }
-    auto view = ViewOfProtoImage(obs.frame(), where + ".frame");
+    auto view = ViewOfProtoImage(obs.frame(), "frame");
     if (!view.ok()) {
       out.invalid[i] = view.status();
       continue;
@@ -204,6 +243,153 @@ ObservationViews ViewObservations(
     out.position.push_back(i);
   }
   return out;
+}
+
+uint64_t ItemsToProto(const ObservationViews& views,
+                      const std::vector<StatusOr<RewardValues>>& results,
+                      google::protobuf::RepeatedPtrField<v1::ComputeRewardsResponse::Item>* items) {
+  const size_t count = views.invalid.size();
+  std::vector<const StatusOr<RewardValues>*> by_item(count, nullptr);
+  for (size_t j = 0; j < results.size(); ++j) by_item[views.position[j]] = &results[j];
+  uint64_t ok = 0;
+  items->Reserve(static_cast<int>(count));
+  for (size_t i = 0; i < count; ++i) {
+    v1::ComputeRewardsResponse::Item* item = items->Add();
+    const std::optional<Status>& invalid = views.invalid[i];
+    const Status status = invalid ? *invalid : by_item[i]->status();
+    if (!status.ok()) {
+      // Both name the field within the observation ("frame: ..."); the item's place names it.
+      item->mutable_error()->set_code(static_cast<int32_t>(status.code()));
+      item->mutable_error()->set_message("observations[" + std::to_string(i) + "]." +
+                                         status.message());
+      continue;
+    }
+    RewardToProto(by_item[i]->value(), item->mutable_reward());
+    ++ok;
+  }
+  return ok;
+}
+
+void QueryToProto(const storage::LeasedQuery& leased, v1::Query* out) {
+  out->set_id(leased.query.id);
+  out->set_session_id(leased.query.session_id);
+  out->set_goal(leased.goal);
+  FrameToProto(leased.first, out->mutable_first());
+  FrameToProto(leased.second, out->mutable_second());
+  if (leased.first.frame.ground_truth)
+    out->set_ground_truth_first(*leased.first.frame.ground_truth);
+  if (leased.second.frame.ground_truth)
+    out->set_ground_truth_second(*leased.second.frame.ground_truth);
+  if (leased.query.lease_deadline_unix_ms) {
+    out->set_lease_deadline_unix_ms(*leased.query.lease_deadline_unix_ms);
+  }
+  out->set_attempts(static_cast<uint32_t>(leased.query.attempts));
+  out->set_status(v1::Query::LEASED);
+}
+
+v1::Query::Status QueryStatusToProto(storage::QueryStatus status) {
+  switch (status) {
+    case storage::QueryStatus::kPending: return v1::Query::PENDING;
+    case storage::QueryStatus::kLeased: return v1::Query::LEASED;
+    case storage::QueryStatus::kLabelled: return v1::Query::LABELLED;
+    case storage::QueryStatus::kFailed: return v1::Query::FAILED;
+  }
+  return v1::Query::STATUS_UNSPECIFIED;
+}
+
+v1::Counters CountersToProto(const SessionCounters& c,
+                             const std::optional<storage::QueryStatusCounts>& queries) {
+  v1::Counters out;
+  out.set_frames(c.frames);
+  out.set_frame_errors(c.frame_errors);
+  out.set_env_steps(c.frames);  // each rewarded observation is one env step
+  out.set_queries_sampled(c.queries_sampled);
+  out.set_train_updates(c.train_updates);
+  out.set_train_updates_dropped(c.train_updates_dropped);
+  out.set_env_reward_sum(c.env_reward_sum);
+  out.set_env_reward_frames(c.env_reward_frames);
+  out.set_labels(c.labels_stored);
+  out.set_labels_duplicate(c.labels_duplicate);
+  out.set_labels_rejected(c.labels_rejected);
+  out.set_relabel_calls(c.relabel_calls);
+  out.set_relabel_frames(c.relabel_frames);
+  out.set_relabel_frame_errors(c.relabel_frame_errors);
+  if (queries) {
+    out.set_queries_pending(queries->pending);
+    out.set_queries_leased(queries->leased);
+    out.set_queries_labelled(queries->labelled);
+    out.set_queries_failed(queries->failed);
+  }
+  return out;
+}
+
+void AddCounters(const v1::Counters& from, v1::Counters* to) {
+  using google::protobuf::FieldDescriptor;
+  const google::protobuf::Descriptor* descriptor = v1::Counters::descriptor();
+  const google::protobuf::Reflection* reflection = v1::Counters::GetReflection();
+  for (int i = 0; i < descriptor->field_count(); ++i) {
+    const FieldDescriptor* field = descriptor->field(i);
+    switch (field->cpp_type()) {
+      case FieldDescriptor::CPPTYPE_UINT64:
+        reflection->SetUInt64(
+            to, field, reflection->GetUInt64(*to, field) + reflection->GetUInt64(from, field));
+        break;
+      case FieldDescriptor::CPPTYPE_DOUBLE:
+        reflection->SetDouble(
+            to, field, reflection->GetDouble(*to, field) + reflection->GetDouble(from, field));
+        break;
+      default:
+        throw std::logic_error("ar3l.v1.Counters." + std::string(field->name()) +
+                               ": AddCounters sums uint64 and double fields only");
+    }
+  }
+}
+
+void AddReplay(const SessionCounters& c, const SessionSettings& settings, v1::ReplayUsage* replay) {
+  replay->set_episodes(replay->episodes() + c.replay_episodes);
+  replay->set_frames(replay->frames() + c.replay_frames);
+  replay->set_bytes(replay->bytes() + c.replay_bytes);
+  replay->set_capacity_episodes(replay->capacity_episodes() + settings.replay_episodes);
+  replay->set_capacity_bytes(replay->capacity_bytes() + settings.replay_bytes);
+}
+
+void SessionToProto(const Session& session, std::optional<int64_t> created_unix_ms,
+                    const std::optional<storage::QueryStatusCounts>& queries, v1::Session* out) {
+  out->set_id(session.id());
+  *out->mutable_config() = SettingsToProto(session.settings());
+  out->set_model_version(session.models()->version());
+  if (created_unix_ms) out->set_created_unix_ms(*created_unix_ms);
+  *out->mutable_counters() = CountersToProto(session.counters(), queries);
+}
+
+void ModelInfoToProto(const Session& session, std::optional<int64_t> labels,
+                      std::optional<int64_t> latest_checkpoint_version, v1::ModelInfo* out) {
+  const auto models = session.models();
+  out->set_session_id(session.id());
+  out->set_model_version(models->version());
+  MetricsToProto(models->metrics(), out->mutable_metrics());
+  if (labels) out->set_labels_total(static_cast<uint64_t>(*labels));
+  if (latest_checkpoint_version) {
+    out->set_latest_checkpoint_version(static_cast<uint64_t>(*latest_checkpoint_version));
+  }
+  out->set_architecture(models->config().ArchitectureKey());
+}
+
+void CheckpointToProto(const storage::Checkpoint& stored, const std::string& architecture,
+                       v1::Checkpoint* out) {
+  out->set_version(static_cast<uint64_t>(stored.version));
+  out->set_data(stored.blob);
+  out->set_created_unix_ms(stored.created_unix_ms);
+  out->set_architecture(architecture);
+}
+
+void CheckpointToProto(const RewardModels& models, std::string data, int64_t created_unix_ms,
+                       v1::Checkpoint* out) {
+  out->set_version(models.version());
+  out->set_data(std::move(data));
+  MetricsToProto(models.metrics(), out->mutable_metrics());
+  out->set_architecture(models.config().ArchitectureKey());
+  out->set_created_unix_ms(created_unix_ms);
 }
 
 }  // namespace ar3l::reward::server

@@ -1,23 +1,21 @@
-// gRPC front end of the reward engine: validates, translates, maps errors. Holds no state of
-// its own beyond metrics; everything else lives in the SessionManager.
+// gRPC front end of the reward engine: each handler checks its request, converts it
+// (convert.h), calls the engine (SessionManager, Session) and maps the status. It holds no
+// state of its own: the calls in progress for shutdown are in call_tracker.h, the metrics in
+// service_metrics.h, the reward calls' streaming in reward_streams.h.
 #pragma once
 
 #include <grpcpp/grpcpp.h>
 
-#include <atomic>
 #include <chrono>
-#include <condition_variable>
-#include <list>
-#include <memory>
-#include <mutex>
-#include <optional>
+#include <cstdint>
 #include <string>
-#include <vector>
 
 #include "ar3l/v1/reward_service.grpc.pb.h"
 #include "common/metrics.h"
 #include "services/reward/engine/session_manager.h"
-#include "services/reward/server/convert.h"
+#include "services/reward/server/call_tracker.h"
+#include "services/reward/server/reward_streams.h"
+#include "services/reward/server/service_metrics.h"
 
 namespace ar3l::reward::server {
 
@@ -44,14 +42,10 @@ class RewardServiceImpl final : public v1::RewardService::Service {
                              v1::DeleteSessionResponse*) override;
   grpc::Status ComputeRewards(grpc::ServerContext*, const v1::ComputeRewardsRequest*,
                               v1::ComputeRewardsResponse*) override;
-  // StreamRewards reads its messages as bytes and parses them itself (the constructor installs
-  // this handler in place of the generated one): a typed Read() returns false both when the
-  // client half-closes and when a message does not parse, and taking the second for the first
-  // ended the call OK with the requests after that message never answered.
-  using RawRewardStream = grpc::ServerReaderWriter<v1::ComputeRewardsResponse, grpc::ByteBuffer>;
+  // StreamRewards and RelabelRewards read their messages as bytes and parse them themselves
+  // (see RawRewardStream; the constructor installs these handlers in place of the generated
+  // ones).
   grpc::Status StreamRewardsRaw(grpc::ServerContext* context, RawRewardStream* stream);
-  // RelabelRewards likewise (the constructor installs this handler): its messages as bytes.
-  using RawRelabelStream = grpc::ServerReaderWriter<v1::RelabelRewardsResponse, grpc::ByteBuffer>;
   grpc::Status RelabelRewardsRaw(grpc::ServerContext* context, RawRelabelStream* stream);
   grpc::Status LeaseQueries(grpc::ServerContext*, const v1::LeaseQueriesRequest*,
                             v1::LeaseQueriesResponse*) override;
@@ -71,115 +65,51 @@ class RewardServiceImpl final : public v1::RewardService::Service {
   // Graceful shutdown, first step: from now on new calls (streams too) and new stream messages
   // are answered UNAVAILABLE ("server is shutting down"; clients retry elsewhere) and long
   // polls return at once.
-  void BeginDrain();
+  void BeginDrain() { calls_.BeginDrain(); }
   // Waits until no call or stream message is being worked on, or `deadline`. True when idle.
-  bool WaitUntilIdle(std::chrono::system_clock::time_point deadline);
+  bool WaitUntilIdle(std::chrono::system_clock::time_point deadline) {
+    return calls_.WaitUntilIdle(deadline);
+  }
   // Then ends the open streams (idle: waiting for a message) and, when `grace_expired`, the
   // calls still being worked on UNAVAILABLE "server is shutting down", as the API promises.
   // Left to grpc::Server::Shutdown they would end with gRPC's own message.
-  void EndOpenCalls(bool grace_expired);
+  void EndOpenCalls(bool grace_expired) { calls_.EndOpenCalls(grace_expired); }
   // Then waits until no call has been refused for `quiet`, or `deadline`: gRPC itself cancels
   // (CANCELLED) a call that reaches it once grpc::Server::Shutdown has begun, so the server
   // shuts down when the callers still arriving have had their UNAVAILABLE.
   void WaitUntilQuiet(std::chrono::milliseconds quiet,
-                      std::chrono::system_clock::time_point deadline);
+                      std::chrono::system_clock::time_point deadline) {
+    calls_.WaitUntilQuiet(quiet, deadline);
+  }
   // Graceful shutdown, when the grace period ends: work that can stop early stops now, keeping
   // what it did (a Train, between two updates: it publishes and checkpoints the updates run
   // and answers UNAVAILABLE "server shutting down: Train stopped after N of M updates ...").
-  void StopWork();
+  void StopWork() { calls_.StopWork(); }
   // After StopWork: waits until no call that stops early (Train) is open, or `deadline`;
   // whether none is. EndOpenCalls leaves those calls to answer for themselves.
-  bool WaitForStoppingCalls(std::chrono::system_clock::time_point deadline);
+  bool WaitForStoppingCalls(std::chrono::system_clock::time_point deadline) {
+    return calls_.WaitForStoppingCalls(deadline);
+  }
 
  private:
-  // Counts one unit of work (a unary call, a stream message) for WaitUntilIdle.
-  class WorkScope {
-   public:
-    explicit WorkScope(RewardServiceImpl* service);
-    ~WorkScope();
-    WorkScope(const WorkScope&) = delete;
-    WorkScope& operator=(const WorkScope&) = delete;
-
-   private:
-    RewardServiceImpl* service_;
-  };
-  // A call whose handler is running, for EndOpenCalls.
-  struct OpenCall {
-    grpc::ServerContext* context;
-    bool stream;
-    bool stops_early;    // Train: after StopWork it answers itself, between two updates
-    bool ended = false;  // by EndOpenCalls
-  };
-  // Registers one call as open while its handler runs.
-  class CallScope {
-   public:
-    CallScope(RewardServiceImpl* service, grpc::ServerContext* context, bool stream,
-              bool stops_early);
-    ~CallScope();
-    CallScope(const CallScope&) = delete;
-    CallScope& operator=(const CallScope&) = delete;
-    // Whether EndOpenCalls has ended the call (its status is then already sent).
-    bool ended() const;
-
-   private:
-    RewardServiceImpl* service_;
-    std::list<OpenCall>::iterator open_;
-  };
-  bool draining() const { return draining_.load(); }
-  // UNAVAILABLE "server is shutting down", noted for WaitUntilQuiet.
-  Status Refuse();
-
   // Runs one handler body with authentication, metrics and exception safety around it. The
   // call counts as work in progress for WaitUntilIdle and is refused while draining, unless
   // `counts_work_per_message` (a stream: its messages count and are refused one by one).
   template <typename Body>
   grpc::Status Serve(const char* rpc, grpc::ServerContext* context, Body body,
                      bool counts_work_per_message = false);
-  // One ComputeRewards request between its two halves: checked, converted and submitted to
-  // its session (StartCompute), then collected and answered (FinishCompute). Streams start
-  // the next request while this one is in inference.
-  struct ComputeCall {
-    const v1::ComputeRewardsRequest* request = nullptr;  // the engine views its frames
-    v1::ComputeRewardsRequest owned_request;             // a stream's message, read here
-    std::chrono::steady_clock::time_point start;
-    Status status;  // a refusal of the whole request (then nothing was submitted)
-    std::shared_ptr<Session> session;
-    ObservationViews views;  // what the engine takes, and what was refused before it
-    std::unique_ptr<Session::Pending> pending;
-    std::optional<WorkScope> work;  // from read to answer: shutdown waits for it
-  };
-  // The body of StreamRewards: answers every request of `stream` in order. A message that
-  // does not parse ends the call INVALID_ARGUMENT, once the requests before it are answered.
-  Status AnswerStream(RawRewardStream* stream);
-  // The body of RelabelRewards: answers every request of `stream` in order with one
-  // relabeler; a whole-call problem ends the call with its status.
-  Status AnswerRelabel(RawRelabelStream* stream);
-  // Whole-request problems come back as a Status, and then nothing is submitted.
-  Status StartCompute(ComputeCall* call);
-  void FinishCompute(ComputeCall* call, v1::ComputeRewardsResponse* response);
-  Status FillSession(const Session& session, v1::Session* out);
-  Status FillModelInfo(const Session& session, v1::ModelInfo* out);
-  void RegisterMetrics();
-
-  std::atomic<bool> draining_{false};
-  std::atomic<int64_t> last_refusal_{0};  // steady_clock ticks, for WaitUntilQuiet
-  mutable std::mutex calls_mutex_;
-  std::list<OpenCall> open_calls_;
-  std::atomic<bool> work_stopped_{false};
-  std::mutex work_mutex_;
-  std::condition_variable work_done_;
-  int64_t work_in_progress_ = 0;
+  // StreamRewardsRaw and RelabelRewardsRaw in place of the generated handlers.
+  void InstallRawStreamHandlers();
+  // A session or its model as the API reports them, with what storage holds about it.
+  void FillSession(const Session& session, v1::Session* out) const;
+  void FillModelInfo(const Session& session, v1::ModelInfo* out) const;
 
   SessionManager* const manager_;
-  MetricsRegistry* const metrics_;
   const ServiceOptions options_;
   const int64_t start_unix_ms_;
-  CounterFamily* requests_ = nullptr;
-  HistogramFamily* latency_ = nullptr;
-  Counter* frames_ = nullptr;
-  Counter* frame_errors_ = nullptr;
-  Counter* relabel_frames_ = nullptr;
-  CounterFamily* labels_ = nullptr;
+  CallTracker calls_;
+  ServiceMetrics metrics_;
+  RewardStreams streams_;
 };
 
 }  // namespace ar3l::reward::server

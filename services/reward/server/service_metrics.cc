@@ -1,0 +1,107 @@
+#include "services/reward/server/service_metrics.h"
+
+#include <vector>
+
+namespace ar3l::reward::server {
+namespace {
+
+double Seconds(std::chrono::steady_clock::time_point start) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+}
+
+}  // namespace
+
+ServiceMetrics::ServiceMetrics(MetricsRegistry* registry, SessionManager* manager) {
+  if (registry == nullptr) return;
+  auto requests = registry->AddCounter("ar3l_requests_total", "RPCs by method and status code.",
+                                       {"rpc", "code"});
+  auto latency = registry->AddHistogram("ar3l_request_duration_seconds", "RPC latency.",
+                                        *ExponentialBuckets(0.0001, 2, 17), {"rpc"});
+  auto frames = registry->AddCounter("ar3l_frames_total", "Observations rewarded.");
+  auto frame_errors = registry->AddCounter("ar3l_frame_errors_total", "Observations rejected.");
+  auto relabel_frames =
+      registry->AddCounter("ar3l_relabel_frames_total", "Observations rewarded by RelabelRewards.");
+  auto labels =
+      registry->AddCounter("ar3l_labels_total", "Labels ingested by outcome.", {"outcome"});
+  if (requests.ok()) requests_ = *requests;
+  if (latency.ok()) latency_ = *latency;
+  if (frames.ok()) frames_ = &(*frames)->WithLabels({});
+  if (frame_errors.ok()) frame_errors_ = &(*frame_errors)->WithLabels({});
+  if (relabel_frames.ok()) relabel_frames_ = &(*relabel_frames)->WithLabels({});
+  if (labels.ok()) labels_ = *labels;
+  RegisterSessionFamilies(registry, manager);
+}
+
+void ServiceMetrics::RegisterSessionFamilies(MetricsRegistry* registry, SessionManager* manager) {
+  (void)registry->AddCallbackFamily(MetricType::kGauge, "ar3l_queries", "Queries by status.",
+                                    {"status"}, [manager] {
+                                      std::vector<LabeledValue> out;
+                                      auto counts = manager->CountQueries(std::nullopt);
+                                      if (!counts.ok()) return out;
+                                      out.push_back({{"pending"}, double(counts->pending)});
+                                      out.push_back({{"leased"}, double(counts->leased)});
+                                      out.push_back({{"labelled"}, double(counts->labelled)});
+                                      out.push_back({{"failed"}, double(counts->failed)});
+                                      return out;
+                                    });
+  // One value per session, read when scraped.
+  auto per_session = [registry, manager](MetricType type, const char* name, const char* help,
+                                         double (*value)(const Session&)) {
+    (void)registry->AddCallbackFamily(type, name, help, {"session"}, [manager, value] {
+      std::vector<LabeledValue> out;
+      for (const auto& s : manager->List()) out.push_back({{s->id()}, value(*s)});
+      return out;
+    });
+  };
+  // One value per session and model (absolute, relative) of the last training round.
+  auto per_model = [registry, manager](const char* name, const char* help,
+                                       double TrainingMetrics::*absolute,
+                                       double TrainingMetrics::*relative) {
+    (void)registry->AddCallbackFamily(MetricType::kGauge, name, help, {"session", "model"},
+                                      [manager, absolute, relative] {
+                                        std::vector<LabeledValue> out;
+                                        for (const auto& s : manager->List()) {
+                                          const TrainingMetrics m = s->models()->metrics();
+                                          out.push_back({{s->id(), "absolute"}, m.*absolute});
+                                          out.push_back({{s->id(), "relative"}, m.*relative});
+                                        }
+                                        return out;
+                                      });
+  };
+  per_session(MetricType::kGauge, "ar3l_model_version", "Model version served, by session.",
+              [](const Session& s) { return double(s.models()->version()); });
+  per_model("ar3l_training_loss", "Mean training loss of the last round.",
+            &TrainingMetrics::absolute_loss, &TrainingMetrics::relative_loss);
+  per_model("ar3l_training_accuracy", "Training pair accuracy of the last round.",
+            &TrainingMetrics::absolute_accuracy, &TrainingMetrics::relative_accuracy);
+  per_session(MetricType::kCounter, "ar3l_train_updates_dropped_total",
+              "Scheduled online updates dropped because training fell too far behind.",
+              [](const Session& s) { return double(s.counters().train_updates_dropped); });
+  per_session(MetricType::kCounter, "ar3l_labels_used", "Labels in each session's training set.",
+              [](const Session& s) { return double(s.counters().labels_loaded); });
+}
+
+void ServiceMetrics::CountCall(const char* rpc, const char* code,
+                               std::chrono::steady_clock::time_point start) {
+  if (requests_) requests_->WithLabels({rpc, code}).Increment();
+  ObserveLatency(rpc, start);
+}
+
+void ServiceMetrics::ObserveLatency(const char* what, std::chrono::steady_clock::time_point start) {
+  if (latency_) latency_->WithLabels({what}).Observe(Seconds(start));
+}
+
+void ServiceMetrics::CountFrames(uint64_t rewarded, uint64_t rejected) {
+  if (frames_) frames_->Increment(double(rewarded));
+  if (frame_errors_) frame_errors_->Increment(double(rejected));
+}
+
+void ServiceMetrics::CountRelabelFrames(uint64_t rewarded) {
+  if (relabel_frames_) relabel_frames_->Increment(double(rewarded));
+}
+
+void ServiceMetrics::CountLabel(const std::string& outcome) {
+  if (labels_) labels_->WithLabels({outcome}).Increment();
+}
+
+}  // namespace ar3l::reward::server
