@@ -8,3 +8,6 @@ ar3l_add_test(service_tests
 ar3l_add_test(fault_tests
   SOURCES fault_test.cc ${PROJECT_SOURCE_DIR}/tests/client/test_frames.cc
   LIBS ar3l_client ar3l_server_process ar3l_storage ar3l_test_support)
+
+# The server's proto <-> engine conversions without a server (convert.h).
+ar3l_add_test(server_convert_tests SOURCES convert_test.cc LIBS ar3l_reward_grpc)
