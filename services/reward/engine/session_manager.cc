@@ -36,29 +36,33 @@ StatusOr<std::unique_ptr<SessionManager>> SessionManager::Open(storage::Database
   if (!stored.ok()) return stored.status();
   // A session that cannot be read is set aside, not fatal: one bad row must not keep every
   // other session of the database from being served. It stays stored, untouched.
-  {
-    MutexLock lock(&manager->mutex_);  // no other thread sees it yet
-    for (const storage::Session& row : *stored) {
-      auto settings = SessionSettings::FromText(row.config);
-      if (!settings.ok()) {
-        manager->unavailable_.emplace(
-            row.id, DataLossError("session " + row.id +
-                                  ": stored config unreadable: " + settings.status().message()));
-        continue;
-      }
-      auto session = Session::Open(row.id, *settings, db, limits, manager->clock_);
-      if (!session.ok()) {
-        // DATA_LOSS is this session's own data (its newest checkpoint); anything else, e.g.
-        // the database failing, would fail the others too.
-        if (session.status().code() != StatusCode::kDataLoss) return session.status();
-        const std::string message = session.status().message();
-        const std::string named = "session " + row.id + ": ";
-        manager->unavailable_.emplace(
-            row.id, DataLossError(message.rfind(named, 0) == 0 ? message : named + message));
-        continue;
-      }
-      manager->sessions_.emplace(row.id, std::move(*session));
+  std::map<std::string, std::shared_ptr<Session>> sessions;
+  std::map<std::string, Status> unavailable;
+  for (const storage::Session& row : *stored) {
+    auto settings = SessionSettings::FromText(row.config);
+    if (!settings.ok()) {
+      unavailable.emplace(
+          row.id, DataLossError("session " + row.id +
+                                ": stored config unreadable: " + settings.status().message()));
+      continue;
     }
+    auto session = Session::Open(row.id, *settings, db, limits, manager->clock_);
+    if (!session.ok()) {
+      // DATA_LOSS is this session's own data (its newest checkpoint); anything else, e.g.
+      // the database failing, would fail the others too.
+      if (session.status().code() != StatusCode::kDataLoss) return session.status();
+      const std::string message = session.status().message();
+      const std::string named = "session " + row.id + ": ";
+      unavailable.emplace(row.id,
+                          DataLossError(message.rfind(named, 0) == 0 ? message : named + message));
+      continue;
+    }
+    sessions.emplace(row.id, std::move(*session));
+  }
+  {
+    MutexLock lock(&manager->mutex_);
+    manager->sessions_ = std::move(sessions);
+    manager->unavailable_ = std::move(unavailable);
   }
   manager->sweeper_ = std::thread([m = manager.get()] { m->SweepLeases(); });
   NameThread(manager->sweeper_, "ar3l-leases");
