@@ -9,3 +9,6 @@ ar3l_add_test(common_log_tests SOURCES log_test.cc LIBS ar3l_common)
 
 # Base64 (over OpenSSL, with our strict validation) and SHA-256 hex.
 ar3l_add_test(common_codec_tests SOURCES codec_test.cc LIBS ar3l_common)
+
+# Status, StatusOr and their macros (AR3L_ASSIGN_OR_RETURN, AR3L_RETURN_IF_ERROR_WITH_PREFIX).
+ar3l_add_test(common_status_tests SOURCES status_test.cc LIBS ar3l_common)
