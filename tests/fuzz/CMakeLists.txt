@@ -9,10 +9,10 @@ find_package(nlohmann_json 3 REQUIRED)
 set(root ${PROJECT_SOURCE_DIR})
 
 add_library(ar3l_fuzz_labeler STATIC
-  ${root}/services/labeler/answer_parser.cc
-  ${root}/services/labeler/http_client.cc
-  ${root}/services/labeler/prompts.cc
-  ${root}/services/labeler/vlm_wire.cc
+  ${root}/services/labeler/core/answer_parser.cc
+  ${root}/services/labeler/core/http_client.cc
+  ${root}/services/labeler/core/prompts.cc
+  ${root}/services/labeler/core/vlm_wire.cc
 )
 target_include_directories(ar3l_fuzz_labeler PUBLIC ${root})
 target_link_libraries(ar3l_fuzz_labeler

@@ -1,8 +1,8 @@
-// The answer parser (services/labeler/answer_parser.cc): a VLM's final answer text to a label.
+// The answer parser (services/labeler/core/answer_parser.cc): a VLM's final answer text to a label.
 //
 // Input: a first byte picking the prompt style (S1, S2, S2+CoT, S1_2, S2_2 by value % 5), then
 // the answer text (after fuzz::Expand).
-#include "services/labeler/answer_parser.h"
+#include "services/labeler/core/answer_parser.h"
 #include "tests/fuzz/fuzz_support.h"
 
 using namespace ar3l;

@@ -1,4 +1,4 @@
-// What a VLM API server can send back to the labeler (services/labeler/http_client.cc): the
+// What a VLM API server can send back to the labeler (services/labeler/core/http_client.cc): the
 // input is written, as the raw HTTP response, by a server on a loopback port to
 // HttpClient::Post. Covers our header callback, the --max-response-bytes cap on the decoded
 // body (gzip bombs and chunked bodies included: a longer body must end RESOURCE_EXHAUSTED,
@@ -20,8 +20,8 @@
 #include <mutex>
 #include <thread>
 
-#include "services/labeler/http_client.h"
-#include "services/labeler/vlm_wire.h"
+#include "services/labeler/core/http_client.h"
+#include "services/labeler/core/vlm_wire.h"
 #include "tests/fuzz/fuzz_support.h"
 
 using namespace ar3l;

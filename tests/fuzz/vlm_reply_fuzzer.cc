@@ -1,4 +1,4 @@
-// The VLM reply parsers (services/labeler/vlm_wire.cc): Gemini, OpenAI and Anthropic
+// The VLM reply parsers (services/labeler/core/vlm_wire.cc): Gemini, OpenAI and Anthropic
 // ParseReply on any status, headers and body, and through them RedactSecrets, the JSON depth
 // guard and the retry hints (Gemini retryDelay, retry-after-ms, Retry-After).
 //
@@ -11,7 +11,7 @@
 #include <cctype>
 #include <cstdlib>
 
-#include "services/labeler/vlm_wire.h"
+#include "services/labeler/core/vlm_wire.h"
 #include "tests/fuzz/fuzz_support.h"
 
 using namespace ar3l;

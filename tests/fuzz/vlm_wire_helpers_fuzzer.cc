@@ -1,4 +1,4 @@
-// The shared pieces of the VLM wire formats (services/labeler/vlm_wire.h), called directly:
+// The shared pieces of the VLM wire formats (services/labeler/core/vlm_wire.h), called directly:
 // retry hints (ParseDurationString, RetryAfterFromHeaders), RedactSecrets, JoinUrl.
 //
 // Input: a first byte picking the function, then
@@ -9,7 +9,7 @@
 #include <cmath>
 #include <cstdlib>
 
-#include "services/labeler/vlm_wire.h"
+#include "services/labeler/core/vlm_wire.h"
 #include "tests/fuzz/fuzz_support.h"
 
 using namespace ar3l;

@@ -11,12 +11,12 @@
 #include <set>
 
 #include "common/image.h"
-#include "services/labeler/batch_export.h"
-#include "services/labeler/batch_job.h"
-#include "services/labeler/eval_report.h"
-#include "services/labeler/label_pool.h"
-#include "services/labeler/pair_dataset.h"
-#include "services/labeler/progress.h"
+#include "services/labeler/offline/batch_export.h"
+#include "services/labeler/offline/batch_job.h"
+#include "services/labeler/offline/eval_report.h"
+#include "services/labeler/offline/label_pool.h"
+#include "services/labeler/offline/pair_dataset.h"
+#include "services/labeler/offline/progress.h"
 #include "storage/database.h"
 
 namespace ar3l::labeler {

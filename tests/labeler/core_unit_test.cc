@@ -8,10 +8,10 @@
 #include <thread>
 
 #include "common/codec.h"
-#include "services/labeler/cli_options.h"
-#include "services/labeler/limits.h"
-#include "services/labeler/scripted_teacher.h"
-#include "services/labeler/vlm_wire.h"
+#include "services/labeler/core/cli_options.h"
+#include "services/labeler/core/limits.h"
+#include "services/labeler/core/scripted_teacher.h"
+#include "services/labeler/core/vlm_wire.h"
 
 namespace ar3l::labeler {
 namespace {

@@ -10,7 +10,7 @@
 #include <string>
 #include <vector>
 
-#include "services/labeler/http_client.h"
+#include "services/labeler/core/http_client.h"
 #include "tests/client/server_process.h"
 
 namespace ar3l::testing {

@@ -18,8 +18,8 @@
 #include <thread>
 #include <vector>
 
-#include "services/labeler/backends.h"
-#include "services/labeler/http_client.h"
+#include "services/labeler/core/backends.h"
+#include "services/labeler/core/http_client.h"
 
 namespace ar3l::labeler {
 namespace {

@@ -12,7 +12,7 @@
 #include <thread>
 
 #include "common/codec.h"
-#include "services/labeler/labeler.h"
+#include "services/labeler/core/labeler.h"
 #include "storage/database.h"
 #include "tests/labeler/fake_vlm.h"
 

@@ -1,8 +1,8 @@
 // Prompts as the paper's appendix words them, and the answer parser over what models write.
 #include <gtest/gtest.h>
 
-#include "services/labeler/answer_parser.h"
-#include "services/labeler/prompts.h"
+#include "services/labeler/core/answer_parser.h"
+#include "services/labeler/core/prompts.h"
 
 namespace ar3l::labeler {
 namespace {
