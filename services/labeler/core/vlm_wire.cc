@@ -1,5 +1,6 @@
 #include "services/labeler/core/vlm_wire.h"
 
+#include <algorithm>
 #include <cctype>
 #include <cmath>
 #include <ctime>
@@ -101,6 +102,66 @@ void FinishErrorReply(ChatReply& reply, const ParsedBody& parsed,
   reply.failure_reason = reason;
 }
 
+// ---- reading a reply: one skeleton, the providers' differences in a ReplyShape -----------
+
+// What differs between the providers' replies; ParseJsonReply does the rest.
+struct ReplyShape {
+  // The error: body["error"]; its message, or the error itself when it is a string
+  // (`error_may_be_text`: some OpenAI-compatible servers send {"error": "text"}).
+  bool error_may_be_text = false;
+  // What the provider's error adds to the HTTP status's classification (after the message).
+  void (*read_error)(const json& error, ChatReply& reply) = nullptr;
+  // body[usage_key]: the input tokens and the output tokens are the sums of these members.
+  const char* usage_key = "usage";
+  std::vector<const char*> input_tokens;
+  std::vector<const char*> output_tokens;
+  // Fills text, finish_reason and any block the body states; returns nullptr, or what is
+  // missing when the body does not have the expected shape.
+  const char* (*read_answer)(const json& body, ChatReply& reply) = nullptr;
+  // Finish reasons that, with no answer text, mean a block (block_reason = the reason).
+  std::vector<std::string> blocking_finishes;
+};
+
+uint32_t SumOf(const json& object, const std::vector<const char*>& keys) {
+  uint32_t sum = 0;
+  for (const char* key : keys) sum += UintAt(object, key);
+  return sum;
+}
+
+ChatReply ParseJsonReply(const HttpReply& http, const ReplyShape& shape) {
+  ChatReply reply;
+  reply.http_status = http.status;
+  const ParsedBody parsed = ParseJsonBody(http.body);
+  const json& body = parsed.value;
+  if (http.status / 100 != 2) {
+    const json& error = MemberOrNull(body, "error");
+    FinishErrorReply(reply, parsed,
+                     shape.error_may_be_text && error.is_string() ? error.get<std::string>()
+                                                                  : StringAt(error, "message"));
+    shape.read_error(error, reply);
+    if (!reply.retry_after) reply.retry_after = wire::RetryAfterFromHeaders(http);
+    return reply;
+  }
+  if (!body.is_object()) {
+    MarkMalformed(reply, parsed.too_deep ? kTooDeep : "not JSON");
+    return reply;
+  }
+  if (auto usage = body.find(shape.usage_key); usage != body.end()) {
+    reply.input_tokens = SumOf(*usage, shape.input_tokens);
+    reply.output_tokens = SumOf(*usage, shape.output_tokens);
+  }
+  if (const char* missing = shape.read_answer(body, reply)) {
+    MarkMalformed(reply, missing);
+    return reply;
+  }
+  if (reply.text.empty() && std::count(shape.blocking_finishes.begin(),
+                                       shape.blocking_finishes.end(), reply.finish_reason) > 0) {
+    reply.blocked = true;
+    reply.block_reason = reply.finish_reason;
+  }
+  return reply;
+}
+
 // The conversation as OpenAI and Anthropic both spell it: user turns are content arrays whose
 // first one carries "This is Image 1:", image, "This is Image 2:", image, then the question;
 // the model's answers are assistant turns with plain text.
@@ -164,56 +225,7 @@ class GeminiFormat final : public WireFormat {
   }
 
   ChatReply ParseReply(const HttpReply& http) const override {
-    ChatReply reply;
-    reply.http_status = http.status;
-    const ParsedBody parsed = ParseJsonBody(http.body);
-    const json& body = parsed.value;
-    if (http.status / 100 != 2) {
-      ParseError(http, parsed, reply);
-      return reply;
-    }
-    if (!body.is_object()) {
-      MarkMalformed(reply, parsed.too_deep ? kTooDeep : "not JSON");
-      return reply;
-    }
-    if (auto usage = body.find("usageMetadata"); usage != body.end()) {
-      reply.input_tokens = UintAt(*usage, "promptTokenCount");
-      // Thinking tokens are billed as output.
-      reply.output_tokens =
-          UintAt(*usage, "candidatesTokenCount") + UintAt(*usage, "thoughtsTokenCount");
-    }
-    if (auto feedback = body.find("promptFeedback"); feedback != body.end()) {
-      const std::string block = StringAt(*feedback, "blockReason");
-      if (!block.empty()) {
-        reply.blocked = true;
-        reply.block_reason = block;
-        return reply;
-      }
-    }
-    auto candidates = body.find("candidates");
-    if (candidates == body.end() || !candidates->is_array() || candidates->empty()) {
-      MarkMalformed(reply, "no candidates");
-      return reply;
-    }
-    const json& candidate = (*candidates)[0];
-    reply.finish_reason = StringAt(candidate, "finishReason");
-    if (auto content = candidate.find("content");
-        content != candidate.end() && content->is_object()) {
-      if (auto parts = content->find("parts"); parts != content->end() && parts->is_array()) {
-        for (const json& part : *parts) {
-          // Thought summaries are not the answer.
-          if (part.is_object() && part.value("thought", false)) continue;
-          reply.text += StringAt(part, "text");
-        }
-      }
-    }
-    if (reply.text.empty() &&
-        (reply.finish_reason == "SAFETY" || reply.finish_reason == "RECITATION" ||
-         reply.finish_reason == "BLOCKLIST" || reply.finish_reason == "PROHIBITED_CONTENT")) {
-      reply.blocked = true;
-      reply.block_reason = reply.finish_reason;
-    }
-    return reply;
+    return ParseJsonReply(http, kReplyShape);
   }
 
  private:
@@ -221,9 +233,7 @@ class GeminiFormat final : public WireFormat {
     return {{"inline_data", {{"mime_type", image.mime_type}, {"data", Base64Encode(image.bytes)}}}};
   }
 
-  static void ParseError(const HttpReply& http, const ParsedBody& parsed, ChatReply& reply) {
-    const json& error = MemberOrNull(parsed.value, "error");
-    FinishErrorReply(reply, parsed, StringAt(error, "message"));
+  static void ReadError(const json& error, ChatReply& reply) {
     const std::string status = StringAt(error, "status");
     if (!status.empty()) reply.failure_reason += " (" + status + ")";
     if (const json& details = MemberOrNull(error, "details"); details.is_array()) {
@@ -245,8 +255,45 @@ class GeminiFormat final : public WireFormat {
         }
       }
     }
-    if (!reply.retry_after) reply.retry_after = wire::RetryAfterFromHeaders(http);
   }
+
+  static const char* ReadAnswer(const json& body, ChatReply& reply) {
+    if (auto feedback = body.find("promptFeedback"); feedback != body.end()) {
+      const std::string block = StringAt(*feedback, "blockReason");
+      if (!block.empty()) {
+        reply.blocked = true;
+        reply.block_reason = block;
+        return nullptr;
+      }
+    }
+    auto candidates = body.find("candidates");
+    if (candidates == body.end() || !candidates->is_array() || candidates->empty()) {
+      return "no candidates";
+    }
+    const json& candidate = (*candidates)[0];
+    reply.finish_reason = StringAt(candidate, "finishReason");
+    if (auto content = candidate.find("content");
+        content != candidate.end() && content->is_object()) {
+      if (auto parts = content->find("parts"); parts != content->end() && parts->is_array()) {
+        for (const json& part : *parts) {
+          // Thought summaries are not the answer.
+          if (part.is_object() && part.value("thought", false)) continue;
+          reply.text += StringAt(part, "text");
+        }
+      }
+    }
+    return nullptr;
+  }
+
+  inline static const ReplyShape kReplyShape = {
+      /*error_may_be_text=*/false,
+      ReadError,
+      "usageMetadata",
+      {"promptTokenCount"},
+      {"candidatesTokenCount", "thoughtsTokenCount"},  // thinking tokens are billed as output
+      ReadAnswer,
+      {"SAFETY", "RECITATION", "BLOCKLIST", "PROHIBITED_CONTENT"},
+  };
 };
 
 // ---- OpenAI chat completions (and compatible local servers) ---------------------------------
@@ -281,41 +328,34 @@ class OpenAiFormat final : public WireFormat {
   }
 
   ChatReply ParseReply(const HttpReply& http) const override {
-    ChatReply reply;
-    reply.http_status = http.status;
-    const ParsedBody parsed = ParseJsonBody(http.body);
-    const json& body = parsed.value;
-    if (http.status / 100 != 2) {
-      const json& error = MemberOrNull(body, "error");
-      // Some compatible servers send {"error": "text"}.
-      FinishErrorReply(reply, parsed,
-                       error.is_string() ? error.get<std::string>() : StringAt(error, "message"));
-      const std::string code = StringAt(error, "code");
-      const std::string type = StringAt(error, "type");
-      if (code == "insufficient_quota" || type == "insufficient_quota") {
-        reply.failure = Failure::kBackendPaused;
-        reply.failure_code = StatusCode::kResourceExhausted;
-        reply.failure_reason += " (insufficient_quota: billing)";
-      } else if (code == "invalid_api_key") {
-        reply.failure = Failure::kBackendPaused;
-        reply.failure_code = StatusCode::kFailedPrecondition;
-      }
-      reply.retry_after = wire::RetryAfterFromHeaders(http);
-      return reply;
+    return ParseJsonReply(http, kReplyShape);
+  }
+
+ private:
+  static json ImageUrl(const VlmImage& image, const std::string& detail) {
+    json url = {{"url", "data:" + image.mime_type + ";base64," + Base64Encode(image.bytes)}};
+    if (!detail.empty()) url["detail"] = detail;
+    return {{"type", "image_url"}, {"image_url", url}};
+  }
+
+  static void ReadError(const json& error, ChatReply& reply) {
+    const std::string code = StringAt(error, "code");
+    const std::string type = StringAt(error, "type");
+    if (code == "insufficient_quota" || type == "insufficient_quota") {
+      reply.failure = Failure::kBackendPaused;
+      reply.failure_code = StatusCode::kResourceExhausted;
+      reply.failure_reason += " (insufficient_quota: billing)";
+    } else if (code == "invalid_api_key") {
+      reply.failure = Failure::kBackendPaused;
+      reply.failure_code = StatusCode::kFailedPrecondition;
     }
-    if (!body.is_object()) {
-      MarkMalformed(reply, parsed.too_deep ? kTooDeep : "not JSON");
-      return reply;
-    }
-    if (auto usage = body.find("usage"); usage != body.end()) {
-      reply.input_tokens = UintAt(*usage, "prompt_tokens");
-      reply.output_tokens = UintAt(*usage, "completion_tokens");
-    }
+  }
+
+  static const char* ReadAnswer(const json& body, ChatReply& reply) {
     auto choices = body.find("choices");
     if (choices == body.end() || !choices->is_array() || choices->empty() ||
         !(*choices)[0].is_object()) {
-      MarkMalformed(reply, "no choices");
-      return reply;
+      return "no choices";
     }
     const json& choice = (*choices)[0];
     reply.finish_reason = StringAt(choice, "finish_reason");
@@ -333,19 +373,18 @@ class OpenAiFormat final : public WireFormat {
         reply.block_reason = "refusal";
       }
     }
-    if (reply.text.empty() && reply.finish_reason == "content_filter") {
-      reply.blocked = true;
-      reply.block_reason = "content_filter";
-    }
-    return reply;
+    return nullptr;
   }
 
- private:
-  static json ImageUrl(const VlmImage& image, const std::string& detail) {
-    json url = {{"url", "data:" + image.mime_type + ";base64," + Base64Encode(image.bytes)}};
-    if (!detail.empty()) url["detail"] = detail;
-    return {{"type", "image_url"}, {"image_url", url}};
-  }
+  inline static const ReplyShape kReplyShape = {
+      /*error_may_be_text=*/true,  // some compatible servers send {"error": "text"}
+      ReadError,
+      "usage",
+      {"prompt_tokens"},
+      {"completion_tokens"},
+      ReadAnswer,
+      {"content_filter"},
+  };
 };
 
 // ---- Anthropic messages ---------------------------------------------------------------------
@@ -373,47 +412,7 @@ class AnthropicFormat final : public WireFormat {
   }
 
   ChatReply ParseReply(const HttpReply& http) const override {
-    ChatReply reply;
-    reply.http_status = http.status;
-    const ParsedBody parsed = ParseJsonBody(http.body);
-    const json& body = parsed.value;
-    if (http.status / 100 != 2) {
-      const json& error = MemberOrNull(body, "error");
-      const std::string message = StringAt(error, "message");
-      FinishErrorReply(reply, parsed, message);
-      const std::string type = StringAt(error, "type");
-      if (!type.empty()) reply.failure_reason += " (" + type + ")";
-      if (type == "billing_error" || message.find("credit balance") != std::string::npos) {
-        reply.failure = Failure::kBackendPaused;
-        reply.failure_code = StatusCode::kResourceExhausted;
-      }
-      reply.retry_after = wire::RetryAfterFromHeaders(http);
-      return reply;
-    }
-    if (!body.is_object()) {
-      MarkMalformed(reply, parsed.too_deep ? kTooDeep : "not JSON");
-      return reply;
-    }
-    if (auto usage = body.find("usage"); usage != body.end()) {
-      reply.input_tokens = UintAt(*usage, "input_tokens") +
-                           UintAt(*usage, "cache_read_input_tokens") +
-                           UintAt(*usage, "cache_creation_input_tokens");
-      reply.output_tokens = UintAt(*usage, "output_tokens");
-    }
-    reply.finish_reason = StringAt(body, "stop_reason");
-    auto content = body.find("content");
-    if (content == body.end() || !content->is_array()) {
-      MarkMalformed(reply, "no content");
-      return reply;
-    }
-    for (const json& block : *content) {
-      if (StringAt(block, "type") == "text") reply.text += StringAt(block, "text");
-    }
-    if (reply.finish_reason == "refusal") {
-      reply.blocked = true;
-      reply.block_reason = "refusal";
-    }
-    return reply;
+    return ParseJsonReply(http, kReplyShape);
   }
 
  private:
@@ -424,6 +423,40 @@ class AnthropicFormat final : public WireFormat {
               {"media_type", image.mime_type},
               {"data", Base64Encode(image.bytes)}}}};
   }
+
+  static void ReadError(const json& error, ChatReply& reply) {
+    const std::string type = StringAt(error, "type");
+    if (!type.empty()) reply.failure_reason += " (" + type + ")";
+    if (type == "billing_error" ||
+        StringAt(error, "message").find("credit balance") != std::string::npos) {
+      reply.failure = Failure::kBackendPaused;
+      reply.failure_code = StatusCode::kResourceExhausted;
+    }
+  }
+
+  static const char* ReadAnswer(const json& body, ChatReply& reply) {
+    reply.finish_reason = StringAt(body, "stop_reason");
+    auto content = body.find("content");
+    if (content == body.end() || !content->is_array()) return "no content";
+    for (const json& block : *content) {
+      if (StringAt(block, "type") == "text") reply.text += StringAt(block, "text");
+    }
+    if (reply.finish_reason == "refusal") {
+      reply.blocked = true;
+      reply.block_reason = "refusal";
+    }
+    return nullptr;
+  }
+
+  inline static const ReplyShape kReplyShape = {
+      /*error_may_be_text=*/false,
+      ReadError,
+      "usage",
+      {"input_tokens", "cache_read_input_tokens", "cache_creation_input_tokens"},
+      {"output_tokens"},
+      ReadAnswer,
+      {},  // a refusal blocks even with text: ReadAnswer
+  };
 };
 
 }  // namespace
