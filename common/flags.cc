@@ -89,11 +89,24 @@ StatusOr<std::vector<Flag>> FlagSet::Split(const std::vector<std::string>& args)
   } catch (const CLI::ParseError& error) {
     return InvalidArgumentError(error.what());
   }
-  for (const std::string& extra : app.remaining()) {
+  // What CLI11 did not know, in order: flags this set lacks (with the value that follows a
+  // bare one) go to the end for Apply; a stray argument before any of them is an error.
+  std::vector<Flag> unknown;
+  const std::vector<std::string> extras = app.remaining();
+  for (size_t i = 0; i < extras.size(); ++i) {
+    const std::string& extra = extras[i];
     if (extra.rfind("--", 0) != 0 || extra.size() == 2) {
-      return InvalidArgumentError(wording_.unexpected_argument(extra));
+      if (unknown.empty()) return InvalidArgumentError(wording_.unexpected_argument(extra));
+      break;
     }
-    return InvalidArgumentError(wording_.unknown_flag({extra.substr(2, extra.find('=') - 2), "", ""}));
+    const size_t eq = extra.find('=');
+    Flag flag{extra.substr(2, eq == std::string::npos ? std::string::npos : eq - 2), "", ""};
+    if (eq != std::string::npos) {
+      flag.value = extra.substr(eq + 1);
+    } else if (i + 1 < extras.size() && extras[i + 1].rfind("--", 0) != 0) {
+      flag.value = extras[++i];
+    }
+    unknown.push_back(std::move(flag));
   }
 
   std::vector<Flag> from_files, given;
@@ -109,6 +122,7 @@ StatusOr<std::vector<Flag>> FlagSet::Split(const std::vector<std::string>& args)
     from_files.insert(from_files.end(), lines->begin(), lines->end());
   }
   from_files.insert(from_files.end(), given.begin(), given.end());
+  from_files.insert(from_files.end(), unknown.begin(), unknown.end());
   return from_files;
 }
 

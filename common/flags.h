@@ -10,6 +10,7 @@
 #include <set>
 #include <string>
 #include <string_view>
+#include <utility>
 #include <vector>
 
 #include "common/status.h"
@@ -17,6 +18,8 @@
 namespace ar3l::flags {
 
 struct Flag {
+  Flag(std::string name, std::string value, std::string where = "")
+      : name(std::move(name)), value(std::move(value)), where(std::move(where)) {}
   std::string name;   // without "--"
   std::string value;  // "true" for a switch given bare
   std::string where;  // "PATH:LINE" for a config-file line; empty on the command line
@@ -58,9 +61,9 @@ class FlagSet {
   bool Has(const std::string& name) const;
 
   // Splits `args` (argv after the program or command name) with CLI11: the lines of every
-  // --config file (in the order of the --config flags), then the command-line flags in order.
-  // A stray argument, a bare last flag that takes a value, a command-line flag this set lacks
-  // and an unreadable config file are errors (a config file's keys are checked by Apply).
+  // --config file (in the order of the --config flags), then the command-line flags in order,
+  // then the command-line flags this set lacks (for Apply to refuse or pass on). A stray
+  // argument, a bare last flag that takes a value and an unreadable config file are errors.
   StatusOr<std::vector<Flag>> Split(const std::vector<std::string>& args) const;
   // Calls the setters in order. A flag this set lacks goes to `unknown` in order, or is an
   // error when `unknown` is null.

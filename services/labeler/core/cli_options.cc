@@ -3,47 +3,17 @@
 #include <cmath>
 #include <cstdlib>
 #include <fstream>
-#include <set>
 #include <sstream>
 
 namespace ar3l::labeler {
 namespace {
-
-std::string Trim(const std::string& text) {
-  const size_t begin = text.find_first_not_of(" \t\r");
-  if (begin == std::string::npos) return "";
-  const size_t end = text.find_last_not_of(" \t\r");
-  return text.substr(begin, end - begin + 1);
-}
-
-StatusOr<std::vector<Flag>> ReadConfigFile(const std::string& path) {
-  std::ifstream in(path);
-  if (!in) return InvalidArgumentError("--config: cannot read " + path);
-  std::vector<Flag> flags;
-  std::string line;
-  int number = 0;
-  while (std::getline(in, line)) {
-    ++number;
-    const size_t hash = line.find('#');
-    if (hash != std::string::npos) line.resize(hash);
-    line = Trim(line);
-    if (line.empty()) continue;
-    const size_t eq = line.find('=');
-    if (eq == std::string::npos) {
-      return InvalidArgumentError("--config " + path + ":" + std::to_string(number) +
-                                  ": expected name = value");
-    }
-    flags.push_back({Trim(line.substr(0, eq)), Trim(line.substr(eq + 1))});
-  }
-  return flags;
-}
 
 StatusOr<std::string> ReadFirstLine(const std::string& path, const std::string& what) {
   std::ifstream in(path);
   if (!in) return InvalidArgumentError(what + ": cannot read " + path);
   std::string line;
   std::getline(in, line);
-  line = Trim(line);
+  line = flags::Trim(line);
   if (line.empty()) return InvalidArgumentError(what + ": the first line of " + path + " is empty");
   return line;
 }
@@ -54,41 +24,6 @@ const char* DefaultKeyEnv(const std::string& kind) {
   if (kind == "anthropic") return "ANTHROPIC_API_KEY";
   return "";
 }
-
-struct PendingBackend {
-  BackendConfig config;
-  std::string key_env;
-  std::string key_file;
-  bool any_flag = false;
-};
-
-Status ResolveKey(PendingBackend& pending) {
-  BackendConfig& config = pending.config;
-  if (config.kind == "scripted") return Status::Ok();
-  if (!pending.key_file.empty()) {
-    StatusOr<std::string> key = ReadFirstLine(pending.key_file, "--api-key-file");
-    if (!key.ok()) return key.status();
-    config.api_key = *key;
-    return Status::Ok();
-  }
-  const std::string env = pending.key_env.empty() ? DefaultKeyEnv(config.kind) : pending.key_env;
-  const char* value = std::getenv(env.c_str());
-  if (value != nullptr && *value != '\0') {
-    config.api_key = Trim(value);
-    return Status::Ok();
-  }
-  if (!pending.key_env.empty()) {
-    return InvalidArgumentError("backend " + config.kind + ": --api-key-env " + env +
-                                " is not set in the environment");
-  }
-  if (config.base_url.empty()) {
-    return InvalidArgumentError("backend " + config.kind + ": no API key (set " + env +
-                                ", or pass --api-key-env VAR or --api-key-file PATH)");
-  }
-  return Status::Ok();  // a local OpenAI-compatible server may need none
-}
-
-}  // namespace
 
 StatusOr<int64_t> FlagInt(const Flag& flag, int64_t min, int64_t max) {
   char* end = nullptr;
@@ -113,153 +48,191 @@ StatusOr<double> FlagDouble(const Flag& flag, double min, double max) {
   return value;
 }
 
-StatusOr<bool> FlagBool(const Flag& flag) {
-  if (flag.value == "true" || flag.value == "1" || flag.value == "yes") return true;
-  if (flag.value == "false" || flag.value == "0" || flag.value == "no") return false;
-  return InvalidArgumentError("--" + flag.name + ": \"" + flag.value + "\" is not true or false");
+FlagSet::Setter DoubleFlag(const std::string& name, double min, double max,
+                           std::function<void(double)> store) {
+  return [name, min, max, store](const std::string& value) -> Status {
+    StatusOr<double> parsed = FlagDouble({name, value, ""}, min, max);
+    if (!parsed.ok()) return parsed.status();
+    store(*parsed);
+    return Status::Ok();
+  };
 }
 
-StatusOr<std::vector<Flag>> ParseFlags(const std::vector<std::string>& args,
-                                       const std::vector<std::string>& boolean_flags) {
-  const std::set<std::string> booleans(boolean_flags.begin(), boolean_flags.end());
-  std::vector<Flag> flags;
-  std::vector<Flag> from_config;
-  for (size_t i = 0; i < args.size(); ++i) {
-    const std::string& arg = args[i];
-    if (arg.rfind("--", 0) != 0 || arg.size() == 2) {
-      return InvalidArgumentError("unexpected argument \"" + arg + "\" (flags start with --)");
-    }
-    Flag flag;
-    const size_t eq = arg.find('=');
-    if (eq != std::string::npos) {
-      flag = {arg.substr(2, eq - 2), arg.substr(eq + 1)};
-    } else {
-      flag.name = arg.substr(2);
-      if (booleans.count(flag.name)) {
-        flag.value = "true";
-      } else {
-        if (i + 1 >= args.size()) return InvalidArgumentError("--" + flag.name + " needs a value");
-        flag.value = args[++i];
-      }
-    }
-    if (flag.name == "config") {
-      StatusOr<std::vector<Flag>> file = ReadConfigFile(flag.value);
-      if (!file.ok()) return file.status();
-      from_config.insert(from_config.end(), file->begin(), file->end());
-      continue;
-    }
-    flags.push_back(std::move(flag));
-  }
-  from_config.insert(from_config.end(), flags.begin(), flags.end());
-  return from_config;
+}  // namespace
+
+flags::Wording LabelerWording(const std::string& unknown_hint) {
+  flags::Wording wording;
+  wording.config_key = "name";
+  wording.config_where_prefix = "--config ";
+  wording.unexpected_argument = [](const std::string& arg) {
+    return "unexpected argument \"" + arg + "\" (flags start with --)";
+  };
+  wording.missing_value = [](const std::string& name) { return "--" + name + " needs a value"; };
+  wording.unknown_flag = [unknown_hint](const Flag& flag) {
+    return "unknown flag --" + flag.name + unknown_hint;
+  };
+  return wording;
 }
 
-StatusOr<CommonOptions> ParseCommonOptions(const std::vector<Flag>& flags, std::vector<Flag>* rest) {
-  CommonOptions options;
-  std::vector<PendingBackend> backends(1);
-  auto current = [&]() -> PendingBackend& { return backends.back(); };
-  for (const Flag& flag : flags) {
-    const std::string& name = flag.name;
-    BackendConfig& b = current().config;
-    auto set_int = [&](auto& field, int64_t min, int64_t max) -> Status {
-      StatusOr<int64_t> value = FlagInt(flag, min, max);
-      if (!value.ok()) return value.status();
-      field = static_cast<std::remove_reference_t<decltype(field)>>(*value);
+FlagSet::Setter IntFlag(const std::string& name, int64_t min, int64_t max,
+                        std::function<void(int64_t)> store) {
+  return [name, min, max, store](const std::string& value) -> Status {
+    StatusOr<int64_t> parsed = FlagInt({name, value, ""}, min, max);
+    if (!parsed.ok()) return parsed.status();
+    store(*parsed);
+    return Status::Ok();
+  };
+}
+
+FlagSet::Setter TextFlag(std::string* field) {
+  return [field](const std::string& value) {
+    *field = value;
+    return Status::Ok();
+  };
+}
+
+CommonFlags::CommonFlags(FlagSet* set) {
+  set->Add("backend", [this](const std::string& kind) {
+    if (backends_.back().any_flag) backends_.emplace_back();
+    backends_.back().config.kind = kind;
+    backends_.back().any_flag = true;
+    return Status::Ok();
+  });
+  // A flag of the current backend (the last --backend, or the first one before any).
+  auto backend = [this, set](const std::string& name,
+                             std::function<Status(PendingBackend&, const std::string&)> apply) {
+    set->Add(name, [this, apply](const std::string& value) -> Status {
+      AR3L_RETURN_IF_ERROR(apply(backends_.back(), value));
+      backends_.back().any_flag = true;
       return Status::Ok();
-    };
-    auto set_double = [&](double& field, double min, double max) -> Status {
-      StatusOr<double> value = FlagDouble(flag, min, max);
-      if (!value.ok()) return value.status();
-      field = *value;
+    });
+  };
+  auto text = [&](const std::string& name, std::string BackendConfig::*field) {
+    backend(name, [field](PendingBackend& b, const std::string& value) {
+      b.config.*field = value;
       return Status::Ok();
-    };
-    auto set_ms = [&](std::chrono::milliseconds& field, int64_t min, int64_t max) -> Status {
-      int64_t value = 0;
-      AR3L_RETURN_IF_ERROR(set_int(value, min, max));
-      field = std::chrono::milliseconds(value);
-      return Status::Ok();
-    };
-    Status status = Status::Ok();
-    if (name == "backend") {
-      if (current().any_flag) backends.emplace_back();
-      current().config.kind = flag.value;
-      current().any_flag = true;
-      continue;
+    });
+  };
+  auto number = [&](const std::string& name, double min, double max, auto store) {
+    backend(name, [=](PendingBackend& b, const std::string& value) {
+      return DoubleFlag(name, min, max, [&](double v) { store(b.config, v); })(value);
+    });
+  };
+  auto integer = [&](const std::string& name, int64_t min, int64_t max, auto store) {
+    backend(name, [=](PendingBackend& b, const std::string& value) {
+      return IntFlag(name, min, max, [&](int64_t v) { store(b.config, v); })(value);
+    });
+  };
+  using ms = std::chrono::milliseconds;
+  text("model", &BackendConfig::model);
+  text("base-url", &BackendConfig::base_url);
+  backend("prompt", [](PendingBackend& b, const std::string& value) -> Status {
+    StatusOr<PromptStyle> style = ParsePromptStyle(value);
+    if (!style.ok()) return InvalidArgumentError("--prompt: " + style.status().message());
+    b.config.prompt_style = *style;
+    return Status::Ok();
+  });
+  backend("api-key-env", [](PendingBackend& b, const std::string& value) {
+    b.key_env = value;
+    return Status::Ok();
+  });
+  backend("api-key-file", [](PendingBackend& b, const std::string& value) {
+    b.key_file = value;
+    return Status::Ok();
+  });
+  integer("max-output-tokens", 1, 65536,
+          [](BackendConfig& c, int64_t v) { c.max_output_tokens = static_cast<int>(v); });
+  number("temperature", 0, 2, [](BackendConfig& c, double v) { c.temperature = v; });
+  text("system-prompt", &BackendConfig::system_prompt);
+  text("image-detail", &BackendConfig::image_detail);
+  number("requests-per-minute", 0, 1e9,
+         [](BackendConfig& c, double v) { c.requests_per_minute = v; });
+  number("tokens-per-minute", 0, 1e12, [](BackendConfig& c, double v) { c.tokens_per_minute = v; });
+  integer("max-attempts", 1, 100,
+          [](BackendConfig& c, int64_t v) { c.retry.max_attempts = static_cast<int>(v); });
+  integer("initial-backoff-ms", 0, 600'000,
+          [](BackendConfig& c, int64_t v) { c.retry.initial_backoff = ms(v); });
+  integer("max-backoff-ms", 0, 3'600'000,
+          [](BackendConfig& c, int64_t v) { c.retry.max_backoff = ms(v); });
+  integer("max-retry-hint-ms", 0, 3'600'000,
+          [](BackendConfig& c, int64_t v) { c.retry.max_server_hint = ms(v); });
+  integer("timeout-ms", 1, 3'600'000,
+          [](BackendConfig& c, int64_t v) { c.http.total_timeout = ms(v); });
+  integer("connect-timeout-ms", 1, 600'000,
+          [](BackendConfig& c, int64_t v) { c.http.connect_timeout = ms(v); });
+  integer("max-response-bytes", 1024, 1 << 30,
+          [](BackendConfig& c, int64_t v) { c.http.max_response_bytes = static_cast<size_t>(v); });
+  backend("ca-file", [](PendingBackend& b, const std::string& value) {
+    b.config.http.ca_file = value;
+    return Status::Ok();
+  });
+  number("scripted-beta", 0, 1e9, [](BackendConfig& c, double v) { c.scripted.beta = v; });
+  number("scripted-mistake", 0, 1, [](BackendConfig& c, double v) { c.scripted.mistake = v; });
+  number("scripted-equal-margin", 0, 1e18,
+         [](BackendConfig& c, double v) { c.scripted.equal_margin = v; });
+  number("scripted-skip-below", -1e18, 1e18,
+         [](BackendConfig& c, double v) { c.scripted.skip_below = v; });
+  number("scripted-cyclic-period", 0, 1e18,
+         [](BackendConfig& c, double v) { c.scripted.cyclic_period = v; });
+  integer("scripted-seed", 0, INT64_MAX,
+          [](BackendConfig& c, int64_t v) { c.scripted.seed = static_cast<uint64_t>(v); });
+
+  LabelerOptions& l = options_.labeler;
+  set->Add("max-image-side", IntFlag("max-image-side", 0, 16384, [&l](int64_t v) {
+             l.max_image_side = static_cast<uint32_t>(v);
+           }));
+  set->Add("image-encoding", [&l](const std::string& value) -> Status {
+    if (value == "png")
+      l.reencode_as = ImageEncoding::kPng;
+    else if (value == "jpeg")
+      l.reencode_as = ImageEncoding::kJpeg;
+    else
+      return InvalidArgumentError("--image-encoding: expected png or jpeg");
+    return Status::Ok();
+  });
+  set->Add("jpeg-quality", IntFlag("jpeg-quality", 1, 100,
+                                   [&l](int64_t v) { l.jpeg_quality = static_cast<int>(v); }));
+  set->Add("max-queries", IntFlag("max-queries", 0, INT64_MAX,
+                                  [&l](int64_t v) { l.max_queries = static_cast<uint64_t>(v); }));
+  set->Add("max-tokens", IntFlag("max-tokens", 0, INT64_MAX,
+                                 [&l](int64_t v) { l.max_tokens = static_cast<uint64_t>(v); }));
+  set->Add("db", TextFlag(&options_.db));
+}
+
+StatusOr<CommonOptions> CommonFlags::Finish() {
+  for (PendingBackend& pending : backends_) {
+    BackendConfig& config = pending.config;
+    if (config.kind != "scripted" && !pending.key_file.empty()) {
+      StatusOr<std::string> key = ReadFirstLine(pending.key_file, "--api-key-file");
+      if (!key.ok()) return key.status();
+      config.api_key = *key;
+    } else if (config.kind != "scripted") {
+      const std::string env =
+          pending.key_env.empty() ? DefaultKeyEnv(config.kind) : pending.key_env;
+      const char* value = std::getenv(env.c_str());
+      if (value != nullptr && *value != '\0') {
+        config.api_key = flags::Trim(value);
+      } else if (!pending.key_env.empty()) {
+        return InvalidArgumentError("backend " + config.kind + ": --api-key-env " + env +
+                                    " is not set in the environment");
+      } else if (config.base_url.empty()) {
+        return InvalidArgumentError("backend " + config.kind + ": no API key (set " + env +
+                                    ", or pass --api-key-env VAR or --api-key-file PATH)");
+      }  // else: a local OpenAI-compatible server may need none
     }
-    bool backend_flag = true;
-    if (name == "model") b.model = flag.value;
-    else if (name == "base-url") b.base_url = flag.value;
-    else if (name == "prompt") {
-      StatusOr<PromptStyle> style = ParsePromptStyle(flag.value);
-      if (!style.ok()) return InvalidArgumentError("--prompt: " + style.status().message());
-      b.prompt_style = *style;
-    } else if (name == "api-key-env") current().key_env = flag.value;
-    else if (name == "api-key-file") current().key_file = flag.value;
-    else if (name == "max-output-tokens") status = set_int(b.max_output_tokens, 1, 65536);
-    else if (name == "temperature") status = set_double(b.temperature, 0, 2);
-    else if (name == "system-prompt") b.system_prompt = flag.value;
-    else if (name == "image-detail") b.image_detail = flag.value;
-    else if (name == "requests-per-minute") status = set_double(b.requests_per_minute, 0, 1e9);
-    else if (name == "tokens-per-minute") status = set_double(b.tokens_per_minute, 0, 1e12);
-    else if (name == "max-attempts") status = set_int(b.retry.max_attempts, 1, 100);
-    else if (name == "initial-backoff-ms") status = set_ms(b.retry.initial_backoff, 0, 600'000);
-    else if (name == "max-backoff-ms") status = set_ms(b.retry.max_backoff, 0, 3'600'000);
-    else if (name == "max-retry-hint-ms") status = set_ms(b.retry.max_server_hint, 0, 3'600'000);
-    else if (name == "timeout-ms") status = set_ms(b.http.total_timeout, 1, 3'600'000);
-    else if (name == "connect-timeout-ms") status = set_ms(b.http.connect_timeout, 1, 600'000);
-    else if (name == "max-response-bytes")
-      status = set_int(b.http.max_response_bytes, 1024, 1 << 30);
-    else if (name == "ca-file") b.http.ca_file = flag.value;
-    else if (name == "scripted-beta") status = set_double(b.scripted.beta, 0, 1e9);
-    else if (name == "scripted-mistake") status = set_double(b.scripted.mistake, 0, 1);
-    else if (name == "scripted-equal-margin") status = set_double(b.scripted.equal_margin, 0, 1e18);
-    else if (name == "scripted-skip-below") {
-      double value = 0;
-      status = set_double(value, -1e18, 1e18);
-      b.scripted.skip_below = value;
-    } else if (name == "scripted-cyclic-period") status = set_double(b.scripted.cyclic_period, 0, 1e18);
-    else if (name == "scripted-seed") {
-      int64_t seed = 0;
-      status = set_int(seed, 0, INT64_MAX);
-      b.scripted.seed = static_cast<uint64_t>(seed);
-    } else {
-      backend_flag = false;
-    }
-    if (backend_flag) {
-      AR3L_RETURN_IF_ERROR(status);
-      current().any_flag = true;
-      continue;
-    }
-    LabelerOptions& l = options.labeler;
-    bool common_flag = true;
-    if (name == "max-image-side") {
-      int64_t side = 0;
-      status = set_int(side, 0, 16384);
-      l.max_image_side = static_cast<uint32_t>(side);
-    } else if (name == "image-encoding") {
-      if (flag.value == "png") l.reencode_as = ImageEncoding::kPng;
-      else if (flag.value == "jpeg") l.reencode_as = ImageEncoding::kJpeg;
-      else status = InvalidArgumentError("--image-encoding: expected png or jpeg");
-    } else if (name == "jpeg-quality") status = set_int(l.jpeg_quality, 1, 100);
-    else if (name == "max-queries") {
-      int64_t value = 0;
-      status = set_int(value, 0, INT64_MAX);
-      l.max_queries = static_cast<uint64_t>(value);
-    } else if (name == "max-tokens") {
-      int64_t value = 0;
-      status = set_int(value, 0, INT64_MAX);
-      l.max_tokens = static_cast<uint64_t>(value);
-    } else if (name == "db") options.db = flag.value;
-    else common_flag = false;
-    AR3L_RETURN_IF_ERROR(status);
-    if (!common_flag) rest->push_back(flag);
+    AR3L_RETURN_IF_ERROR(ValidateBackendConfig(config));
+    options_.backends.push_back(std::move(config));
   }
-  for (PendingBackend& pending : backends) {
-    AR3L_RETURN_IF_ERROR(ResolveKey(pending));
-    AR3L_RETURN_IF_ERROR(ValidateBackendConfig(pending.config));
-    options.backends.push_back(std::move(pending.config));
-  }
-  return options;
+  backends_.clear();
+  return std::move(options_);
+}
+
+StatusOr<CommonOptions> ParseCommonOptions(const std::vector<Flag>& flags,
+                                           std::vector<Flag>* rest) {
+  FlagSet set(LabelerWording());
+  CommonFlags common(&set);
+  AR3L_RETURN_IF_ERROR(set.Apply(flags, rest));
+  return common.Finish();
 }
 
 std::string CommonOptionsHelp() {

@@ -53,29 +53,14 @@ stopped early (budget, paused backend, quota, signal), items left failed, or rej
 )" + CommonOptionsHelp();
 }
 
-StatusOr<BatchFlags> ParseBatchFlags(const std::vector<Flag>& flags) {
-  BatchFlags batch;
-  for (const Flag& flag : flags) {
-    StatusOr<bool> used = ParseSourceFlag(flag, true, &batch.source);
-    if (used.ok() && !*used) used = ParseRunFlag(flag, &batch.run);
-    if (!used.ok()) return used.status();
-    if (*used) continue;
-    if (flag.name == "push") {
-      batch.push_address = flag.value;
-    } else if (flag.name == "push-session") {
-      batch.push_session = flag.value;
-    } else if (flag.name == "auth-token-file") {
-      batch.auth_token_file = flag.value;
-    } else if (flag.name == "push-chunk") {
-      StatusOr<int64_t> chunk = FlagInt(flag, 1, 1000);
-      if (!chunk.ok()) return chunk.status();
-      batch.push_chunk = *chunk;
-    } else {
-      return InvalidArgumentError("unknown flag --" + flag.name);
-    }
-  }
-  if (batch.push_session.empty()) batch.push_session = batch.source.session;
-  return batch;
+void AddBatchFlags(FlagSet* set, BatchFlags* batch) {
+  AddSourceFlags(set, true, &batch->source);
+  AddRunFlags(set, &batch->run);
+  set->Add("push", TextFlag(&batch->push_address));
+  set->Add("push-session", TextFlag(&batch->push_session));
+  set->Add("auth-token-file", TextFlag(&batch->auth_token_file));
+  set->Add("push-chunk",
+           IntFlag("push-chunk", 1, 1000, [batch](int64_t v) { batch->push_chunk = v; }));
 }
 
 Status Validate(const BatchFlags& batch) {
@@ -172,13 +157,15 @@ int Push(const BatchFlags& batch, const std::string& job, storage::Database& db,
 
 int RunBatch(const std::vector<std::string>& args) {
   CommonOptions common;
-  std::vector<Flag> rest;
-  if (std::optional<int> done = ParseCommandStart(kCommand, args, Help(), &common, &rest)) {
+  BatchFlags flags;
+  FlagSet set(LabelerWording());
+  AddBatchFlags(&set, &flags);
+  if (std::optional<int> done = ParseCommandStart(kCommand, args, Help(), &set, &common)) {
     return *done;
   }
-  StatusOr<BatchFlags> batch = ParseBatchFlags(rest);
-  if (!batch.ok()) return UsageError(kCommand, batch.status().message());
-  if (Status valid = Validate(*batch); !valid.ok()) return UsageError(kCommand, valid.message());
+  if (flags.push_session.empty()) flags.push_session = flags.source.session;
+  if (Status valid = Validate(flags); !valid.ok()) return UsageError(kCommand, valid.message());
+  const BatchFlags* const batch = &flags;
 
   StatusOr<std::unique_ptr<storage::Database>> db = OpenLabelerDatabase(common.db);
   if (!db.ok()) return RuntimeError(kCommand, db.status().ToString());

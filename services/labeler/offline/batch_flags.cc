@@ -28,62 +28,37 @@ std::string AbsolutePath(const std::string& path) {
 
 }  // namespace
 
-StatusOr<bool> ParseSourceFlag(const Flag& flag, bool allow_from_db, SourceFlags* source) {
-  const std::string& name = flag.name;
-  if (name == "dataset") {
-    source->dataset = flag.value;
-  } else if (name == "tasks") {
-    source->tasks = SplitList(flag.value);
+void AddSourceFlags(FlagSet* set, bool allow_from_db, SourceFlags* source) {
+  set->Add("dataset", TextFlag(&source->dataset));
+  set->Add("tasks", [source](const std::string& value) -> Status {
+    source->tasks = SplitList(value);
     if (source->tasks.empty()) return InvalidArgumentError("--tasks: empty list");
-  } else if (name == "goal") {
-    source->goal = flag.value;
-  } else if (name == "goals-file") {
-    source->goals_file = flag.value;
-  } else if (name == "limit") {
-    StatusOr<int64_t> limit = FlagInt(flag, 1, INT64_MAX);
-    if (!limit.ok()) return limit.status();
-    source->limit = *limit;
-  } else if (!allow_from_db) {
-    return false;
-  } else if (name == "from-db") {
-    source->from_db = flag.value;
-  } else if (name == "session") {
-    source->session = flag.value;
-  } else if (name == "pairs") {
-    StatusOr<int64_t> pairs = FlagInt(flag, 1, 1'000'000);
-    if (!pairs.ok()) return pairs.status();
-    source->pairs = *pairs;
-  } else if (name == "seed") {
-    StatusOr<int64_t> seed = FlagInt(flag, 0, INT64_MAX);
-    if (!seed.ok()) return seed.status();
-    source->seed = static_cast<uint64_t>(*seed);
-  } else {
-    return false;
-  }
-  return true;
+    return Status::Ok();
+  });
+  set->Add("goal", TextFlag(&source->goal));
+  set->Add("goals-file", TextFlag(&source->goals_file));
+  set->Add("limit", IntFlag("limit", 1, INT64_MAX, [source](int64_t v) { source->limit = v; }));
+  if (!allow_from_db) return;
+  set->Add("from-db", TextFlag(&source->from_db));
+  set->Add("session", TextFlag(&source->session));
+  set->Add("pairs", IntFlag("pairs", 1, 1'000'000, [source](int64_t v) { source->pairs = v; }));
+  set->Add("seed", IntFlag("seed", 0, INT64_MAX,
+                           [source](int64_t v) { source->seed = static_cast<uint64_t>(v); }));
 }
 
-StatusOr<bool> ParseRunFlag(const Flag& flag, RunFlags* run) {
-  const std::string& name = flag.name;
-  if (name == "job") {
-    if (flag.value.empty()) return InvalidArgumentError("--job: must not be empty");
-    run->job = flag.value;
-  } else if (name == "in-flight") {
-    StatusOr<int64_t> in_flight = FlagInt(flag, 1, 256);
-    if (!in_flight.ok()) return in_flight.status();
-    run->in_flight = static_cast<int>(*in_flight);
-  } else if (name == "progress-interval") {
-    StatusOr<int64_t> seconds = FlagInt(flag, 0, 86'400);
-    if (!seconds.ok()) return seconds.status();
-    run->progress_interval = std::chrono::seconds(*seconds);
-  } else if (name == "export-jsonl") {
-    run->export_jsonl = flag.value;
-  } else if (name == "export-csv") {
-    run->export_csv = flag.value;
-  } else {
-    return false;
-  }
-  return true;
+void AddRunFlags(FlagSet* set, RunFlags* run) {
+  set->Add("job", [run](const std::string& value) -> Status {
+    if (value.empty()) return InvalidArgumentError("--job: must not be empty");
+    run->job = value;
+    return Status::Ok();
+  });
+  set->Add("in-flight", IntFlag("in-flight", 1, 256,
+                                [run](int64_t v) { run->in_flight = static_cast<int>(v); }));
+  set->Add("progress-interval", IntFlag("progress-interval", 0, 86'400, [run](int64_t v) {
+             run->progress_interval = std::chrono::seconds(v);
+           }));
+  set->Add("export-jsonl", TextFlag(&run->export_jsonl));
+  set->Add("export-csv", TextFlag(&run->export_csv));
 }
 
 std::string SourceFlagsHelp(bool allow_from_db) {
@@ -170,8 +145,10 @@ std::string DefaultJobName(const std::string& prefix, const SourceFlags& source,
 
 std::optional<int> ParseCommandStart(const std::string& command,
                                      const std::vector<std::string>& args, const std::string& help,
-                                     CommonOptions* common, std::vector<Flag>* rest) {
-  StatusOr<std::vector<Flag>> flags = ParseFlags(args, {"help"});
+                                     FlagSet* set, CommonOptions* common) {
+  set->AddSwitch("help", [](const std::string&) { return Status::Ok(); });
+  CommonFlags shared(set);
+  StatusOr<std::vector<Flag>> flags = set->Split(args);
   if (!flags.ok()) return UsageError(command, flags.status().message());
   for (const Flag& flag : *flags) {
     if (flag.name == "help") {
@@ -179,7 +156,10 @@ std::optional<int> ParseCommandStart(const std::string& command,
       return 0;
     }
   }
-  StatusOr<CommonOptions> parsed = ParseCommonOptions(*flags, rest);
+  if (Status applied = set->Apply(*flags); !applied.ok()) {
+    return UsageError(command, applied.message());
+  }
+  StatusOr<CommonOptions> parsed = shared.Finish();
   if (!parsed.ok()) return UsageError(command, parsed.status().message());
   if (parsed->db == "off") {
     return UsageError(command,

@@ -40,10 +40,10 @@ struct RunFlags {
   std::string export_csv;
 };
 
-// Each returns true when it consumed `flag` (false: not one of its flags), or the flag's
-// INVALID_ARGUMENT. `allow_from_db` false: the reward-database flags are not accepted.
-StatusOr<bool> ParseSourceFlag(const Flag& flag, bool allow_from_db, SourceFlags* source);
-StatusOr<bool> ParseRunFlag(const Flag& flag, RunFlags* run);
+// Declare the flags on a command's FlagSet. `allow_from_db` false: the reward-database flags
+// are not accepted.
+void AddSourceFlags(FlagSet* set, bool allow_from_db, SourceFlags* source);
+void AddRunFlags(FlagSet* set, RunFlags* run);
 
 std::string SourceFlagsHelp(bool allow_from_db);
 std::string RunFlagsHelp(const std::string& job_default);
@@ -61,12 +61,13 @@ StatusOr<std::vector<BatchItem>> LoadItems(const SourceFlags& source, storage::D
 std::string DefaultJobName(const std::string& prefix, const SourceFlags& source,
                            const BackendConfig& backend);
 
-// The start both commands share: splits `args` into flags, answers --help (prints `help`),
-// parses the backend/labeler options into `common` (the rest go to `rest`) and insists on a
-// database (results live there). Returns the exit code when the command ends here.
+// The start both commands share: declares --help and the backend/labeler flags on `set`
+// (which holds the command's own), splits `args`, answers --help (prints `help`), applies the
+// flags into `common` and the command's fields and insists on a database (results live
+// there). Returns the exit code when the command ends here.
 std::optional<int> ParseCommandStart(const std::string& command,
                                      const std::vector<std::string>& args, const std::string& help,
-                                     CommonOptions* common, std::vector<Flag>* rest);
+                                     FlagSet* set, CommonOptions* common);
 
 // Prints "ar3l-labeler <command>: <message>" and the --help hint; returns 2.
 int UsageError(const std::string& command, const std::string& message);

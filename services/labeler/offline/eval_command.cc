@@ -58,25 +58,18 @@ std::string MarkdownPathFor(const std::string& out) {
   return out + ".md";
 }
 
-StatusOr<EvalFlags> ParseEvalFlags(const std::vector<Flag>& flags) {
-  EvalFlags eval;
-  for (const Flag& flag : flags) {
-    StatusOr<bool> used = ParseSourceFlag(flag, false, &eval.source);
-    if (used.ok() && !*used) used = ParseRunFlag(flag, &eval.run);
-    if (!used.ok()) return used.status();
-    if (*used) continue;
-    if (flag.name == "out") {
-      eval.out = flag.value;
-    } else if (flag.name == "markdown") {
-      eval.markdown = flag.value;
-    } else {
-      return InvalidArgumentError("unknown flag --" + flag.name);
-    }
-  }
+void AddEvalFlags(FlagSet* set, EvalFlags* eval) {
+  AddSourceFlags(set, false, &eval->source);
+  AddRunFlags(set, &eval->run);
+  set->Add("out", TextFlag(&eval->out));
+  set->Add("markdown", TextFlag(&eval->markdown));
+}
+
+Status Finish(EvalFlags& eval) {
   if (eval.source.dataset.empty()) return InvalidArgumentError("--dataset DIR is required");
   if (eval.out.empty()) return InvalidArgumentError("--out FILE is required");
   if (eval.markdown.empty()) eval.markdown = MarkdownPathFor(eval.out);
-  return eval;
+  return Status::Ok();
 }
 
 // Labels what is not done yet; the summary, or the status for the caller to report.
@@ -133,12 +126,14 @@ Status Report(const EvalFlags& eval, const CommonOptions& common, const std::str
 
 int RunEval(const std::vector<std::string>& args) {
   CommonOptions common;
-  std::vector<Flag> rest;
-  if (std::optional<int> done = ParseCommandStart(kCommand, args, Help(), &common, &rest)) {
+  EvalFlags flags;
+  FlagSet set(LabelerWording());
+  AddEvalFlags(&set, &flags);
+  if (std::optional<int> done = ParseCommandStart(kCommand, args, Help(), &set, &common)) {
     return *done;
   }
-  StatusOr<EvalFlags> eval = ParseEvalFlags(rest);
-  if (!eval.ok()) return UsageError(kCommand, eval.status().message());
+  if (Status done = Finish(flags); !done.ok()) return UsageError(kCommand, done.message());
+  const EvalFlags* const eval = &flags;
 
   StatusOr<std::vector<BatchItem>> items = LoadItems(eval->source, nullptr);
   if (!items.ok()) {

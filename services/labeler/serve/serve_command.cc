@@ -61,58 +61,38 @@ Pulls queries from reward servers, labels them, returns the labels; serves Label
 )";
 
 StatusOr<ServeOptions> ParseServeOptions(const std::vector<std::string>& args) {
-  StatusOr<std::vector<Flag>> flags = ParseFlags(args, {});
-  if (!flags.ok()) return flags.status();
-  std::vector<Flag> rest;
-  StatusOr<CommonOptions> common = ParseCommonOptions(*flags, &rest);
-  if (!common.ok()) return common.status();
   ServeOptions options;
-  options.common = std::move(*common);
   options.pull.labeler_id = "ar3l-labeler@" + std::to_string(getpid());
-  for (const Flag& flag : rest) {
-    const std::string& n = flag.name;
-    auto as_int = [&](int64_t min, int64_t max) { return FlagInt(flag, min, max); };
-    if (n == "reward-server")
-      options.pull.reward_servers.push_back(flag.value);
-    else if (n == "session")
-      options.pull.session_id = flag.value;
-    else if (n == "in-flight") {
-      auto v = as_int(1, 1024);
-      if (!v.ok()) return v.status();
-      options.pull.in_flight = static_cast<int>(*v);
-    } else if (n == "lease-ms") {
-      auto v = as_int(1, 604'800'000);
-      if (!v.ok()) return v.status();
-      options.pull.lease_ms = static_cast<uint32_t>(*v);
-    } else if (n == "lease-wait-ms") {
-      auto v = as_int(0, 30'000);
-      if (!v.ok()) return v.status();
-      options.pull.max_wait_ms = static_cast<uint32_t>(*v);
-    } else if (n == "labeler-id")
-      options.pull.labeler_id = flag.value;
-    else if (n == "label-backend")
-      options.pull.backend = flag.value;
-    else if (n == "reward-auth-token-file")
-      options.reward_auth_token_file = flag.value;
-    else if (n == "reward-ca-file")
-      options.reward_ca_file = flag.value;
-    else if (n == "listen")
-      options.listen = flag.value;
-    else if (n == "port-file")
-      options.port_file = flag.value;
-    else if (n == "metrics-listen")
-      options.metrics_listen = flag.value;
-    else if (n == "auth-token-file")
-      options.auth_token_file = flag.value;
-    else if (n == "tls-cert")
-      options.tls_cert = flag.value;
-    else if (n == "tls-key")
-      options.tls_key = flag.value;
-    else if (n == "tls-client-ca")
-      options.tls_client_ca = flag.value;
-    else
-      return InvalidArgumentError("unknown flag --" + n + " (see ar3l-labeler serve --help)");
-  }
+  FlagSet set(LabelerWording(" (see ar3l-labeler serve --help)"));
+  CommonFlags common(&set);
+  PullOptions& pull = options.pull;
+  set.Add("reward-server", [&pull](const std::string& address) {
+    pull.reward_servers.push_back(address);
+    return Status::Ok();
+  });
+  set.Add("session", TextFlag(&pull.session_id));
+  set.Add("in-flight", IntFlag("in-flight", 1, 1024,
+                               [&pull](int64_t v) { pull.in_flight = static_cast<int>(v); }));
+  set.Add("lease-ms", IntFlag("lease-ms", 1, 604'800'000,
+                              [&pull](int64_t v) { pull.lease_ms = static_cast<uint32_t>(v); }));
+  set.Add("lease-wait-ms", IntFlag("lease-wait-ms", 0, 30'000, [&pull](int64_t v) {
+            pull.max_wait_ms = static_cast<uint32_t>(v);
+          }));
+  set.Add("labeler-id", TextFlag(&pull.labeler_id));
+  set.Add("label-backend", TextFlag(&pull.backend));
+  set.Add("reward-auth-token-file", TextFlag(&options.reward_auth_token_file));
+  set.Add("reward-ca-file", TextFlag(&options.reward_ca_file));
+  set.Add("listen", TextFlag(&options.listen));
+  set.Add("port-file", TextFlag(&options.port_file));
+  set.Add("metrics-listen", TextFlag(&options.metrics_listen));
+  set.Add("auth-token-file", TextFlag(&options.auth_token_file));
+  set.Add("tls-cert", TextFlag(&options.tls_cert));
+  set.Add("tls-key", TextFlag(&options.tls_key));
+  set.Add("tls-client-ca", TextFlag(&options.tls_client_ca));
+  AR3L_RETURN_IF_ERROR(set.Parse(args));
+  StatusOr<CommonOptions> shared = common.Finish();
+  if (!shared.ok()) return shared.status();
+  options.common = std::move(*shared);
   if (options.listen == "off" && options.pull.reward_servers.empty()) {
     return InvalidArgumentError("nothing to do: no --reward-server and --listen off");
   }
