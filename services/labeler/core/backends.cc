@@ -133,7 +133,7 @@ class VlmBackend final : public Backend {
       if (attempt == config_.retry.max_attempts) break;
       std::chrono::milliseconds wait;
       {
-        std::lock_guard<std::mutex> lock(rng_mutex_);
+        MutexLock lock(&rng_mutex_);
         wait = config_.retry.Backoff(attempt, hint, rng_);
       }
       counters_.retries.fetch_add(1);
@@ -148,8 +148,8 @@ class VlmBackend final : public Backend {
   const std::string base_url_;
   HttpClient http_;
   RateLimiter limiter_;
-  std::mutex rng_mutex_;  // guards rng_
-  std::mt19937_64 rng_;
+  Mutex rng_mutex_;
+  std::mt19937_64 rng_ AR3L_GUARDED_BY(rng_mutex_);
 };
 
 class ScriptedBackend final : public Backend {
@@ -175,12 +175,12 @@ class ScriptedBackend final : public Backend {
 }  // namespace
 
 std::string Backend::pause_reason() const {
-  std::lock_guard<std::mutex> lock(pause_mutex_);
+  MutexLock lock(&pause_mutex_);
   return pause_reason_;
 }
 
 void Backend::Pause(const std::string& reason) {
-  std::lock_guard<std::mutex> lock(pause_mutex_);
+  MutexLock lock(&pause_mutex_);
   if (paused_.load()) return;
   pause_reason_ = reason;
   paused_.store(true);

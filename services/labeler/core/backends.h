@@ -6,12 +6,12 @@
 #include <atomic>
 #include <cstdint>
 #include <memory>
-#include <mutex>
 #include <optional>
 #include <random>
 #include <string>
 #include <vector>
 
+#include "common/mutex.h"
 #include "common/status.h"
 #include "services/labeler/core/http_client.h"
 #include "services/labeler/core/limits.h"
@@ -103,8 +103,8 @@ class Backend {
 
  private:
   std::atomic<bool> paused_{false};
-  mutable std::mutex pause_mutex_;
-  std::string pause_reason_;
+  mutable Mutex pause_mutex_;
+  std::string pause_reason_ AR3L_GUARDED_BY(pause_mutex_);
 };
 
 // The backend for `config.kind`. INVALID_ARGUMENT for a bad config.

@@ -4,7 +4,6 @@
 
 #include <algorithm>
 #include <cctype>
-#include <mutex>
 
 namespace ar3l::labeler {
 namespace {
@@ -105,7 +104,7 @@ HttpClient::~HttpClient() = default;
 
 std::unique_ptr<HttpClient::Handle> HttpClient::Borrow() {
   {
-    std::lock_guard<std::mutex> lock(mutex_);
+    MutexLock lock(&mutex_);
     if (!idle_.empty()) {
       std::unique_ptr<Handle> handle = std::move(idle_.back());
       idle_.pop_back();
@@ -116,7 +115,7 @@ std::unique_ptr<HttpClient::Handle> HttpClient::Borrow() {
 }
 
 void HttpClient::Return(std::unique_ptr<Handle> handle) {
-  std::lock_guard<std::mutex> lock(mutex_);
+  MutexLock lock(&mutex_);
   idle_.push_back(std::move(handle));
 }
 

@@ -8,12 +8,12 @@
 #include <chrono>
 #include <cstddef>
 #include <memory>
-#include <mutex>
 #include <string>
 #include <string_view>
 #include <utility>
 #include <vector>
 
+#include "common/mutex.h"
 #include "common/status.h"
 
 namespace ar3l::labeler {
@@ -70,8 +70,8 @@ class HttpClient {
   void Return(std::unique_ptr<Handle> handle);
 
   HttpClientOptions options_;
-  std::mutex mutex_;  // guards idle_
-  std::vector<std::unique_ptr<Handle>> idle_;
+  Mutex mutex_;
+  std::vector<std::unique_ptr<Handle>> idle_ AR3L_GUARDED_BY(mutex_);
 };
 
 }  // namespace ar3l::labeler

@@ -171,7 +171,7 @@ bool Labeler::FromCache(const std::string& key, PromptStyle style, PairResult& r
 
 Labeler::InFlightTicket Labeler::TakeTicket(const std::string& key,
                                             const std::atomic<bool>* cancel) {
-  std::unique_lock<std::mutex> lock(in_flight_mutex_);
+  MutexLock lock(&in_flight_mutex_);
   auto it = in_flight_keys_.find(key);
   if (it == in_flight_keys_.end()) {
     in_flight_keys_.insert(key);
@@ -179,7 +179,10 @@ Labeler::InFlightTicket Labeler::TakeTicket(const std::string& key,
   }
   // Someone else asks this pair right now: wait until they are done (or we are cancelled).
   while (in_flight_keys_.count(key) > 0 && !(cancel != nullptr && cancel->load())) {
-    in_flight_done_.wait_for(lock, std::chrono::milliseconds(100));
+    in_flight_done_.WaitFor(&in_flight_mutex_, std::chrono::milliseconds(100), [&] {
+      in_flight_mutex_.AssertHeld();
+      return in_flight_keys_.count(key) == 0;
+    });
   }
   return InFlightTicket(nullptr, key, /*owner=*/false);
 }
@@ -187,10 +190,10 @@ Labeler::InFlightTicket Labeler::TakeTicket(const std::string& key,
 Labeler::InFlightTicket::~InFlightTicket() {
   if (labeler_ == nullptr) return;
   {
-    std::lock_guard<std::mutex> lock(labeler_->in_flight_mutex_);
+    MutexLock lock(&labeler_->in_flight_mutex_);
     labeler_->in_flight_keys_.erase(key);
   }
-  labeler_->in_flight_done_.notify_all();
+  labeler_->in_flight_done_.SignalAll();
 }
 
 void Labeler::CountLabel(const PairResult& result) {

@@ -4,11 +4,9 @@
 #pragma once
 
 #include <atomic>
-#include <condition_variable>
 #include <cstdint>
 #include <map>
 #include <memory>
-#include <mutex>
 #include <optional>
 #include <set>
 #include <string>
@@ -16,6 +14,7 @@
 #include <vector>
 
 #include "common/image.h"
+#include "common/mutex.h"
 #include "common/status.h"
 #include "services/labeler/core/backends.h"
 #include "services/labeler/core/limits.h"
@@ -143,9 +142,10 @@ class Labeler {
   Budget budget_;
   LabelerCounters counters_;
   const int64_t start_unix_ms_;
-  std::mutex in_flight_mutex_;  // guards in_flight_keys_
-  std::condition_variable in_flight_done_;
-  std::set<std::string> in_flight_keys_;  // cache keys being asked of a VLM right now
+  Mutex in_flight_mutex_;
+  CondVar in_flight_done_;
+  // Cache keys being asked of a VLM right now.
+  std::set<std::string> in_flight_keys_ AR3L_GUARDED_BY(in_flight_mutex_);
 };
 
 }  // namespace ar3l::labeler

@@ -24,7 +24,7 @@ void RateLimiter::RefillLocked(Clock::time_point now) {
 }
 
 bool RateLimiter::Acquire(uint32_t estimated_tokens, const std::atomic<bool>* cancel) {
-  std::unique_lock<std::mutex> lock(mutex_);
+  MutexLock lock(&mutex_);
   // A request bigger than a whole minute's allowance waits for a full bucket, not forever.
   const double token_cost = tokens_per_minute_ > 0
                                 ? std::min<double>(estimated_tokens, tokens_per_minute_)
@@ -51,26 +51,37 @@ bool RateLimiter::Acquire(uint32_t estimated_tokens, const std::atomic<bool>* ca
       return true;
     }
     // Wake at least every 200 ms to notice cancellation even without WakeAll.
-    changed_.wait_until(lock, std::min(wake, now + std::chrono::milliseconds(200)));
+    const uint64_t wakeups = wakeups_;
+    changed_.WaitUntil(&mutex_, std::min(wake, now + std::chrono::milliseconds(200)), [&] {
+      mutex_.AssertHeld();
+      return wakeups_ != wakeups;
+    });
   }
 }
 
 void RateLimiter::Settle(uint32_t estimated_tokens, uint32_t actual_tokens) {
   if (tokens_per_minute_ <= 0) return;
-  std::lock_guard<std::mutex> lock(mutex_);
+  MutexLock lock(&mutex_);
   tokens_ -= static_cast<double>(actual_tokens) - static_cast<double>(estimated_tokens);
   tokens_ = std::min(tokens_, tokens_per_minute_);
 }
 
 void RateLimiter::HoldUntil(Clock::time_point until) {
   {
-    std::lock_guard<std::mutex> lock(mutex_);
+    MutexLock lock(&mutex_);
     hold_until_ = std::max(hold_until_, until);
+    ++wakeups_;
   }
-  changed_.notify_all();
+  changed_.SignalAll();
 }
 
-void RateLimiter::WakeAll() { changed_.notify_all(); }
+void RateLimiter::WakeAll() {
+  {
+    MutexLock lock(&mutex_);
+    ++wakeups_;
+  }
+  changed_.SignalAll();
+}
 
 std::chrono::milliseconds RetryPolicy::Backoff(int attempt,
                                                std::optional<std::chrono::milliseconds> hint,
@@ -114,7 +125,7 @@ void Budget::AddTokens(uint64_t tokens) {
 }
 
 void Budget::Exhaust(const std::string& reason) {
-  std::lock_guard<std::mutex> lock(mutex_);
+  MutexLock lock(&mutex_);
   if (exhausted_.load()) return;
   char when[32];
   const std::time_t now = std::time(nullptr);
@@ -126,7 +137,7 @@ void Budget::Exhaust(const std::string& reason) {
 }
 
 std::string Budget::reason() const {
-  std::lock_guard<std::mutex> lock(mutex_);
+  MutexLock lock(&mutex_);
   return reason_;
 }
 

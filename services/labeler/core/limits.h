@@ -4,13 +4,12 @@
 
 #include <atomic>
 #include <chrono>
-#include <condition_variable>
 #include <cstdint>
-#include <mutex>
 #include <optional>
 #include <random>
 #include <string>
 
+#include "common/mutex.h"
 #include "common/status.h"
 
 namespace ar3l::labeler {
@@ -35,16 +34,17 @@ class RateLimiter {
   void WakeAll();
 
  private:
-  void RefillLocked(Clock::time_point now);
+  void RefillLocked(Clock::time_point now) AR3L_REQUIRES(mutex_);
 
   const double requests_per_minute_;
   const double tokens_per_minute_;
-  std::mutex mutex_;
-  std::condition_variable changed_;
-  double requests_ = 0;
-  double tokens_ = 0;
-  Clock::time_point last_refill_;
-  Clock::time_point hold_until_;
+  Mutex mutex_;
+  CondVar changed_;
+  double requests_ AR3L_GUARDED_BY(mutex_) = 0;
+  double tokens_ AR3L_GUARDED_BY(mutex_) = 0;
+  Clock::time_point last_refill_ AR3L_GUARDED_BY(mutex_);
+  Clock::time_point hold_until_ AR3L_GUARDED_BY(mutex_);
+  uint64_t wakeups_ AR3L_GUARDED_BY(mutex_) = 0;  // HoldUntil and WakeAll calls: waiters look again
 };
 
 // Which failures are retried, and how long to wait before the next attempt.
@@ -85,8 +85,8 @@ class Budget {
   std::atomic<uint64_t> queries_{0};
   std::atomic<uint64_t> tokens_{0};
   std::atomic<bool> exhausted_{false};
-  mutable std::mutex mutex_;  // guards reason_
-  std::string reason_;
+  mutable Mutex mutex_;
+  std::string reason_ AR3L_GUARDED_BY(mutex_);
 };
 
 }  // namespace ar3l::labeler

@@ -68,7 +68,7 @@ StatusOr<ScriptedAnswer> ScriptedTeacher::Label(std::optional<double> first,
     answer.label = -1;
     return answer;
   }
-  std::lock_guard<std::mutex> lock(mutex_);
+  MutexLock lock(&mutex_);
   int label;
   if (options_.beta > 0) {
     const double p_second = 1.0 / (1.0 + std::exp(-options_.beta * delta));

@@ -3,11 +3,11 @@
 #pragma once
 
 #include <cstdint>
-#include <mutex>
 #include <optional>
 #include <random>
 #include <string>
 
+#include "common/mutex.h"
 #include "common/status.h"
 
 namespace ar3l::labeler {
@@ -48,8 +48,8 @@ class ScriptedTeacher {
 
  private:
   ScriptedTeacherOptions options_;
-  std::mutex mutex_;  // guards rng_
-  std::mt19937_64 rng_;
+  Mutex mutex_;
+  std::mt19937_64 rng_ AR3L_GUARDED_BY(mutex_);
 };
 
 }  // namespace ar3l::labeler

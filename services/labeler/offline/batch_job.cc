@@ -3,15 +3,14 @@
 #include <signal.h>
 
 #include <atomic>
-#include <condition_variable>
 #include <cstdio>
 #include <iomanip>
-#include <mutex>
 #include <nlohmann/json.hpp>
 #include <sstream>
 #include <thread>
 
 #include "common/codec.h"
+#include "common/mutex.h"
 #include "services/labeler/offline/label_pool.h"
 #include "services/labeler/offline/progress.h"
 #include "storage/database.h"
@@ -117,7 +116,7 @@ bool IsNotAnAttempt(const Status& status, const Labeler& labeler) {
 class RunState {
  public:
   void Record(const BatchLabelRow& row) {
-    std::lock_guard<std::mutex> lock(mutex_);
+    MutexLock lock(&mutex_);
     switch (row.status) {
       case BatchItemStatus::kLabelled: ++summary_.labelled; break;
       case BatchItemStatus::kInvalid: ++summary_.invalid; break;
@@ -128,29 +127,29 @@ class RunState {
     summary_.output_tokens += static_cast<uint64_t>(row.output_tokens);
   }
   void Stop(const std::string& reason) {
-    std::lock_guard<std::mutex> lock(mutex_);
+    MutexLock lock(&mutex_);
     if (summary_.stop_reason.empty()) summary_.stop_reason = reason;
     stopped_.store(true);
   }
   void Fail(const Status& status) {
-    std::lock_guard<std::mutex> lock(mutex_);
+    MutexLock lock(&mutex_);
     if (storage_error_.ok()) storage_error_ = status;
     stopped_.store(true);
   }
   bool stopped() const { return stopped_.load(); }
   Status storage_error() const {
-    std::lock_guard<std::mutex> lock(mutex_);
+    MutexLock lock(&mutex_);
     return storage_error_;
   }
   JobSummary summary() const {
-    std::lock_guard<std::mutex> lock(mutex_);
+    MutexLock lock(&mutex_);
     return summary_;
   }
 
  private:
-  mutable std::mutex mutex_;
-  JobSummary summary_;
-  Status storage_error_;
+  mutable Mutex mutex_;
+  JobSummary summary_ AR3L_GUARDED_BY(mutex_);
+  Status storage_error_ AR3L_GUARDED_BY(mutex_);
   std::atomic<bool> stopped_{false};
 };
 
@@ -161,29 +160,32 @@ class Ticker {
   Ticker(Progress& progress, Labeler& labeler, std::atomic<bool>& cancel, bool terminal)
       : thread_([this, &progress, &labeler, &cancel, terminal] {
           const auto period = std::chrono::milliseconds(terminal ? 200 : 500);
-          std::unique_lock<std::mutex> lock(mutex_);
+          MutexLock lock(&mutex_);
           while (!done_) {
             if (InterruptGuard::interrupted() && !cancel.load()) {
               cancel.store(true);
               labeler.WakeAll();
             }
             progress.Tick();
-            wake_.wait_for(lock, period);
+            wake_.WaitFor(&mutex_, period, [this] {
+              mutex_.AssertHeld();
+              return done_;
+            });
           }
         }) {}
   ~Ticker() {
     {
-      std::lock_guard<std::mutex> lock(mutex_);
+      MutexLock lock(&mutex_);
       done_ = true;
     }
-    wake_.notify_all();
+    wake_.SignalAll();
     thread_.join();
   }
 
  private:
-  std::mutex mutex_;
-  std::condition_variable wake_;
-  bool done_ = false;
+  Mutex mutex_;
+  CondVar wake_;
+  bool done_ AR3L_GUARDED_BY(mutex_) = false;
   std::thread thread_;  // last: starts after the members it uses
 };
 

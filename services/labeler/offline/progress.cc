@@ -27,14 +27,14 @@ Progress::Progress(std::string title, uint64_t total, bool terminal, std::chrono
 bool Progress::StderrIsTerminal() { return isatty(STDERR_FILENO) == 1; }
 
 void Progress::Count(bool failed, bool invalid) {
-  std::lock_guard<std::mutex> lock(mutex_);
+  MutexLock lock(&mutex_);
   ++done_;
   if (failed) ++failed_;
   if (invalid) ++invalid_;
 }
 
 void Progress::Note(const std::string& line) {
-  std::lock_guard<std::mutex> lock(mutex_);
+  MutexLock lock(&mutex_);
   ClearLocked();
   std::fprintf(out_, "%s\n", line.c_str());
   if (terminal_ && !finished_) DrawLocked();
@@ -42,7 +42,7 @@ void Progress::Note(const std::string& line) {
 }
 
 void Progress::Tick() {
-  std::lock_guard<std::mutex> lock(mutex_);
+  MutexLock lock(&mutex_);
   if (finished_) return;
   const Clock::time_point now = Clock::now();
   if (terminal_) {
@@ -55,14 +55,14 @@ void Progress::Tick() {
 }
 
 void Progress::Finish() {
-  std::lock_guard<std::mutex> lock(mutex_);
+  MutexLock lock(&mutex_);
   ClearLocked();
   finished_ = true;
   std::fflush(out_);
 }
 
 std::string Progress::Line() const {
-  std::lock_guard<std::mutex> lock(mutex_);
+  MutexLock lock(&mutex_);
   return LineLocked(Clock::now());
 }
 

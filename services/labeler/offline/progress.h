@@ -6,8 +6,9 @@
 #include <chrono>
 #include <cstdint>
 #include <cstdio>
-#include <mutex>
 #include <string>
+
+#include "common/mutex.h"
 
 namespace ar3l::labeler {
 
@@ -36,9 +37,9 @@ class Progress {
   static bool StderrIsTerminal();
 
  private:
-  std::string LineLocked(Clock::time_point now) const;
-  void DrawLocked();
-  void ClearLocked();
+  std::string LineLocked(Clock::time_point now) const AR3L_REQUIRES(mutex_);
+  void DrawLocked() AR3L_REQUIRES(mutex_);
+  void ClearLocked() AR3L_REQUIRES(mutex_);
 
   const std::string title_;
   const uint64_t total_;
@@ -46,13 +47,13 @@ class Progress {
   const std::chrono::seconds interval_;
   std::FILE* const out_;
   const Clock::time_point start_;
-  mutable std::mutex mutex_;
-  uint64_t done_ = 0;
-  uint64_t failed_ = 0;
-  uint64_t invalid_ = 0;
-  bool drawn_ = false;
-  bool finished_ = false;
-  Clock::time_point last_print_;
+  mutable Mutex mutex_;
+  uint64_t done_ AR3L_GUARDED_BY(mutex_) = 0;
+  uint64_t failed_ AR3L_GUARDED_BY(mutex_) = 0;
+  uint64_t invalid_ AR3L_GUARDED_BY(mutex_) = 0;
+  bool drawn_ AR3L_GUARDED_BY(mutex_) = false;
+  bool finished_ AR3L_GUARDED_BY(mutex_) = false;
+  Clock::time_point last_print_ AR3L_GUARDED_BY(mutex_);
 };
 
 // "1:02:03" (h:mm:ss) for a non-negative number of seconds.

@@ -51,14 +51,14 @@ void PullLoop::Stop() {
     return;
   }
   labeler_->WakeAll();
-  changed_.notify_all();
+  changed_.SignalAll();
   for (std::thread& thread : threads_) {
     if (thread.joinable()) thread.join();
   }
   // Queries leased but never started go back too.
   std::deque<Work> left;
   {
-    std::lock_guard<std::mutex> lock(mutex_);
+    MutexLock lock(&mutex_);
     left.swap(queue_);
   }
   for (Work& work : left) {
@@ -67,7 +67,7 @@ void PullLoop::Stop() {
 }
 
 std::string PullLoop::stop_reason() const {
-  std::lock_guard<std::mutex> lock(mutex_);
+  MutexLock lock(&mutex_);
   return stop_reason_;
 }
 
@@ -83,7 +83,7 @@ bool PullLoop::CheckStopCondition() {
     }
   }
   if (reason.empty()) return false;
-  std::lock_guard<std::mutex> lock(mutex_);
+  MutexLock lock(&mutex_);
   if (stop_reason_.empty()) {
     stop_reason_ = reason;
     Log("warning", "leasing_stopped", "\"reason\":" + JsonQuoted(reason));
@@ -95,16 +95,18 @@ void PullLoop::LeaseLoop(Server* server) {
   auto backoff = std::chrono::milliseconds(250);
   while (!stopping_.load()) {
     if (CheckStopCondition()) {
-      std::unique_lock<std::mutex> lock(mutex_);
-      changed_.wait_for(lock, std::chrono::milliseconds(500), [this] { return stopping_.load(); });
+      MutexLock lock(&mutex_);
+      changed_.WaitFor(&mutex_, std::chrono::milliseconds(500),
+                       [this] { return stopping_.load(); });
       continue;
     }
     int free_slots;
     {
-      std::unique_lock<std::mutex> lock(mutex_);
+      MutexLock lock(&mutex_);
       // Lease only what idle workers can start on now: a leased query waiting in our queue
       // is a query no other labeler can take.
-      changed_.wait(lock, [this] {
+      changed_.Wait(&mutex_, [this] {
+        mutex_.AssertHeld();
         return stopping_.load() || busy_ + static_cast<int>(queue_.size()) < options_.in_flight;
       });
       if (stopping_.load()) break;
@@ -117,8 +119,8 @@ void PullLoop::LeaseLoop(Server* server) {
       Log("warning", "lease_failed",
           "\"server\":" + JsonQuoted(server->address) +
               ",\"error\":" + JsonQuoted(ErrorText(leased.error())));
-      std::unique_lock<std::mutex> lock(mutex_);
-      changed_.wait_for(lock, backoff, [this] { return stopping_.load(); });
+      MutexLock lock(&mutex_);
+      changed_.WaitFor(&mutex_, backoff, [this] { return stopping_.load(); });
       backoff = std::min(backoff * 2, std::chrono::milliseconds(10'000));
       continue;
     }
@@ -126,10 +128,10 @@ void PullLoop::LeaseLoop(Server* server) {
     if (leased->empty()) continue;  // the long poll already waited
     labeler_->counters().queries_leased.fetch_add(leased->size());
     {
-      std::lock_guard<std::mutex> lock(mutex_);
+      MutexLock lock(&mutex_);
       for (client::LeasedQuery& query : *leased) queue_.push_back({server, std::move(query)});
     }
-    changed_.notify_all();
+    changed_.SignalAll();
   }
 }
 
@@ -137,8 +139,11 @@ void PullLoop::WorkerLoop() {
   while (true) {
     Work work;
     {
-      std::unique_lock<std::mutex> lock(mutex_);
-      changed_.wait(lock, [this] { return stopping_.load() || !queue_.empty(); });
+      MutexLock lock(&mutex_);
+      changed_.Wait(&mutex_, [this] {
+        mutex_.AssertHeld();
+        return stopping_.load() || !queue_.empty();
+      });
       if (stopping_.load()) return;
       work = std::move(queue_.front());
       queue_.pop_front();
@@ -146,10 +151,10 @@ void PullLoop::WorkerLoop() {
     }
     Handle(work);
     {
-      std::lock_guard<std::mutex> lock(mutex_);
+      MutexLock lock(&mutex_);
       --busy_;
     }
-    changed_.notify_all();
+    changed_.SignalAll();
   }
 }
 

@@ -5,16 +5,15 @@
 #pragma once
 
 #include <atomic>
-#include <condition_variable>
 #include <cstdint>
 #include <deque>
 #include <memory>
-#include <mutex>
 #include <string>
 #include <thread>
 #include <vector>
 
 #include "clients/cpp/reward_client.h"
+#include "common/mutex.h"
 #include "services/labeler/core/labeler.h"
 
 namespace ar3l::labeler {
@@ -69,11 +68,11 @@ class PullLoop {
   std::vector<Server> servers_;
   std::atomic<bool> stopping_{false};
   std::atomic<bool> started_{false};
-  mutable std::mutex mutex_;  // guards queue_, busy_, stop_reason_
-  std::condition_variable changed_;
-  std::deque<Work> queue_;
-  int busy_ = 0;  // workers labelling right now
-  std::string stop_reason_;
+  mutable Mutex mutex_;
+  CondVar changed_;
+  std::deque<Work> queue_ AR3L_GUARDED_BY(mutex_);
+  int busy_ AR3L_GUARDED_BY(mutex_) = 0;  // workers labelling right now
+  std::string stop_reason_ AR3L_GUARDED_BY(mutex_);
   std::vector<std::thread> threads_;
 };
 
