@@ -3,3 +3,9 @@ ar3l_add_test(common_image_tests SOURCES image_test.cc LIBS ar3l_common PNG::PNG
 
 # Prometheus metrics registry and text rendering.
 ar3l_add_test(common_metrics_tests SOURCES metrics_test.cc LIBS ar3l_common)
+
+# The command-line and config-file parser (flags.h, over CLI11) and ar3l-reward-server's options
+# over it (server_options.cc compiled in: its library would bring the whole engine).
+ar3l_add_test(common_flags_tests
+  SOURCES flags_test.cc ${PROJECT_SOURCE_DIR}/services/reward/server/server_options.cc
+  LIBS ar3l_common)
