@@ -42,8 +42,6 @@ void FlagSet::AddSwitch(const std::string& name, Setter set) {
   switches_.insert(name);
 }
 
-bool FlagSet::Has(const std::string& name) const { return setters_.count(name) > 0; }
-
 StatusOr<std::vector<Flag>> FlagSet::Split(const std::vector<std::string>& args) const {
   // CLI11 takes "--name=" as a bare --name that then eats the next argument: give it the
   // empty value as its own argument.

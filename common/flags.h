@@ -58,7 +58,6 @@ class FlagSet {
   void Add(const std::string& name, Setter set);
   // --name alone means "true"; --name=VALUE gives VALUE.
   void AddSwitch(const std::string& name, Setter set);
-  bool Has(const std::string& name) const;
 
   // Splits `args` (argv after the program or command name) with CLI11: the lines of every
   // --config file (in the order of the --config flags), then the command-line flags in order,
