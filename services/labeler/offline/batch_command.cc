@@ -157,33 +157,32 @@ int Push(const BatchFlags& batch, const std::string& job, storage::Database& db,
 
 int RunBatch(const std::vector<std::string>& args) {
   CommonOptions common;
-  BatchFlags flags;
+  BatchFlags batch;
   FlagSet set(LabelerWording());
-  AddBatchFlags(&set, &flags);
+  AddBatchFlags(&set, &batch);
   if (std::optional<int> done = ParseCommandStart(kCommand, args, Help(), &set, &common)) {
     return *done;
   }
-  if (flags.push_session.empty()) flags.push_session = flags.source.session;
-  if (Status valid = Validate(flags); !valid.ok()) return UsageError(kCommand, valid.message());
-  const BatchFlags* const batch = &flags;
+  if (batch.push_session.empty()) batch.push_session = batch.source.session;
+  if (Status valid = Validate(batch); !valid.ok()) return UsageError(kCommand, valid.message());
 
   StatusOr<std::unique_ptr<storage::Database>> db = OpenLabelerDatabase(common.db);
   if (!db.ok()) return RuntimeError(kCommand, db.status().ToString());
   std::unique_ptr<storage::Database> reward_db;
-  if (!batch->source.from_db.empty()) {
+  if (!batch.source.from_db.empty()) {
     StatusOr<std::unique_ptr<storage::Database>> opened =
-        storage::Database::Open(batch->source.from_db);
+        storage::Database::Open(batch.source.from_db);
     if (!opened.ok()) return RuntimeError(kCommand, "--from-db: " + opened.status().ToString());
     reward_db = std::move(*opened);
   }
-  const std::string job = batch->run.job.empty()
-                              ? DefaultJobName(kCommand, batch->source, common.backends.front())
-                              : batch->run.job;
+  const std::string job = batch.run.job.empty()
+                              ? DefaultJobName(kCommand, batch.source, common.backends.front())
+                              : batch.run.job;
 
   int code = 0;
-  if (!batch->source.dataset.empty() || reward_db != nullptr) {
+  if (!batch.source.dataset.empty() || reward_db != nullptr) {
     bool interrupted = false;
-    StatusOr<int> labelled = Label(*batch, common, job, **db, reward_db.get(), &interrupted);
+    StatusOr<int> labelled = Label(batch, common, job, **db, reward_db.get(), &interrupted);
     if (!labelled.ok()) {
       const Status& status = labelled.status();
       return status.code() == StatusCode::kInvalidArgument
@@ -193,10 +192,10 @@ int RunBatch(const std::vector<std::string>& args) {
     if (interrupted) return 1;  // the user asked to stop: no exports, no pushes
     code = *labelled;
   }
-  if (Status exported = ExportJob(**db, job, batch->run); !exported.ok()) {
+  if (Status exported = ExportJob(**db, job, batch.run); !exported.ok()) {
     code = RuntimeError(kCommand, "export: " + exported.ToString());
   }
-  if (!batch->push_address.empty() && Push(*batch, job, **db, reward_db.get()) != 0) code = 1;
+  if (!batch.push_address.empty() && Push(batch, job, **db, reward_db.get()) != 0) code = 1;
   return code;
 }
 

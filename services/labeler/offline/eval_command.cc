@@ -126,16 +126,15 @@ Status Report(const EvalFlags& eval, const CommonOptions& common, const std::str
 
 int RunEval(const std::vector<std::string>& args) {
   CommonOptions common;
-  EvalFlags flags;
+  EvalFlags eval;
   FlagSet set(LabelerWording());
-  AddEvalFlags(&set, &flags);
+  AddEvalFlags(&set, &eval);
   if (std::optional<int> done = ParseCommandStart(kCommand, args, Help(), &set, &common)) {
     return *done;
   }
-  if (Status done = Finish(flags); !done.ok()) return UsageError(kCommand, done.message());
-  const EvalFlags* const eval = &flags;
+  if (Status done = Finish(eval); !done.ok()) return UsageError(kCommand, done.message());
 
-  StatusOr<std::vector<BatchItem>> items = LoadItems(eval->source, nullptr);
+  StatusOr<std::vector<BatchItem>> items = LoadItems(eval.source, nullptr);
   if (!items.ok()) {
     return items.status().code() == StatusCode::kInvalidArgument
                ? UsageError(kCommand, items.status().message())
@@ -143,11 +142,11 @@ int RunEval(const std::vector<std::string>& args) {
   }
   StatusOr<std::unique_ptr<storage::Database>> db = OpenLabelerDatabase(common.db);
   if (!db.ok()) return RuntimeError(kCommand, db.status().ToString());
-  const std::string job = eval->run.job.empty()
-                              ? DefaultJobName(kCommand, eval->source, common.backends.front())
-                              : eval->run.job;
+  const std::string job = eval.run.job.empty()
+                              ? DefaultJobName(kCommand, eval.source, common.backends.front())
+                              : eval.run.job;
 
-  StatusOr<JobSummary> summary = Label(*eval, common, job, *items, **db);
+  StatusOr<JobSummary> summary = Label(eval, common, job, *items, **db);
   if (!summary.ok()) {
     return summary.status().code() == StatusCode::kInvalidArgument
                ? UsageError(kCommand, summary.status().message())
@@ -160,10 +159,10 @@ int RunEval(const std::vector<std::string>& args) {
   }
   if (summary->interrupted) return 1;
   int code = summary->stop_reason.empty() && summary->failed == 0 && summary->not_run == 0 ? 0 : 1;
-  if (Status reported = Report(*eval, common, job, *items, *summary, **db); !reported.ok()) {
+  if (Status reported = Report(eval, common, job, *items, *summary, **db); !reported.ok()) {
     code = RuntimeError(kCommand, "report: " + reported.ToString());
   }
-  if (Status exported = ExportJob(**db, job, eval->run); !exported.ok()) {
+  if (Status exported = ExportJob(**db, job, eval.run); !exported.ok()) {
     code = RuntimeError(kCommand, "export: " + exported.ToString());
   }
   return code;
