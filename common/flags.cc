@@ -33,7 +33,6 @@ StatusOr<std::vector<Flag>> ReadConfigFile(const std::string& path, const Wordin
 }
 
 FlagSet::FlagSet(Wording wording) : wording_(std::move(wording)) {}
-FlagSet::~FlagSet() = default;
 
 void FlagSet::Add(const std::string& name, Setter set) { setters_[name] = std::move(set); }
 

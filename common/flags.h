@@ -50,7 +50,6 @@ class FlagSet {
   using Setter = std::function<Status(const std::string& value)>;
 
   explicit FlagSet(Wording wording);
-  ~FlagSet();
   FlagSet(const FlagSet&) = delete;
   FlagSet& operator=(const FlagSet&) = delete;
 
@@ -69,8 +68,6 @@ class FlagSet {
   Status Apply(const std::vector<Flag>& flags, std::vector<Flag>* unknown = nullptr) const;
   // Split, then Apply with unknown flags as errors.
   Status Parse(const std::vector<std::string>& args) const;
-
-  const Wording& wording() const { return wording_; }
 
  private:
   Wording wording_;
