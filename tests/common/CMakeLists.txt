@@ -12,3 +12,9 @@ ar3l_add_test(common_codec_tests SOURCES codec_test.cc LIBS ar3l_common)
 
 # Status, StatusOr and their macros (AR3L_ASSIGN_OR_RETURN, AR3L_RETURN_IF_ERROR_WITH_PREFIX).
 ar3l_add_test(common_status_tests SOURCES status_test.cc LIBS ar3l_common)
+
+# The command-line and config-file parser (flags.h, over CLI11) and ar3l-reward-server's options
+# over it (server_options.cc compiled in: its library would bring the whole engine).
+ar3l_add_test(common_flags_tests
+  SOURCES flags_test.cc ${PROJECT_SOURCE_DIR}/services/reward/server/server_options.cc
+  LIBS ar3l_common)
