@@ -52,10 +52,13 @@ class CondVar {
     cv_.wait(lock);
     lock.release();
   }
-  // Waits until `done()` is true.
+  // Waits until `done()` is true. (`done` is called from the standard library's wait, so a
+  // lambda annotated AR3L_REQUIRES(mu) passes the analysis, as with WaitFor.)
   template <typename Predicate>
   void Wait(Mutex* mu, Predicate done) AR3L_REQUIRES(mu) {
-    while (!done()) Wait(mu);
+    std::unique_lock<std::mutex> lock(mu->mu_, std::adopt_lock);
+    cv_.wait(lock, done);
+    lock.release();
   }
   // Waits until `done()` or `timeout` has passed; returns done().
   template <typename Rep, typename Period, typename Predicate>

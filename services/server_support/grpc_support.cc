@@ -1,5 +1,7 @@
 #include "services/server_support/grpc_support.h"
 
+#include "common/log.h"
+
 #include <grpcpp/impl/server_builder_option.h>
 #include <grpcpp/impl/server_builder_plugin.h>
 #include <grpcpp/support/server_interceptor.h>
@@ -195,6 +197,28 @@ StatusOr<std::unique_ptr<HttpServer>> StartMetricsServer(const std::string& addr
   AR3L_RETURN_IF_ERROR(MountMetricsAndHealth(server.get(), registry, std::move(healthy)));
   AR3L_RETURN_IF_ERROR(server->Start());
   return server;
+}
+
+int StartMetricsEndpoint(const char* component, const std::string& listen,
+                         const MetricsRegistry* registry, std::function<bool()> healthy,
+                         std::unique_ptr<HttpServer>* http) {
+  if (listen == "off") return 0;
+  auto started = StartMetricsServer(listen, registry, std::move(healthy));
+  if (!started.ok()) {
+    LogEvent(component, "error", "metrics_listen",
+             "\"error\":" + JsonQuoted(started.status().ToString()));
+    return started.status().code() == StatusCode::kInvalidArgument ? 2 : 1;
+  }
+  *http = std::move(*started);
+  return 0;
+}
+
+int WritePortFileOrLog(const char* component, const std::string& path, int port) {
+  if (path.empty()) return 0;
+  Status written = WritePortFile(path, port);
+  if (written.ok()) return 0;
+  LogEvent(component, "error", "port_file", "\"error\":" + JsonQuoted(written.ToString()));
+  return 1;
 }
 
 Status WritePortFile(const std::string& path, int port) {

@@ -60,6 +60,18 @@ StatusOr<std::unique_ptr<HttpServer>> StartMetricsServer(const std::string& addr
                                                          const MetricsRegistry* registry,
                                                          std::function<bool()> healthy);
 
+// The start-up both servers share, logged as their JSON lines under `component` ("reward-server",
+// "labeler"). Each returns the process exit code on failure (after logging the event), 0 on
+// success.
+// /metrics and /healthz on `listen` unless it is "off" (then *http stays null): on failure
+// {"event":"metrics_listen","error":...}, exit 2 for a bad address, 1 when it cannot be bound.
+int StartMetricsEndpoint(const char* component, const std::string& listen,
+                         const MetricsRegistry* registry, std::function<bool()> healthy,
+                         std::unique_ptr<HttpServer>* http);
+// The port file at `path` unless it is empty: on failure {"event":"port_file","error":...},
+// exit 1.
+int WritePortFileOrLog(const char* component, const std::string& path, int port);
+
 // Writes "port\n" to `path` atomically (a temporary file renamed over it), for test harnesses
 // and scripts waiting for a server started on port 0.
 Status WritePortFile(const std::string& path, int port);

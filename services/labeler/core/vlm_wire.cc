@@ -185,10 +185,36 @@ void AppendTurns(const ChatRequest& request, ImagePart image_part, json& message
   }
 }
 
+// A JSON POST to `url` with the provider's `extra_headers`, and the key in `key_header` (as
+// `key_prefix` + key) when a key is set: a local server may need none.
+HttpPost JsonPost(std::string url, std::vector<std::pair<std::string, std::string>> extra_headers,
+                  const char* key_header, const std::string& key_prefix,
+                  const std::string& api_key, const json& body) {
+  HttpPost post;
+  post.url = std::move(url);
+  post.headers = {{"Content-Type", "application/json"}};
+  for (auto& header : extra_headers) post.headers.push_back(std::move(header));
+  if (!api_key.empty()) post.headers.emplace_back(key_header, key_prefix + api_key);
+  post.body = body.dump();
+  return post;
+}
+
+// A provider that answers JSON: its reply is read by the one skeleton (ParseJsonReply), with
+// the provider's ReplyShape.
+class JsonWireFormat : public WireFormat {
+ public:
+  explicit JsonWireFormat(const ReplyShape& shape) : shape_(shape) {}
+  ChatReply ParseReply(const HttpReply& http) const final { return ParseJsonReply(http, shape_); }
+
+ private:
+  const ReplyShape& shape_;
+};
+
 // ---- Gemini generateContent -----------------------------------------------------------------
 
-class GeminiFormat final : public WireFormat {
+class GeminiFormat final : public JsonWireFormat {
  public:
+  GeminiFormat() : JsonWireFormat(kReplyShape) {}
   const char* name() const override { return "gemini"; }
   std::string default_base_url() const override {
     return "https://generativelanguage.googleapis.com";
@@ -216,16 +242,8 @@ class GeminiFormat final : public WireFormat {
     if (!request.system_prompt.empty()) {
       body["systemInstruction"] = {{"parts", json::array({{{"text", request.system_prompt}}})}};
     }
-    HttpPost post;
-    post.url = wire::JoinUrl(base_url, "/v1beta/models/" + request.model + ":generateContent");
-    post.headers = {{"Content-Type", "application/json"}};
-    if (!api_key.empty()) post.headers.emplace_back("x-goog-api-key", api_key);
-    post.body = body.dump();
-    return post;
-  }
-
-  ChatReply ParseReply(const HttpReply& http) const override {
-    return ParseJsonReply(http, kReplyShape);
+    return JsonPost(wire::JoinUrl(base_url, "/v1beta/models/" + request.model + ":generateContent"),
+                    {}, "x-goog-api-key", "", api_key, body);
   }
 
  private:
@@ -298,8 +316,9 @@ class GeminiFormat final : public WireFormat {
 
 // ---- OpenAI chat completions (and compatible local servers) ---------------------------------
 
-class OpenAiFormat final : public WireFormat {
+class OpenAiFormat final : public JsonWireFormat {
  public:
+  OpenAiFormat() : JsonWireFormat(kReplyShape) {}
   const char* name() const override { return "openai"; }
   std::string default_base_url() const override { return "https://api.openai.com"; }
 
@@ -319,16 +338,8 @@ class OpenAiFormat final : public WireFormat {
                  {"temperature", request.temperature},
                  {"max_completion_tokens", request.max_output_tokens},
                  {"max_tokens", request.max_output_tokens}};
-    HttpPost post;
-    post.url = wire::JoinUrl(base_url, "/v1/chat/completions");
-    post.headers = {{"Content-Type", "application/json"}};
-    if (!api_key.empty()) post.headers.emplace_back("Authorization", "Bearer " + api_key);
-    post.body = body.dump();
-    return post;
-  }
-
-  ChatReply ParseReply(const HttpReply& http) const override {
-    return ParseJsonReply(http, kReplyShape);
+    return JsonPost(wire::JoinUrl(base_url, "/v1/chat/completions"), {}, "Authorization",
+                    "Bearer ", api_key, body);
   }
 
  private:
@@ -389,8 +400,9 @@ class OpenAiFormat final : public WireFormat {
 
 // ---- Anthropic messages ---------------------------------------------------------------------
 
-class AnthropicFormat final : public WireFormat {
+class AnthropicFormat final : public JsonWireFormat {
  public:
+  AnthropicFormat() : JsonWireFormat(kReplyShape) {}
   const char* name() const override { return "anthropic"; }
   std::string default_base_url() const override { return "https://api.anthropic.com"; }
 
@@ -403,16 +415,8 @@ class AnthropicFormat final : public WireFormat {
                  {"temperature", request.temperature},
                  {"messages", messages}};
     if (!request.system_prompt.empty()) body["system"] = request.system_prompt;
-    HttpPost post;
-    post.url = wire::JoinUrl(base_url, "/v1/messages");
-    post.headers = {{"Content-Type", "application/json"}, {"anthropic-version", "2023-06-01"}};
-    if (!api_key.empty()) post.headers.emplace_back("x-api-key", api_key);
-    post.body = body.dump();
-    return post;
-  }
-
-  ChatReply ParseReply(const HttpReply& http) const override {
-    return ParseJsonReply(http, kReplyShape);
+    return JsonPost(wire::JoinUrl(base_url, "/v1/messages"), {{"anthropic-version", "2023-06-01"}},
+                    "x-api-key", "", api_key, body);
   }
 
  private:

@@ -107,12 +107,7 @@ StatusOr<int> Label(const BatchFlags& batch, const CommonOptions& common, const 
   StatusOr<std::unique_ptr<Labeler>> labeler =
       Labeler::Create(common.labeler, common.backends, &db);
   if (!labeler.ok()) return labeler.status();
-  JobOptions options;
-  options.job = job;
-  options.title = kCommand;
-  options.in_flight = batch.run.in_flight;
-  options.terminal = Progress::StderrIsTerminal();
-  options.progress_interval = batch.run.progress_interval;
+  const JobOptions options = JobOptionsFor(kCommand, job, batch.run);
   const ImageLoader loader(reward_db);
   StatusOr<JobSummary> summary = RunLabelJob(*items, **labeler, db, loader, options);
   if (!summary.ok()) return summary.status();

@@ -5,6 +5,7 @@
 #include <sstream>
 
 #include "services/labeler/offline/batch_export.h"
+#include "services/labeler/offline/progress.h"
 #include "storage/database.h"
 
 namespace ar3l::labeler {
@@ -187,6 +188,16 @@ Status ExportJob(storage::Database& db, const std::string& job, const RunFlags& 
   if (!run.export_jsonl.empty()) AR3L_RETURN_IF_ERROR(WriteJsonl(*rows, run.export_jsonl));
   if (!run.export_csv.empty()) AR3L_RETURN_IF_ERROR(WriteCsv(*rows, run.export_csv));
   return Status::Ok();
+}
+
+JobOptions JobOptionsFor(const char* command, const std::string& job, const RunFlags& run) {
+  JobOptions options;
+  options.job = job;
+  options.title = command;
+  options.in_flight = run.in_flight;
+  options.terminal = Progress::StderrIsTerminal();
+  options.progress_interval = run.progress_interval;
+  return options;
 }
 
 }  // namespace ar3l::labeler

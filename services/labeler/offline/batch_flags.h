@@ -12,6 +12,7 @@
 #include "common/status.h"
 #include "services/labeler/core/backends.h"
 #include "services/labeler/core/cli_options.h"
+#include "services/labeler/offline/batch_job.h"
 #include "services/labeler/offline/pair_dataset.h"
 
 namespace ar3l::storage {
@@ -44,6 +45,10 @@ struct RunFlags {
 // are not accepted.
 void AddSourceFlags(FlagSet* set, bool allow_from_db, SourceFlags* source);
 void AddRunFlags(FlagSet* set, RunFlags* run);
+
+// How `command` ("batch", "eval") runs job `job`: the run flags, a progress line redrawn when
+// stderr is a terminal.
+JobOptions JobOptionsFor(const char* command, const std::string& job, const RunFlags& run);
 
 std::string SourceFlagsHelp(bool allow_from_db);
 std::string RunFlagsHelp(const std::string& job_default);

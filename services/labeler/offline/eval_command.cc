@@ -79,12 +79,7 @@ StatusOr<JobSummary> Label(const EvalFlags& eval, const CommonOptions& common,
   StatusOr<std::unique_ptr<Labeler>> labeler =
       Labeler::Create(common.labeler, common.backends, &db);
   if (!labeler.ok()) return labeler.status();
-  JobOptions options;
-  options.job = job;
-  options.title = kCommand;
-  options.in_flight = eval.run.in_flight;
-  options.terminal = Progress::StderrIsTerminal();
-  options.progress_interval = eval.run.progress_interval;
+  const JobOptions options = JobOptionsFor(kCommand, job, eval.run);
   const ImageLoader loader(nullptr);
   return RunLabelJob(items, **labeler, db, loader, options);
 }

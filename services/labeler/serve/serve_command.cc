@@ -22,8 +22,10 @@
 namespace ar3l::labeler {
 namespace {
 
+constexpr char kComponent[] = "labeler";
+
 void Log(const char* level, const std::string& event, const std::string& fields = "") {
-  LogEvent("labeler", level, event, fields);
+  LogEvent(kComponent, level, event, fields);
 }
 
 struct ServeOptions {
@@ -167,15 +169,10 @@ int Serve(ServeOptions options) {
   }
   std::atomic<bool> serving{true};
   std::unique_ptr<HttpServer> http;
-  if (options.metrics_listen != "off") {
-    // /healthz turns 503 once shutdown starts, so a load balancer stops sending traffic.
-    auto started =
-        StartMetricsServer(options.metrics_listen, &metrics, [&serving] { return serving.load(); });
-    if (!started.ok()) {
-      Log("error", "metrics_listen", "\"error\":" + JsonQuoted(started.status().ToString()));
-      return started.status().code() == StatusCode::kInvalidArgument ? 2 : 1;
-    }
-    http = std::move(*started);
+  // /healthz turns 503 once shutdown starts, so a load balancer stops sending traffic.
+  if (int exit_code = StartMetricsEndpoint(kComponent, options.metrics_listen, &metrics,
+                                           [&serving] { return serving.load(); }, &http)) {
+    return exit_code;
   }
   std::unique_ptr<PullLoop> pull;
   if (!options.pull.reward_servers.empty()) {
@@ -187,13 +184,7 @@ int Serve(ServeOptions options) {
     pull = std::move(*created);
     pull->Start();
   }
-  if (!options.port_file.empty()) {
-    Status written = WritePortFile(options.port_file, port);
-    if (!written.ok()) {
-      Log("error", "port_file", "\"error\":" + JsonQuoted(written.ToString()));
-      return 1;
-    }
-  }
+  if (int exit_code = WritePortFileOrLog(kComponent, options.port_file, port)) return exit_code;
   std::string backends;
   for (const BackendConfig& b : options.common.backends) {
     if (!backends.empty()) backends += ",";

@@ -27,8 +27,10 @@
 namespace ar3l::reward::server {
 namespace {
 
+constexpr char kComponent[] = "reward-server";
+
 void Log(const char* level, const std::string& event, const std::string& fields = "") {
-  LogEvent("reward-server", level, event, fields);
+  LogEvent(kComponent, level, event, fields);
 }
 
 std::string Quoted(const std::string& s) { return JsonQuoted(s); }
@@ -126,23 +128,12 @@ int Run(const ServerOptions& options) {
 
   std::atomic<bool> serving{true};
   std::unique_ptr<HttpServer> http;
-  if (options.metrics_listen != "off") {
-    // /healthz turns 503 once shutdown starts, so a load balancer stops sending traffic.
-    auto started =
-        StartMetricsServer(options.metrics_listen, &metrics, [&serving] { return serving.load(); });
-    if (!started.ok()) {
-      Log("error", "metrics_listen", "\"error\":" + Quoted(started.status().ToString()));
-      return started.status().code() == StatusCode::kInvalidArgument ? 2 : 1;
-    }
-    http = std::move(*started);
+  // /healthz turns 503 once shutdown starts, so a load balancer stops sending traffic.
+  if (int exit_code = StartMetricsEndpoint(kComponent, options.metrics_listen, &metrics,
+                                           [&serving] { return serving.load(); }, &http)) {
+    return exit_code;
   }
-  if (!options.port_file.empty()) {
-    Status written = WritePortFile(options.port_file, port);
-    if (!written.ok()) {
-      Log("error", "port_file", "\"error\":" + Quoted(written.ToString()));
-      return 1;
-    }
-  }
+  if (int exit_code = WritePortFileOrLog(kComponent, options.port_file, port)) return exit_code;
   Log("info", "serving",
       "\"grpc_port\":" + std::to_string(port) +
           ",\"metrics_port\":" + std::to_string(http ? http->port() : 0) +
