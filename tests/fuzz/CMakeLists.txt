@@ -31,7 +31,7 @@ target_link_libraries(ar3l_fuzz_reward PUBLIC ar3l_common)
 # The handlers' request conversions and the engine's input side.
 add_library(ar3l_fuzz_reward_server STATIC
   ${root}/services/reward/compute_pool.cc
-  ${root}/services/reward/engine/batch_input.cc
+  ${root}/services/reward/engine/frame_intake.cc
   ${root}/services/reward/server/convert.cc
 )
 target_include_directories(ar3l_fuzz_reward_server PUBLIC ${root})

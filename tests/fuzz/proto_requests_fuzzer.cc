@@ -5,7 +5,7 @@
 //                       the same through SettingsToProto and through the stored text
 //                       (ToText -> FromText: what a restart reads)
 //   ComputeRewards, StreamRewards, RelabelRewards
-//                       ViewObservations, then the engine's PrepareBatch (env ids, frame
+//                       ViewObservations, then the engine's DecodeRequest (env ids, frame
 //                       decoding at the model size)
 //   IngestLabels        SubmissionFromProto per label
 //   ImportCheckpoint    the checkpoint envelope (UnwrapCheckpoint)
@@ -32,7 +32,7 @@
 #include "ar3l/v1/reward_service.pb.h"
 #include "common/image.h"
 #include "services/reward/checkpoint_envelope.h"
-#include "services/reward/engine/batch_input.h"
+#include "services/reward/engine/frame_intake.h"
 #include "services/reward/server/convert.h"
 #include "services/server_support/proto_image.h"
 #include "tests/fuzz/fuzz_support.h"
@@ -139,11 +139,11 @@ void Observations(const google::protobuf::RepeatedPtrField<v1::Observation>& obs
     if (status) FUZZ_CHECK(status->code() == StatusCode::kInvalidArgument);
   }
   const ModelConfig model = SmallModel();
-  const PreparedBatch batch = PrepareBatch(views.usable, model, kLimits);
+  const DecodedRequest batch = DecodeRequest(views.usable, model, kLimits);
   FUZZ_CHECK(batch.results.size() == views.usable.size());
-  FUZZ_CHECK(batch.frames.size() == batch.valid.size());
-  for (size_t i = 0; i < batch.valid.size(); ++i) {
-    FUZZ_CHECK(batch.valid[i] < views.usable.size());
+  FUZZ_CHECK(batch.frames.size() == batch.positions.size());
+  for (size_t i = 0; i < batch.positions.size(); ++i) {
+    FUZZ_CHECK(batch.positions[i] < views.usable.size());
     FUZZ_CHECK(batch.frames[i] != nullptr);
   }
   if (!batch.frames.empty()) {

@@ -1,9 +1,13 @@
 # The reward engine: sessions, per-env stream state, replay buffer, sampler, online trainer.
 # Knows nothing of gRPC; the handlers translate to and from it.
 add_library(ar3l_reward_engine
-  batch_input.cc
   env_streams.cc
+  frame_intake.cc
+  inference_batcher.cc
+  live_scorer.cc
+  online_trainer.cc
   pass_scoring.cc
+  query_sampler.cc
   relabeler.cc
   replay_buffer.cc
   session.cc

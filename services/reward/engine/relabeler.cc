@@ -2,7 +2,7 @@
 
 #include <algorithm>
 
-#include "services/reward/engine/batch_input.h"
+#include "services/reward/engine/frame_intake.h"
 
 namespace ar3l::reward {
 
@@ -17,7 +17,7 @@ Relabeler::Relabeler(std::shared_ptr<const RewardModels> snapshot, const Session
                limits.max_envs_per_session) {}
 
 std::vector<StatusOr<RewardValues>> Relabeler::Rewards(const std::vector<ObservationView>& batch) {
-  PreparedBatch prepared = PrepareBatch(batch, model_, limits_.decode);
+  DecodedRequest intake = DecodeRequest(batch, model_, limits_.decode);
   const size_t pass_frames = std::max<size_t>(1, limits_.relabel_pass_frames);
   ComputePool* pool = limits_.compute_pool;
   constexpr auto kBackground = ComputePool::Priority::kBackground;
@@ -33,17 +33,17 @@ std::vector<StatusOr<RewardValues>> Relabeler::Rewards(const std::vector<Observa
   auto start = [&](size_t begin) {
     auto pass = std::make_unique<Pass>();
     pass->begin = begin;
-    pass->count = std::min(pass_frames, prepared.valid.size() - begin);
-    pass->pixels = EncoderInput(prepared.frames.data() + begin, pass->count, model_,
+    pass->count = std::min(pass_frames, intake.positions.size() - begin);
+    pass->pixels = EncoderInput(intake.frames.data() + begin, pass->count, model_,
                                 background_threads ? nullptr : pool, kBackground);
     pass->encoding = snapshot_->StartEncode(pass->pixels.data(), static_cast<int>(pass->count),
                                             pool, kBackground);
     return pass;
   };
-  auto finish = [&](Pass& pass) {
+  auto complete = [&](Pass& pass) {
     auto fail = [&](const Status& status) {
       for (size_t j = pass.begin; j < pass.begin + pass.count; ++j) {
-        prepared.results[prepared.valid[j]] = status;
+        intake.results[intake.positions[j]] = status;
       }
     };
     if (!pass.encoding.ok()) return fail(pass.encoding.status());
@@ -53,28 +53,28 @@ std::vector<StatusOr<RewardValues>> Relabeler::Rewards(const std::vector<Observa
     std::vector<const ObservationView*> rows;
     rows.reserve(pass.count);
     for (size_t j = pass.begin; j < pass.begin + pass.count; ++j) {
-      rows.push_back(&batch[prepared.valid[j]]);
+      rows.push_back(&batch[intake.positions[j]]);
     }
     const PassPlan plan = AdvanceStreams(streams_, *encoded, rows);
     std::vector<StatusOr<RewardValues>> scored = ScoreRows(*snapshot_, rule_, *encoded, plan);
     for (size_t j = 0; j < pass.count; ++j) {
-      prepared.results[prepared.valid[pass.begin + j]] = std::move(scored[j]);
+      intake.results[intake.positions[pass.begin + j]] = std::move(scored[j]);
     }
   };
   std::unique_ptr<Pass> current;
-  for (size_t begin = 0; begin < prepared.valid.size(); begin += pass_frames) {
+  for (size_t begin = 0; begin < intake.positions.size(); begin += pass_frames) {
     std::unique_ptr<Pass> next = start(begin);
-    if (current != nullptr) finish(*current);
+    if (current != nullptr) complete(*current);
     current = std::move(next);
   }
-  if (current != nullptr) finish(*current);
+  if (current != nullptr) complete(*current);
   if (counters_ != nullptr) {
     uint64_t ok = 0;
-    for (const auto& result : prepared.results) ok += result.ok() ? 1 : 0;
+    for (const auto& result : intake.results) ok += result.ok() ? 1 : 0;
     counters_->frames += ok;
-    counters_->frame_errors += prepared.results.size() - ok;
+    counters_->frame_errors += intake.results.size() - ok;
   }
-  return std::move(prepared.results);
+  return std::move(intake.results);
 }
 
 }  // namespace ar3l::reward

@@ -26,13 +26,14 @@ bool SessionManager::ValidId(const std::string& id) {
   return true;
 }
 
-SessionManager::SessionManager(storage::Database* db, EngineLimits limits, Clock clock)
-    : db_(db), limits_(limits), clock_(clock ? std::move(clock) : Clock(SystemNowMs)) {}
+SessionManager::SessionManager(storage::Database* db, EngineLimits limits, UnixMsClock clock)
+    : db_(db), limits_(limits), clock_(clock ? std::move(clock) : UnixMsClock(SystemNowMs)) {}
 
 SessionManager::~SessionManager() { (void)Shutdown(); }
 
 StatusOr<std::unique_ptr<SessionManager>> SessionManager::Open(storage::Database* db,
-                                                               EngineLimits limits, Clock clock) {
+                                                               EngineLimits limits,
+                                                               UnixMsClock clock) {
   std::unique_ptr<SessionManager> manager(new SessionManager(db, limits, std::move(clock)));
   auto stored = db->sessions().List();
   if (!stored.ok()) return stored.status();

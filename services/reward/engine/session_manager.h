@@ -22,7 +22,7 @@ class SessionManager {
   // whose stored config or newest checkpoint cannot be read (DATA_LOSS) stays stored but
   // unavailable (see Unavailable) rather than keeping the others from being served.
   static StatusOr<std::unique_ptr<SessionManager>> Open(storage::Database* db, EngineLimits limits,
-                                                        Clock clock);
+                                                        UnixMsClock clock);
   ~SessionManager();
 
   // Whether `id` has the form of a session id: [A-Za-z0-9._-]{1,128}.
@@ -57,7 +57,7 @@ class SessionManager {
   Status Shutdown();
 
  private:
-  SessionManager(storage::Database* db, EngineLimits limits, Clock clock);
+  SessionManager(storage::Database* db, EngineLimits limits, UnixMsClock clock);
   std::string NewId();
   // Returns expired leases to pending about once a second, so counts and metrics are
   // current even when no labeler calls Lease (which reclaims too).
@@ -65,7 +65,7 @@ class SessionManager {
 
   storage::Database* const db_;
   const EngineLimits limits_;
-  const Clock clock_;
+  const UnixMsClock clock_;
   mutable std::mutex mutex_;
   std::map<std::string, std::shared_ptr<Session>> sessions_;
   std::map<std::string, Status> unavailable_;  // stored but not opened, and why

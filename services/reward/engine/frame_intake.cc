@@ -1,4 +1,4 @@
-#include "services/reward/engine/batch_input.h"
+#include "services/reward/engine/frame_intake.h"
 
 #include <algorithm>
 #include <string>
@@ -15,43 +15,43 @@ Status CheckIdLength(const char* field, std::string_view id) {
 
 }  // namespace
 
-PreparedBatch PrepareBatch(const std::vector<ObservationView>& batch, const ModelConfig& mc,
-                           const DecodeLimits& limits) {
+DecodedRequest DecodeRequest(const std::vector<ObservationView>& request, const ModelConfig& mc,
+                             const DecodeLimits& limits) {
   const size_t frame_bytes = 3ull * mc.input_height * mc.input_width;
-  PreparedBatch prepared;
-  prepared.batch = &batch;
-  prepared.results.assign(batch.size(), InternalError("not computed"));
-  prepared.frames.reserve(batch.size());
-  for (size_t i = 0; i < batch.size(); ++i) {
-    const ObservationView& obs = batch[i];
+  DecodedRequest intake;
+  intake.request = &request;
+  intake.results.assign(request.size(), InternalError("not computed"));
+  intake.frames.reserve(request.size());
+  for (size_t i = 0; i < request.size(); ++i) {
+    const ObservationView& obs = request[i];
     if (obs.env_id.empty()) {
-      prepared.results[i] = InvalidArgumentError("env_id: must not be empty");
+      intake.results[i] = InvalidArgumentError("env_id: must not be empty");
       continue;
     }
     if (Status ids = CheckIdLength("env_id", obs.env_id); !ids.ok()) {
-      prepared.results[i] = ids;
+      intake.results[i] = ids;
       continue;
     }
     if (Status ids = CheckIdLength("episode_id", obs.episode_id); !ids.ok()) {
-      prepared.results[i] = ids;
+      intake.results[i] = ids;
       continue;
     }
     uint8_t* scratch = nullptr;
     if (!IsRawAtSize(obs.frame, mc.input_width, mc.input_height)) {
       // Sized once, before any pointer into it is kept.
-      if (prepared.decoded.empty()) prepared.decoded.resize(batch.size() * frame_bytes);
-      scratch = prepared.decoded.data() + i * frame_bytes;
+      if (intake.decoded.empty()) intake.decoded.resize(request.size() * frame_bytes);
+      scratch = intake.decoded.data() + i * frame_bytes;
     }
     StatusOr<const uint8_t*> frame =
         PrepareFrameRgb(obs.frame, limits, mc.input_width, mc.input_height, scratch);
     if (!frame.ok()) {
-      prepared.results[i] = Status(frame.status().code(), "frame: " + frame.status().message());
+      intake.results[i] = Status(frame.status().code(), "frame: " + frame.status().message());
       continue;
     }
-    prepared.frames.push_back(*frame);
-    prepared.valid.push_back(i);
+    intake.frames.push_back(*frame);
+    intake.positions.push_back(i);
   }
-  return prepared;
+  return intake;
 }
 
 std::vector<float> EncoderInput(const uint8_t* const* frames, size_t count, const ModelConfig& mc,
@@ -73,15 +73,6 @@ std::vector<float> EncoderInput(const uint8_t* const* frames, size_t count, cons
     for (int task = 0; task < tasks; ++task) convert(task);
   }
   return input;
-}
-
-std::vector<float> EncoderInput(const std::vector<PreparedBatch*>& batches, const ModelConfig& mc,
-                                ComputePool* pool) {
-  std::vector<const uint8_t*> frames;
-  for (const PreparedBatch* b : batches) {
-    frames.insert(frames.end(), b->frames.begin(), b->frames.end());
-  }
-  return EncoderInput(frames.data(), frames.size(), mc, pool);
 }
 
 }  // namespace ar3l::reward

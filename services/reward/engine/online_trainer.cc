@@ -1,0 +1,295 @@
+#include "services/reward/engine/online_trainer.h"
+
+#include <algorithm>
+#include <chrono>
+#include <utility>
+
+#include "common/log.h"
+#include "common/thread_name.h"
+#include "services/reward/engine/stored_frames.h"
+#include "services/reward/trainer.h"
+
+namespace ar3l::reward {
+namespace {
+
+constexpr int kLabelPage = 256;
+constexpr auto kWorkerPeriod = std::chrono::milliseconds(50);
+
+}  // namespace
+
+bool OnlineTrainer::Wake::WaitForRound(bool at_once) {
+  MutexLock lock(&mu_);
+  if (!at_once) {
+    changed_.WaitFor(&mu_, kWorkerPeriod, [this] {
+      mu_.AssertHeld();
+      return stop_ || labels_pending_;
+    });
+  }
+  if (stop_) return false;
+  labels_pending_ = false;
+  return true;
+}
+
+void OnlineTrainer::Wake::NotifyLabels() {
+  MutexLock lock(&mu_);
+  labels_pending_ = true;
+  changed_.Signal();
+}
+
+void OnlineTrainer::Wake::RequestStop() {
+  MutexLock lock(&mu_);
+  stop_ = true;
+  changed_.SignalAll();
+}
+
+bool OnlineTrainer::Wake::stop_requested() const {
+  MutexLock lock(&mu_);
+  return stop_;
+}
+
+OnlineTrainer::OnlineTrainer(Wiring wiring)
+    : id_(std::move(wiring.session_id)),
+      settings_(*wiring.settings),
+      db_(wiring.db),
+      limits_(wiring.limits),
+      clock_(std::move(wiring.clock)),
+      models_(wiring.models),
+      sampler_(wiring.sampler),
+      env_steps_(std::move(wiring.env_steps)),
+      pair_schedule_(settings_.pairs_per_1000_steps),
+      update_schedule_(settings_.updates_per_1000_steps) {}
+
+OnlineTrainer::~OnlineTrainer() { (void)Shutdown(); }
+
+Status OnlineTrainer::RestoreModels() {
+  MutexLock lock(&mu_);
+  auto checkpoint = db_->checkpoints().LoadLatest(id_);
+  std::unique_ptr<RewardModels> models;
+  if (checkpoint.ok()) {
+    auto restored = RewardModels::Deserialize(checkpoint->blob, &settings_.model);
+    if (!restored.ok()) {
+      return DataLossError("session " + id_ + ": newest checkpoint (version " +
+                           std::to_string(checkpoint->version) +
+                           ") does not load: " + restored.status().message());
+    }
+    models = std::move(*restored);
+    last_checkpoint_version_ = models->version();
+  } else if (checkpoint.status().code() == StatusCode::kNotFound) {
+    auto fresh = RewardModels::Create(settings_.model);
+    if (!fresh.ok()) return fresh.status();
+    models = std::move(*fresh);
+  } else {
+    return checkpoint.status();
+  }
+  auto trainer = PreferenceTrainer::FromModels(*models);
+  if (!trainer.ok()) return trainer.status();
+  trainer_ = std::move(*trainer);
+  UseStoredTrainingFrames();
+  models_->Publish(std::shared_ptr<const RewardModels>(std::move(models)));
+  return Status::Ok();
+}
+
+Status OnlineTrainer::LoadNewLabels() {
+  MutexLock lock(&mu_);
+  return LoadNewLabelsLocked();
+}
+
+void OnlineTrainer::Start() {
+  worker_ = std::thread([this] { WorkerLoop(); });
+  NameThread(worker_, "ar3l-train");
+}
+
+void OnlineTrainer::NotifyLabels() { wake_.NotifyLabels(); }
+
+void OnlineTrainer::RequestStop() { wake_.RequestStop(); }
+
+void OnlineTrainer::WorkerLoop() {
+  uint64_t backlog = 0;  // updates due by the schedule, not yet run
+  while (wake_.WaitForRound(/*at_once=*/backlog != 0)) {
+    MutexLock lock(&mu_);
+    const uint64_t new_steps = TakeNewSteps();
+    SampleDueQueries(new_steps);
+    LoadNewLabelsOrWarn();
+    backlog = RunDueUpdates(new_steps, backlog);
+  }
+}
+
+uint64_t OnlineTrainer::TakeNewSteps() {
+  const uint64_t steps = env_steps_();
+  const uint64_t new_steps = steps - steps_seen_;
+  steps_seen_ = steps;
+  return new_steps;
+}
+
+void OnlineTrainer::SampleDueQueries(uint64_t new_steps) {
+  if (Status s = sampler_->SampleQueries(pair_schedule_.AddSteps(new_steps)); !s.ok()) {
+    Warn("sample_queries", s);
+  }
+}
+
+void OnlineTrainer::LoadNewLabelsOrWarn() {
+  if (Status s = LoadNewLabelsLocked(); !s.ok()) Warn("load_labels", s);
+}
+
+uint64_t OnlineTrainer::RunDueUpdates(uint64_t new_steps, uint64_t backlog) {
+  const uint64_t due = update_schedule_.AddSteps(new_steps);
+  // Updates are owed only while labels exist; before the first label they lapse.
+  if (trainer_->pair_count() == 0) return backlog;
+  // On a busy CPU the schedule can outrun training; a bounded backlog keeps the trainer from
+  // chasing an ever-growing debt (what it cannot run is dropped, not deferred forever).
+  const uint64_t owed = backlog + due;
+  backlog = std::min<uint64_t>(owed, limits_.max_update_backlog);
+  train_updates_dropped_ += owed - backlog;
+  const uint64_t now = std::min<uint64_t>(backlog, limits_.max_train_updates_per_round);
+  if (now == 0) return backlog;
+  backlog -= now;
+  // A round stops between updates once a stop is asked for, so it never holds shutdown up.
+  if (Status s = TrainAndPublish(static_cast<int>(now), [this] { return wake_.stop_requested(); });
+      !s.ok()) {
+    Warn("train", s);
+  }
+  return backlog;
+}
+
+Status OnlineTrainer::LoadNewLabelsLocked() {
+  // Ids and labels only: the frames are read when a minibatch needs them (LoadTrainingFrame).
+  for (;;) {
+    auto page = db_->labels().ListTrainingRefs(id_, last_label_id_, kLabelPage);
+    if (!page.ok()) return page.status();
+    for (const storage::TrainingLabelRef& ref : *page) {
+      last_label_id_ = ref.label_id;
+      AR3L_RETURN_IF_ERROR(
+          trainer_->AddStoredPair(ref.first_frame_id, ref.second_frame_id, ref.label));
+      ++labels_loaded_;
+    }
+    if (page->size() < static_cast<size_t>(kLabelPage)) return Status::Ok();
+  }
+}
+
+void OnlineTrainer::UseStoredTrainingFrames() {
+  trainer_->UseStoredFrames(limits_.training_frame_cache_bytes,
+                            [this](int64_t frame_id, uint8_t* chw) {
+                              mu_.AssertHeld();  // the trainer loads frames inside Train only
+                              return LoadTrainingFrame(frame_id, chw);
+                            });
+}
+
+Status OnlineTrainer::LoadTrainingFrame(int64_t frame_id, uint8_t* chw) {
+  const ModelConfig& mc = settings_.model;
+  auto stored = db_->frames().Get(frame_id);
+  Status loaded = stored.status();
+  if (loaded.ok()) {
+    training_frame_floats_.resize(3ull * mc.input_height * mc.input_width);
+    loaded = PrepareFrame(ViewOf(stored->frame), limits_.decode, mc.input_width, mc.input_height,
+                          training_frame_floats_.data());
+  }
+  if (!loaded.ok()) {  // validated at ingestion; only a damaged row gets here
+    Warn("label_frames", loaded);
+    return loaded;
+  }
+  std::transform(training_frame_floats_.begin(), training_frame_floats_.end(), chw, QuantizePixel);
+  return Status::Ok();
+}
+
+Status OnlineTrainer::TrainAndPublish(int updates, const std::function<bool()>& should_stop) {
+  const uint64_t before = trainer_->metrics().updates;
+  auto metrics = trainer_->Train(updates, limits_.compute_pool, should_stop);
+  if (!metrics.ok()) return metrics.status();
+  const uint64_t done = metrics->updates - before;
+  if (done == 0) return Status::Ok();  // stopped before the first: nothing new
+  train_updates_ += done;
+  return Publish(trainer_->Snapshot());
+}
+
+Status OnlineTrainer::Publish(std::unique_ptr<RewardModels> models) {
+  const uint64_t version = models->version();
+  std::shared_ptr<const RewardModels> snapshot(std::move(models));
+  models_->Publish(snapshot);  // readers switch at their next call
+  AR3L_RETURN_IF_ERROR(db_->sessions().SetModelVersion(id_, static_cast<int64_t>(version)));
+  if (version >= last_checkpoint_version_ + settings_.checkpoint_every_versions) {
+    return Checkpoint(*snapshot);
+  }
+  return Status::Ok();
+}
+
+Status OnlineTrainer::Checkpoint(const RewardModels& models) {
+  auto bytes = models.Serialize();
+  if (!bytes.ok()) return bytes.status();
+  Status saved = db_->checkpoints().Save(id_, static_cast<int64_t>(models.version()), *bytes,
+                                         models.metrics().ToJson(), clock_());
+  if (!saved.ok() && saved.code() != StatusCode::kAlreadyExists) return saved;
+  last_checkpoint_version_ = models.version();
+  auto pruned = db_->checkpoints().Prune(id_, static_cast<int>(settings_.keep_checkpoints));
+  return pruned.ok() ? Status::Ok() : pruned.status();
+}
+
+StatusOr<TrainingMetrics> OnlineTrainer::TrainNow(int updates,
+                                                  const std::function<bool()>& should_stop) {
+  if (settings_.frozen)
+    return FailedPreconditionError("session " + id_ + " is frozen (inference only)");
+  if (updates < 1 || updates > 100000) {
+    return InvalidArgumentError("updates: " + std::to_string(updates) + " is outside 1..100000");
+  }
+  MutexLock lock(&mu_);
+  AR3L_RETURN_IF_ERROR(LoadNewLabelsLocked());
+  if (trainer_->pair_count() == 0) {
+    return FailedPreconditionError("session " + id_ + " has no labels to train on yet");
+  }
+  const uint64_t before = trainer_->metrics().updates;
+  AR3L_RETURN_IF_ERROR(TrainAndPublish(updates, should_stop));
+  const std::shared_ptr<const RewardModels> snapshot = models_->Load();
+  if (snapshot->version() > last_checkpoint_version_) AR3L_RETURN_IF_ERROR(Checkpoint(*snapshot));
+  const uint64_t done = trainer_->metrics().updates - before;
+  if (done < static_cast<uint64_t>(updates)) {
+    return CancelledError("Train stopped after " + std::to_string(done) + " of " +
+                          std::to_string(updates) + " updates (model version " +
+                          std::to_string(snapshot->version()) + ", checkpointed)");
+  }
+  return snapshot->metrics();
+}
+
+StatusOr<uint64_t> OnlineTrainer::ImportCheckpoint(const std::string& bytes) {
+  auto imported = RewardModels::Deserialize(bytes, &settings_.model);
+  if (!imported.ok()) return imported.status();
+  MutexLock lock(&mu_);
+  auto trainer = PreferenceTrainer::FromModels(**imported);
+  if (!trainer.ok()) return trainer.status();
+  (*trainer)->SetVersionAtLeast(models_->Load()->version());
+  trainer_ = std::move(*trainer);
+  UseStoredTrainingFrames();
+  last_label_id_ = 0;  // the new trainer starts with no pairs: reload every label
+  labels_loaded_ = 0;
+  AR3L_RETURN_IF_ERROR(LoadNewLabelsLocked());
+  auto snapshot = trainer_->Snapshot();
+  const uint64_t version = snapshot->version();
+  AR3L_RETURN_IF_ERROR(Checkpoint(*snapshot));
+  AR3L_RETURN_IF_ERROR(Publish(std::move(snapshot)));
+  return version;
+}
+
+Status OnlineTrainer::Shutdown() {
+  std::call_once(shutdown_once_, [this] {
+    wake_.RequestStop();
+    if (worker_.joinable()) worker_.join();
+    MutexLock lock(&mu_);
+    // No models when RestoreModels failed (e.g. an unreadable newest checkpoint): nothing to
+    // save, and this runs from the destructor of the session Open gives up on.
+    const std::shared_ptr<const RewardModels> snapshot = models_->Load();
+    if (snapshot != nullptr && snapshot->version() > last_checkpoint_version_)
+      shutdown_status_ = Checkpoint(*snapshot);
+  });
+  return shutdown_status_;
+}
+
+void OnlineTrainer::AddCounters(SessionCounters* c) const {
+  c->labels_loaded = labels_loaded_.load();
+  c->train_updates = train_updates_.load();
+  c->train_updates_dropped = train_updates_dropped_.load();
+}
+
+void OnlineTrainer::Warn(const std::string& event, const Status& status) const {
+  LogEvent("reward-server", "warning", event,
+           "\"session\":" + JsonQuoted(id_) + ",\"error\":" + JsonQuoted(status.ToString()));
+}
+
+}  // namespace ar3l::reward

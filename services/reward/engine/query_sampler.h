@@ -1,0 +1,48 @@
+// Which frames a session asks the VLM about. Two halves with one owner each:
+//  * Admit, on the callers' threads once a frame has been rewarded: whether to keep it (and
+//    in what form) for later queries;
+//  * SampleQueries, on the session's worker thread: draws pairs of kept frames and writes
+//    each pair, with both frames as the VLM will see them, as a PENDING query to storage.
+// A strategy (uniform today; disagreement or entropy based ones later) is one implementation;
+// the session only calls this interface. Implementations are thread-safe.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <string>
+
+#include "common/image.h"
+#include "common/status.h"
+#include "services/reward/engine/pass_scoring.h"
+#include "services/reward/engine/session_counters.h"
+#include "services/reward/engine/session_settings.h"
+#include "services/reward/engine/unix_ms_clock.h"
+#include "storage/database.h"
+
+namespace ar3l::reward {
+
+class QuerySampler {
+ public:
+  virtual ~QuerySampler() = default;
+
+  // `obs` has just been rewarded with `rewards` (what the models said of it, for strategies
+  // that pick by it). The frame bytes are only read during the call.
+  virtual void Admit(const ObservationView& obs, const RewardValues& rewards) = 0;
+  // Writes up to `pairs` new queries (fewer when too few distinct frames are held). Returns a
+  // storage error, which ends the round.
+  virtual Status SampleQueries(uint64_t pairs) = 0;
+  // Fills queries_sampled and replay_*.
+  virtual void AddCounters(SessionCounters* counters) const = 0;
+};
+
+// The uniform strategy: each rewarded frame is kept with probability replay_keep_fraction in a
+// ReplayBuffer (raw frames compressed as PNG or JPEG at query_image_max_side, PNG/JPEG kept as
+// sent); the two frames of a query are drawn uniformly over the held (episode, step)
+// positions, a byte-identical pair drawn again (8 attempts per pair), and shrunk to
+// query_image_max_side. Draws are seeded by settings.model.seed.
+std::unique_ptr<QuerySampler> NewUniformQuerySampler(std::string session_id,
+                                                     const SessionSettings& settings,
+                                                     storage::Database* db, DecodeLimits decode,
+                                                     UnixMsClock clock);
+
+}  // namespace ar3l::reward
