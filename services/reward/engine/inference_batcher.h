@@ -71,11 +71,12 @@ class InferenceBatcher {
   // Queues `task` and returns at once; before Start or after Stop, runs its pass here and
   // returns when it has completed. Any thread.
   void Schedule(Task* task);
-  // Completes the queued tasks, ends the thread and waits for it. Idempotent.
+  // Completes the queued tasks, ends the thread and waits for it. Idempotent, but not for two
+  // threads at once (the session calls it under its shutdown once_flag).
   void Stop();
 
  private:
-  std::vector<Task*> TakeTasks(bool wait);
+  std::vector<Task*> TakeTasks(bool wait) AR3L_EXCLUDES(mu_);
   void Run();  // the batcher's thread
   void CompletePass(Pass& pass, const std::vector<Task*>& tasks);
 
