@@ -23,7 +23,7 @@ class SessionManager {
   // whose stored config or newest checkpoint cannot be read (DATA_LOSS) stays stored but
   // unavailable (see Unavailable) rather than keeping the others from being served.
   static StatusOr<std::unique_ptr<SessionManager>> Open(storage::Database* db, EngineLimits limits,
-                                                        Clock clock);
+                                                        UnixMsClock clock);
   ~SessionManager();
 
   // Whether `id` has the form of a session id: [A-Za-z0-9._-]{1,128}.
@@ -72,7 +72,7 @@ class SessionManager {
   Status Shutdown();
 
  private:
-  SessionManager(storage::Database* db, EngineLimits limits, Clock clock);
+  SessionManager(storage::Database* db, EngineLimits limits, UnixMsClock clock);
   std::string NewId() AR3L_REQUIRES(mutex_);
   // Returns expired leases to pending about once a second, so counts and metrics are
   // current even when no labeler calls Lease (which reclaims too).
@@ -80,7 +80,7 @@ class SessionManager {
 
   storage::Database* const db_;
   const EngineLimits limits_;
-  const Clock clock_;
+  const UnixMsClock clock_;
   mutable Mutex mutex_;
   std::map<std::string, std::shared_ptr<Session>> sessions_ AR3L_GUARDED_BY(mutex_);
   // Stored but not opened, and why.
