@@ -77,8 +77,9 @@ StatusOr<std::vector<Flag>> FlagSet::Split(const std::vector<std::string>& args)
   declare(config, "config");
   for (const auto& [name, setter] : setters_) {
     if (name == "config") continue;
-    declare(switches_.count(name) ? app.add_flag("--" + name)
-                                  : app.add_option("--" + name)->expected(1)->allow_extra_args(false),
+    declare(switches_.count(name)
+                ? app.add_flag("--" + name)
+                : app.add_option("--" + name)->expected(1)->allow_extra_args(false),
             name);
   }
   try {

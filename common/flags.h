@@ -27,7 +27,8 @@ struct Flag {
 
 // How a program words its usage errors (each kept as it was before the shared parser).
 struct Wording {
-  // A config-file line without '=': "<config_where_prefix>PATH:LINE: expected <config_key> = value".
+  // A config-file line without '=' is refused as
+  //   "<config_where_prefix>PATH:LINE: expected <config_key> = value".
   std::string config_key = "key";
   std::string config_where_prefix;
   std::function<std::string(const std::string& arg)> unexpected_argument;  // not a flag

@@ -71,8 +71,8 @@ class CondVar {
   }
   // Waits until `done()` or `deadline`; returns done().
   template <typename ClockType, typename Duration, typename Predicate>
-  bool WaitUntil(Mutex* mu, std::chrono::time_point<ClockType, Duration> deadline,
-                 Predicate done) AR3L_REQUIRES(mu) {
+  bool WaitUntil(Mutex* mu, std::chrono::time_point<ClockType, Duration> deadline, Predicate done)
+      AR3L_REQUIRES(mu) {
     std::unique_lock<std::mutex> lock(mu->mu_, std::adopt_lock);
     const bool result = cv_.wait_until(lock, deadline, done);
     lock.release();

@@ -1,7 +1,5 @@
 #include "services/server_support/grpc_support.h"
 
-#include "common/log.h"
-
 #include <grpcpp/impl/server_builder_option.h>
 #include <grpcpp/impl/server_builder_plugin.h>
 #include <grpcpp/support/server_interceptor.h>
@@ -11,6 +9,8 @@
 #include <cstdlib>
 #include <fstream>
 #include <sstream>
+
+#include "common/log.h"
 
 namespace ar3l {
 namespace {

@@ -246,7 +246,6 @@ TEST_F(RelabelerTest, RelabelGivesTheLiveRewardsAtTheSameVersion) {
   // The session did not notice.
   const SessionCounters after = session.counters();
   EXPECT_EQ(after.frames, before.frames);
-  EXPECT_EQ(after.env_steps, before.env_steps);
   EXPECT_EQ(after.replay_frames, before.replay_frames);
 }
 

@@ -35,8 +35,9 @@ std::vector<std::string> Tokens(const std::string& line) {
     if (std::isalnum(c)) {
       // A digit glued to letters ("image2", "2nd") stays part of that word.
       current += static_cast<char>(std::tolower(c));
-    } else if (c == '.' && !current.empty() && std::isdigit(static_cast<unsigned char>(current[0])) &&
-               i + 1 < line.size() && std::isdigit(static_cast<unsigned char>(line[i + 1]))) {
+    } else if (c == '.' && !current.empty() &&
+               std::isdigit(static_cast<unsigned char>(current[0])) && i + 1 < line.size() &&
+               std::isdigit(static_cast<unsigned char>(line[i + 1]))) {
       current += '.';  // "0.5" is one number, not the verdict 0
     } else {
       flush();
@@ -54,8 +55,8 @@ bool IsAllowedDigit(const std::string& token, bool binary) {
 // Words that may surround a bare verdict without changing it.
 bool IsFillerWord(const std::string& token) {
   static const std::set<std::string> kFiller = {
-      "answer", "final", "the", "is", "my", "label", "verdict", "reply", "output", "result",
-      "image", "choice", "response", "i", "choose", "pick", "select", "option"};
+      "answer", "final", "the",    "is",       "my", "label",  "verdict", "reply",  "output",
+      "result", "image", "choice", "response", "i",  "choose", "pick",    "select", "option"};
   return kFiller.count(token) > 0;
 }
 

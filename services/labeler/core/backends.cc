@@ -13,8 +13,8 @@ bool SleepUnlessCancelled(std::chrono::milliseconds duration, const std::atomic<
   const Clock::time_point end = Clock::now() + duration;
   while (Clock::now() < end) {
     if (cancel != nullptr && cancel->load()) return false;
-    std::this_thread::sleep_for(std::min<Clock::duration>(end - Clock::now(),
-                                                          std::chrono::milliseconds(50)));
+    std::this_thread::sleep_for(
+        std::min<Clock::duration>(end - Clock::now(), std::chrono::milliseconds(50)));
   }
   return cancel == nullptr || !cancel->load();
 }
@@ -108,15 +108,13 @@ class VlmBackend final : public Backend {
         if (reply.rate_limited) counters_.rate_limited.fetch_add(1);
         const std::string reason = wire::RedactSecrets(reply.failure_reason, config_.api_key);
         switch (reply.failure) {
-          case Failure::kNone:
-            return reply;
+          case Failure::kNone: return reply;
           case Failure::kBackendPaused:
             Pause(reason);
             return Status(reply.failure_code, "backend " + config_.kind + ": " + reason);
           case Failure::kQueryFailed:
             return Status(reply.failure_code, "backend " + config_.kind + ": " + reason);
-          case Failure::kRetryable:
-            break;
+          case Failure::kRetryable: break;
         }
         last_error = Status(reply.failure_code, reason);
         hint = reply.retry_after;
@@ -192,12 +190,14 @@ Status ValidateBackendConfig(const BackendConfig& config) {
     return InvalidArgumentError("backend: unknown kind \"" + config.kind +
                                 "\" (expected gemini, openai, anthropic or scripted)");
   }
-  if (config.model.empty()) return InvalidArgumentError("backend " + config.kind + ": --model is required");
+  if (config.model.empty())
+    return InvalidArgumentError("backend " + config.kind + ": --model is required");
   if (config.model.find_first_of("/?#") != std::string::npos && config.kind == "gemini") {
     return InvalidArgumentError("backend gemini: model name must not contain '/', '?' or '#'");
   }
   if (config.max_output_tokens < 1 || config.max_output_tokens > 65536) {
-    return InvalidArgumentError("backend " + config.kind + ": max output tokens must be in [1, 65536]");
+    return InvalidArgumentError("backend " + config.kind +
+                                ": max output tokens must be in [1, 65536]");
   }
   if (!(config.temperature >= 0 && config.temperature <= 2)) {
     return InvalidArgumentError("backend " + config.kind + ": temperature must be in [0, 2]");
@@ -210,11 +210,13 @@ Status ValidateBackendConfig(const BackendConfig& config) {
   }
   if (!config.image_detail.empty() && config.image_detail != "low" &&
       config.image_detail != "high" && config.image_detail != "auto") {
-    return InvalidArgumentError("backend " + config.kind + ": image detail must be low, high or auto");
+    return InvalidArgumentError("backend " + config.kind +
+                                ": image detail must be low, high or auto");
   }
   if (!config.base_url.empty() && config.base_url.rfind("http://", 0) != 0 &&
       config.base_url.rfind("https://", 0) != 0) {
-    return InvalidArgumentError("backend " + config.kind + ": --base-url must start with http:// or https://");
+    return InvalidArgumentError("backend " + config.kind +
+                                ": --base-url must start with http:// or https://");
   }
   return Status::Ok();
 }

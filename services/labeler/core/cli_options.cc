@@ -30,8 +30,9 @@ StatusOr<int64_t> FlagInt(const Flag& flag, int64_t min, int64_t max) {
   errno = 0;
   const long long value = std::strtoll(flag.value.c_str(), &end, 10);
   if (flag.value.empty() || *end != '\0' || errno != 0 || value < min || value > max) {
-    return InvalidArgumentError("--" + flag.name + ": \"" + flag.value + "\" is not an integer in [" +
-                                std::to_string(min) + ", " + std::to_string(max) + "]");
+    return InvalidArgumentError("--" + flag.name + ": \"" + flag.value +
+                                "\" is not an integer in [" + std::to_string(min) + ", " +
+                                std::to_string(max) + "]");
   }
   return static_cast<int64_t>(value);
 }

@@ -26,9 +26,8 @@ void RateLimiter::RefillLocked(Clock::time_point now) {
 bool RateLimiter::Acquire(uint32_t estimated_tokens, const std::atomic<bool>* cancel) {
   MutexLock lock(&mutex_);
   // A request bigger than a whole minute's allowance waits for a full bucket, not forever.
-  const double token_cost = tokens_per_minute_ > 0
-                                ? std::min<double>(estimated_tokens, tokens_per_minute_)
-                                : 0;
+  const double token_cost =
+      tokens_per_minute_ > 0 ? std::min<double>(estimated_tokens, tokens_per_minute_) : 0;
   while (true) {
     if (cancel != nullptr && cancel->load()) return false;
     const Clock::time_point now = Clock::now();
@@ -88,8 +87,8 @@ std::chrono::milliseconds RetryPolicy::Backoff(int attempt,
                                                std::mt19937_64& rng) const {
   if (hint) return *hint;
   const int doublings = std::clamp(attempt - 1, 0, 30);
-  const int64_t cap = std::min<int64_t>(max_backoff.count(),
-                                        initial_backoff.count() * (int64_t(1) << std::min(doublings, 20)));
+  const int64_t cap = std::min<int64_t>(
+      max_backoff.count(), initial_backoff.count() * (int64_t(1) << std::min(doublings, 20)));
   std::uniform_int_distribution<int64_t> jitter(0, std::max<int64_t>(cap, 0));
   return std::chrono::milliseconds(jitter(rng));
 }
@@ -119,8 +118,8 @@ bool Budget::TryStartQuery() {
 void Budget::AddTokens(uint64_t tokens) {
   const uint64_t total = tokens_.fetch_add(tokens) + tokens;
   if (max_tokens_ > 0 && total >= max_tokens_) {
-    Exhaust("token budget reached (" + std::to_string(total) + " of " + std::to_string(max_tokens_) +
-            " tokens)");
+    Exhaust("token budget reached (" + std::to_string(total) + " of " +
+            std::to_string(max_tokens_) + " tokens)");
   }
 }
 

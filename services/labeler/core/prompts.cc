@@ -60,9 +60,11 @@ std::vector<std::string> UserTurns(PromptStyle style, std::string_view goal) {
   const std::string ternary_stage2 = std::string("Based on the text above, ") + kTernaryReply;
   switch (style) {
     case PromptStyle::kS1:
-      return {goal_sentence + " Is the goal better achieved in Image 1 or Image 2? " + kTernaryReply};
+      return {goal_sentence + " Is the goal better achieved in Image 1 or Image 2? " +
+              kTernaryReply};
     case PromptStyle::kS2:
-      return {goal_sentence + " Is the goal better achieved in Image 1 or Image 2?", ternary_stage2};
+      return {goal_sentence + " Is the goal better achieved in Image 1 or Image 2?",
+              ternary_stage2};
     case PromptStyle::kS2Cot:
       return {"What is shown in Image 1?", "What is shown in Image 2?",
               goal_sentence +

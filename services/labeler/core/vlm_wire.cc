@@ -188,8 +188,8 @@ void AppendTurns(const ChatRequest& request, ImagePart image_part, json& message
 // A JSON POST to `url` with the provider's `extra_headers`, and the key in `key_header` (as
 // `key_prefix` + key) when a key is set: a local server may need none.
 HttpPost JsonPost(std::string url, std::vector<std::pair<std::string, std::string>> extra_headers,
-                  const char* key_header, const std::string& key_prefix,
-                  const std::string& api_key, const json& body) {
+                  const char* key_header, const std::string& key_prefix, const std::string& api_key,
+                  const json& body) {
   HttpPost post;
   post.url = std::move(url);
   post.headers = {{"Content-Type", "application/json"}};
@@ -338,8 +338,8 @@ class OpenAiFormat final : public JsonWireFormat {
                  {"temperature", request.temperature},
                  {"max_completion_tokens", request.max_output_tokens},
                  {"max_tokens", request.max_output_tokens}};
-    return JsonPost(wire::JoinUrl(base_url, "/v1/chat/completions"), {}, "Authorization",
-                    "Bearer ", api_key, body);
+    return JsonPost(wire::JoinUrl(base_url, "/v1/chat/completions"), {}, "Authorization", "Bearer ",
+                    api_key, body);
   }
 
  private:

@@ -7,11 +7,11 @@
 #include <string>
 #include <vector>
 
+#include "services/labeler/commands.h"
+#include "services/labeler/core/cli_options.h"
 #include "services/labeler/offline/batch_export.h"
 #include "services/labeler/offline/batch_flags.h"
 #include "services/labeler/offline/batch_job.h"
-#include "services/labeler/core/cli_options.h"
-#include "services/labeler/commands.h"
 #include "services/labeler/offline/eval_report.h"
 #include "services/labeler/offline/progress.h"
 #include "storage/database.h"

@@ -24,7 +24,7 @@ struct PullOptions {
   std::string session_id;                   // lease only this session's queries; "" = any
   std::string backend;                      // which backend labels them; "" = the first
   int in_flight = 8;                        // pairs being labelled at once, over all servers
-  uint32_t lease_ms = 300'000;  // longer than the worst case per query, retries included
+  uint32_t lease_ms = 300'000;   // longer than the worst case per query, retries included
   uint32_t max_wait_ms = 2'000;  // long-poll of an empty LeaseQueries
   std::string labeler_id;        // recorded by the servers with the lease
 };

@@ -11,8 +11,8 @@
 
 #include "common/log.h"
 #include "common/metrics.h"
-#include "services/labeler/core/cli_options.h"
 #include "services/labeler/commands.h"
+#include "services/labeler/core/cli_options.h"
 #include "services/labeler/serve/labeler_service.h"
 #include "services/labeler/serve/pull_loop.h"
 #include "services/server_support/grpc_support.h"
@@ -170,8 +170,9 @@ int Serve(ServeOptions options) {
   std::atomic<bool> serving{true};
   std::unique_ptr<HttpServer> http;
   // /healthz turns 503 once shutdown starts, so a load balancer stops sending traffic.
-  if (int exit_code = StartMetricsEndpoint(kComponent, options.metrics_listen, &metrics,
-                                           [&serving] { return serving.load(); }, &http)) {
+  if (int exit_code = StartMetricsEndpoint(
+          kComponent, options.metrics_listen, &metrics, [&serving] { return serving.load(); },
+          &http)) {
     return exit_code;
   }
   std::unique_ptr<PullLoop> pull;

@@ -12,12 +12,11 @@
 namespace ar3l::reward {
 
 struct SessionCounters {
-  uint64_t frames = 0;            // observations rewarded
-  uint64_t frame_errors = 0;      // observations rejected
-  uint64_t env_steps = 0;         // = frames: each rewarded observation is one env step
-  uint64_t queries_sampled = 0;   // pairs written as pending queries
-  uint64_t labels_stored = 0;     // labels in storage, counted when stored (Counters.labels)
-  uint64_t labels_loaded = 0;     // labels in the trainer's set
+  uint64_t frames = 0;           // observations rewarded: each is one env step (Counters.env_steps)
+  uint64_t frame_errors = 0;     // observations rejected
+  uint64_t queries_sampled = 0;  // pairs written as pending queries
+  uint64_t labels_stored = 0;    // labels in storage, counted when stored (Counters.labels)
+  uint64_t labels_loaded = 0;    // labels in the trainer's set
   uint64_t labels_duplicate = 0;  // labels for already-labelled queries (nothing changed)
   uint64_t labels_rejected = 0;   // labels refused (bad value, frames, record)
   uint64_t train_updates = 0;
@@ -53,9 +52,9 @@ class FrameCounters {
 
   uint64_t frames() const { return frames_.load(); }  // rewarded so far (env steps)
 
-  // Fills frames, env_steps, frame_errors, labels_stored/duplicate/rejected, env_reward_*.
+  // Fills frames, frame_errors, labels_stored/duplicate/rejected, env_reward_*.
   void AddCounters(SessionCounters* c) const {
-    c->frames = c->env_steps = frames_.load();
+    c->frames = frames_.load();
     c->frame_errors = frame_errors_.load();
     c->labels_duplicate = labels_duplicate_.load();
     c->labels_rejected = labels_rejected_.load();

@@ -7,7 +7,7 @@
 #include <random>
 #include <stdexcept>
 
-#include "services/reward/engine/batch_input.h"
+#include "services/reward/engine/frame_intake.h"
 #include "services/reward/engine/stored_frames.h"
 #include "services/server_support/proto_image.h"
 

@@ -129,8 +129,9 @@ int Run(const ServerOptions& options) {
   std::atomic<bool> serving{true};
   std::unique_ptr<HttpServer> http;
   // /healthz turns 503 once shutdown starts, so a load balancer stops sending traffic.
-  if (int exit_code = StartMetricsEndpoint(kComponent, options.metrics_listen, &metrics,
-                                           [&serving] { return serving.load(); }, &http)) {
+  if (int exit_code = StartMetricsEndpoint(
+          kComponent, options.metrics_listen, &metrics, [&serving] { return serving.load(); },
+          &http)) {
     return exit_code;
   }
   if (int exit_code = WritePortFileOrLog(kComponent, options.port_file, port)) return exit_code;
