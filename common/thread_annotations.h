@@ -16,6 +16,8 @@
 #define AR3L_SCOPED_CAPABILITY AR3L_THREAD_ANNOTATION(scoped_lockable)
 #define AR3L_GUARDED_BY(mu) AR3L_THREAD_ANNOTATION(guarded_by(mu))
 #define AR3L_PT_GUARDED_BY(mu) AR3L_THREAD_ANNOTATION(pt_guarded_by(mu))
+#define AR3L_ACQUIRED_AFTER(...) AR3L_THREAD_ANNOTATION(acquired_after(__VA_ARGS__))
+#define AR3L_ACQUIRED_BEFORE(...) AR3L_THREAD_ANNOTATION(acquired_before(__VA_ARGS__))
 #define AR3L_REQUIRES(...) AR3L_THREAD_ANNOTATION(requires_capability(__VA_ARGS__))
 #define AR3L_EXCLUDES(...) AR3L_THREAD_ANNOTATION(locks_excluded(__VA_ARGS__))
 #define AR3L_ACQUIRE(...) AR3L_THREAD_ANNOTATION(acquire_capability(__VA_ARGS__))

@@ -4,11 +4,11 @@
 #include <grpcpp/support/sync_stream.h>
 
 #include <deque>
-#include <mutex>
 #include <optional>
 #include <utility>
 
 #include "clients/cpp/internal.h"
+#include "common/mutex.h"
 
 namespace ar3l::client {
 namespace {
@@ -49,11 +49,11 @@ class RewardStream::Impl {
   Result<void> Close();
 
   size_t outstanding() const {
-    std::lock_guard<std::mutex> lock(state_mutex_);
+    MutexLock lock(&state_mutex_);
     return pending_.size();
   }
   bool finished() const {
-    std::lock_guard<std::mutex> lock(state_mutex_);
+    MutexLock lock(&state_mutex_);
     return final_.has_value();
   }
 
@@ -63,10 +63,10 @@ class RewardStream::Impl {
     int observations;
   };
 
-  // Reads what is left, then the final status. Requires read_mutex_.
-  void FinishLocked();
+  // Reads what is left, then the final status.
+  void FinishLocked() AR3L_REQUIRES(read_mutex_);
   // The error to report once the stream is over.
-  Error EndedError() const;
+  Error EndedError() const AR3L_REQUIRES(state_mutex_);
 
   std::shared_ptr<grpc::Channel> channel_;  // outlives the call
   const std::string session_id_;
@@ -74,20 +74,21 @@ class RewardStream::Impl {
   std::unique_ptr<grpc::ClientReaderWriter<v1::ComputeRewardsRequest, v1::ComputeRewardsResponse>>
       stream_;
 
-  std::mutex write_mutex_;
-  std::mutex read_mutex_;
-  mutable std::mutex state_mutex_;
-  std::deque<Pending> pending_;
-  uint64_t next_request_id_ = 0;
-  bool writes_done_ = false;
-  bool reads_done_ = false;
-  std::optional<grpc::Status> final_;
+  // stream_'s writes are write_mutex_'s, its reads read_mutex_'s.
+  Mutex write_mutex_;
+  Mutex read_mutex_ AR3L_ACQUIRED_AFTER(write_mutex_);
+  mutable Mutex state_mutex_ AR3L_ACQUIRED_AFTER(read_mutex_);
+  std::deque<Pending> pending_ AR3L_GUARDED_BY(state_mutex_);
+  uint64_t next_request_id_ AR3L_GUARDED_BY(state_mutex_) = 0;
+  bool writes_done_ AR3L_GUARDED_BY(state_mutex_) = false;
+  bool reads_done_ AR3L_GUARDED_BY(read_mutex_) = false;
+  std::optional<grpc::Status> final_ AR3L_GUARDED_BY(state_mutex_);
 };
 
 Result<uint64_t> RewardStream::Impl::Send(v1::ComputeRewardsRequest request, bool assign_id) {
-  std::lock_guard<std::mutex> write_lock(write_mutex_);
+  MutexLock write_lock(&write_mutex_);
   {
-    std::lock_guard<std::mutex> lock(state_mutex_);
+    MutexLock lock(&state_mutex_);
     if (final_) return EndedError();
     if (writes_done_) return FailedPrecondition("the stream is closed");
     if (assign_id) request.set_request_id(next_request_id_++);
@@ -95,16 +96,17 @@ Result<uint64_t> RewardStream::Impl::Send(v1::ComputeRewardsRequest request, boo
   }
   if (stream_->Write(request)) return request.request_id();
   // The call is over: its final status says why (a concurrent Receive gets there first).
-  std::lock_guard<std::mutex> read_lock(read_mutex_);
+  MutexLock read_lock(&read_mutex_);
   FinishLocked();
+  MutexLock lock(&state_mutex_);
   return EndedError();
 }
 
 Result<RewardBatch> RewardStream::Impl::Receive() {
-  std::lock_guard<std::mutex> read_lock(read_mutex_);
+  MutexLock read_lock(&read_mutex_);
   Pending expected{};
   {
-    std::lock_guard<std::mutex> lock(state_mutex_);
+    MutexLock lock(&state_mutex_);
     if (final_) return EndedError();
     if (pending_.empty()) return FailedPrecondition("no request is waiting for its answer");
     expected = pending_.front();
@@ -113,10 +115,11 @@ Result<RewardBatch> RewardStream::Impl::Receive() {
   if (!stream_->Read(&response)) {
     reads_done_ = true;
     FinishLocked();
+    MutexLock lock(&state_mutex_);
     return EndedError();
   }
   {
-    std::lock_guard<std::mutex> lock(state_mutex_);
+    MutexLock lock(&state_mutex_);
     pending_.pop_front();
   }
   if (response.request_id() != expected.request_id) {
@@ -134,24 +137,24 @@ Result<RewardBatch> RewardStream::Impl::Receive() {
 }
 
 Result<void> RewardStream::Impl::Close() {
-  std::lock_guard<std::mutex> write_lock(write_mutex_);
+  MutexLock write_lock(&write_mutex_);
   bool half_close = false;
   {
-    std::lock_guard<std::mutex> lock(state_mutex_);
+    MutexLock lock(&state_mutex_);
     half_close = !writes_done_ && !final_;
     writes_done_ = true;
   }
   if (half_close) (void)stream_->WritesDone();  // false: the call is over already
-  std::lock_guard<std::mutex> read_lock(read_mutex_);
+  MutexLock read_lock(&read_mutex_);
   FinishLocked();
-  std::lock_guard<std::mutex> lock(state_mutex_);
+  MutexLock lock(&state_mutex_);
   if (final_->ok()) return {};
   return Error::FromStatus(*final_);
 }
 
 void RewardStream::Impl::FinishLocked() {
   {
-    std::lock_guard<std::mutex> lock(state_mutex_);
+    MutexLock lock(&state_mutex_);
     if (final_) return;
   }
   if (!reads_done_) {
@@ -161,7 +164,7 @@ void RewardStream::Impl::FinishLocked() {
     reads_done_ = true;
   }
   grpc::Status status = stream_->Finish();
-  std::lock_guard<std::mutex> lock(state_mutex_);
+  MutexLock lock(&state_mutex_);
   if (status.ok() && !pending_.empty() && !writes_done_) {
     status = grpc::Status(grpc::StatusCode::INTERNAL, "the server ended the stream with " +
                                                           std::to_string(pending_.size()) +

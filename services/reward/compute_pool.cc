@@ -12,6 +12,7 @@
 
 namespace ar3l::reward {
 
+// next, finished and error are the pool's mutex_'s (a Job cannot name it for the analysis).
 struct ComputePool::Job {
   const std::function<void(int)>* task;
   int count;
@@ -50,29 +51,29 @@ ComputePool::ComputePool(int threads, int background_threads) {
 
 ComputePool::~ComputePool() {
   {
-    std::lock_guard<std::mutex> lock(mutex_);
+    MutexLock lock(&mutex_);
     stop_ = true;
   }
-  work_.notify_all();
+  work_.SignalAll();
   for (std::thread& helper : helpers_) helper.join();
   for (std::thread& helper : background_) helper.join();
 }
 
-void ComputePool::RunNext(Job* job, std::unique_lock<std::mutex>& lock) {
+void ComputePool::RunNext(Job* job) {
   const int index = job->next++;
   if (job->next == job->count) {  // fully claimed: no one else may take from it
     jobs_.erase(std::find(jobs_.begin(), jobs_.end(), job));
   }
-  lock.unlock();
+  mutex_.Unlock();
   std::exception_ptr error;
   try {
     (*job->task)(index);
   } catch (...) {
     error = std::current_exception();
   }
-  lock.lock();
+  mutex_.Lock();
   if (error && !job->error) job->error = error;
-  if (++job->finished == job->count) done_.notify_all();
+  if (++job->finished == job->count) done_.SignalAll();
 }
 
 void ComputePool::Run(int count, const std::function<void(int)>& task) {
@@ -108,25 +109,28 @@ bool ComputePool::Started::HelpOnce() {
   // A background job with background threads stays on them: the caller runs at normal
   // priority.
   if (state_->job.background && !pool.background_.empty()) return false;
-  std::unique_lock<std::mutex> lock(pool.mutex_);
+  MutexLock lock(&pool.mutex_);
   if (state_->job.next == state_->job.count) return false;
-  pool.RunNext(&state_->job, lock);
+  pool.RunNext(&state_->job);
   return true;
 }
 
 bool ComputePool::Started::Finished() const {
-  std::lock_guard<std::mutex> lock(state_->pool->mutex_);
+  MutexLock lock(&state_->pool->mutex_);
   return state_->job.finished == state_->job.count;
 }
 
 void ComputePool::Started::Wait() {
   Help();  // what no helper has claimed yet would otherwise wait for one
   ComputePool& pool = *state_->pool;
-  std::unique_lock<std::mutex> lock(pool.mutex_);
-  pool.done_.wait(lock, [&] { return state_->job.finished == state_->job.count; });
-  state_->waited = true;
-  lock.unlock();
-  if (state_->job.error) std::rethrow_exception(state_->job.error);
+  std::exception_ptr error;
+  {
+    MutexLock lock(&pool.mutex_);
+    pool.done_.Wait(&pool.mutex_, [&] { return state_->job.finished == state_->job.count; });
+    state_->waited = true;
+    error = state_->job.error;
+  }
+  if (error) std::rethrow_exception(error);
 }
 
 std::unique_ptr<ComputePool::Started> ComputePool::Start(int count, std::function<void(int)> task,
@@ -137,20 +141,22 @@ std::unique_ptr<ComputePool::Started> ComputePool::Start(int count, std::functio
   state->job =
       Job{&state->task, std::max(0, count), 0, 0, nullptr, priority == Priority::kBackground};
   if (state->job.count > 0) {
-    std::lock_guard<std::mutex> lock(mutex_);
+    MutexLock lock(&mutex_);
     jobs_.push_back(&state->job);
-    work_.notify_all();
+    work_.SignalAll();
   }
   return std::unique_ptr<Started>(new Started(std::move(state)));
 }
 
 void ComputePool::HelperLoop(bool background) {
-  std::unique_lock<std::mutex> lock(mutex_);
+  MutexLock lock(&mutex_);
   for (;;) {
     Job* job = nullptr;
-    work_.wait(lock, [&] { return (job = NextJob(background)) != nullptr || stop_; });
+    work_.Wait(&mutex_, [&]() AR3L_REQUIRES(mutex_) {
+      return (job = NextJob(background)) != nullptr || stop_;
+    });
     if (job == nullptr) return;  // stop, and nothing left to claim
-    RunNext(job, lock);
+    RunNext(job);
   }
 }
 

@@ -5,15 +5,15 @@
 // wake-up; one thread per member measured 1.7x the frames/s of a 2-thread team at batch 16.
 #pragma once
 
-#include <condition_variable>
 #include <cstddef>
 #include <deque>
 #include <exception>
 #include <functional>
 #include <memory>
-#include <mutex>
 #include <thread>
 #include <vector>
+
+#include "common/mutex.h"
 
 namespace ar3l::reward {
 
@@ -66,19 +66,20 @@ class ComputePool {
 
  private:
   struct Job;
-  // Claims and runs `job`'s next task (the lock is released while it runs).
-  void RunNext(Job* job, std::unique_lock<std::mutex>& lock);
+  // Claims and runs `job`'s next task (mutex_ is released while it runs).
+  void RunNext(Job* job) AR3L_REQUIRES(mutex_);
   void HelperLoop(bool background);
 
-  std::mutex mutex_;
-  std::condition_variable work_;  // helpers: a job has unclaimed tasks, or stop
-  std::condition_variable done_;  // callers: a task of theirs finished
-  std::deque<Job*> jobs_;         // jobs with unclaimed tasks, oldest first
+  // Guards jobs_, stop_ and every Job's claim and completion fields.
+  Mutex mutex_;
+  CondVar work_;  // helpers: a job has unclaimed tasks, or stop
+  CondVar done_;  // callers: a task of theirs finished
+  std::deque<Job*> jobs_ AR3L_GUARDED_BY(mutex_);  // jobs with unclaimed tasks, oldest first
   // The job a helper claims from next, or null: a background helper takes the oldest
   // background job; a normal one the oldest normal job, else (without background helpers)
   // the oldest background one.
-  Job* NextJob(bool background) const;
-  bool stop_ = false;
+  Job* NextJob(bool background) const AR3L_REQUIRES(mutex_);
+  bool stop_ AR3L_GUARDED_BY(mutex_) = false;
   std::vector<std::thread> helpers_;
   std::vector<std::thread> background_;
 };

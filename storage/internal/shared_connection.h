@@ -1,8 +1,7 @@
 // The one connection a Database owns, its mutex, and the options every repository reads.
 #pragma once
 
-#include <mutex>
-
+#include "common/mutex.h"
 #include "storage/internal/sqlite.h"
 #include "storage/options.h"
 
@@ -12,12 +11,21 @@ namespace ar3l::storage::internal {
 // method's statements and its transaction never interleave with another thread's.
 class LockedConnection {
  public:
-  LockedConnection(std::mutex& mutex, Connection& conn) : lock_(mutex), conn_(conn) {}
+  // Holds `mutex` (which guards `conn`) until destroyed. Not movable: a method keeps it in
+  // one scope (SharedConnection::Lock's prvalue is elided into it).
+  LockedConnection(Mutex* mutex, Connection& conn) AR3L_NO_THREAD_SAFETY_ANALYSIS
+      : mutex_(mutex), conn_(conn) {
+    mutex_->Lock();
+  }
+  ~LockedConnection() AR3L_NO_THREAD_SAFETY_ANALYSIS { mutex_->Unlock(); }
+  LockedConnection(const LockedConnection&) = delete;
+  LockedConnection& operator=(const LockedConnection&) = delete;
+
   Connection& operator*() const { return conn_; }
   Connection* operator->() const { return &conn_; }
 
  private:
-  std::unique_lock<std::mutex> lock_;
+  Mutex* const mutex_;
   Connection& conn_;
 };
 
@@ -26,12 +34,16 @@ class SharedConnection {
   SharedConnection(SqliteHandle db, const DatabaseOptions& options)
       : connection_(std::move(db)), options_(options) {}
 
-  LockedConnection Lock() { return LockedConnection(mutex_, connection_); }
+  // The connection, locked for the life of the result. (The analysis cannot follow a lock
+  // handed out in a returned object; connection_ is reached nowhere else.)
+  LockedConnection Lock() AR3L_NO_THREAD_SAFETY_ANALYSIS {
+    return LockedConnection(&mutex_, connection_);
+  }
   const DatabaseOptions& options() const { return options_; }
 
  private:
-  std::mutex mutex_;
-  Connection connection_;
+  Mutex mutex_;
+  Connection connection_ AR3L_GUARDED_BY(mutex_);
   const DatabaseOptions options_;
 };
 
