@@ -6,6 +6,7 @@ add_library(ar3l_reward_grpc
   reward_streams.cc
   server_options.cc
   service_metrics.cc
+  session_to_proto.cc
 )
 target_include_directories(ar3l_reward_grpc PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(ar3l_reward_grpc PUBLIC ar3l_reward_engine ar3l_proto ar3l_common ar3l_grpc_support ar3l_proto_image)

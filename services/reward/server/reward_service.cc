@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "services/reward/server/convert.h"
+#include "services/reward/server/session_to_proto.h"
 #include "services/server_support/grpc_support.h"
 
 namespace ar3l::reward::server {
