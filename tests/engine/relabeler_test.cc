@@ -128,7 +128,7 @@ class RelabelerTest : public ::testing::Test {
     }
     ASSERT_GE(labels.size(), 50u);
     ASSERT_TRUE(db_->labels().InsertForQueries(labels, 3).ok());
-    auto trained = session.TrainNow(150);
+    auto trained = session.TrainNow(300);
     ASSERT_TRUE(trained.ok()) << trained.status().ToString();
   }
 
@@ -239,8 +239,9 @@ TEST_F(RelabelerTest, RelabelGivesTheLiveRewardsAtTheSameVersion) {
     EXPECT_EQ(compared, static_cast<int>(live.size()));
     RecordProperty("differing_fields_pass_" + std::to_string(pass_frames), differences);
     EXPECT_GT(relative_nonzero, 5);  // the relative rule had something to decide
-    std::printf("relabel pass %zu: %d frames, %d differing fields, largest difference %g\n",
-                pass_frames, compared, differences, max_diff);
+    std::printf("relabel pass %zu: %d frames, %d differing fields, largest difference %g, %d "
+                "relative rewards not 0\n",
+                pass_frames, compared, differences, max_diff, relative_nonzero);
   }
 
   // The session did not notice.
