@@ -78,7 +78,7 @@ StatusOr<BatchLabelRow> ReadRow(const Statement& stmt) {
   row.first_ref = stmt.ColumnText(4);
   row.second_ref = stmt.ColumnText(5);
   row.truth = OptionalInt(stmt, 6);
-  AR3L_STORAGE_ASSIGN_OR_RETURN(row.status, ParseStatus(stmt.ColumnText(7)));
+  AR3L_ASSIGN_OR_RETURN(row.status, ParseStatus(stmt.ColumnText(7)));
   row.label = OptionalInt(stmt, 8);
   row.error = stmt.ColumnText(9);
   row.raw_answers = stmt.ColumnText(10);
@@ -111,7 +111,7 @@ Status BatchLabelRepository::Put(const BatchLabelRow& row, int64_t now_ms) {
   internal::LockedConnection conn = shared_.Lock();
   // An upsert, not INSERT OR REPLACE: REPLACE deletes the old row first, which would cascade
   // to the item's push records.
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
+  AR3L_ASSIGN_OR_RETURN(
       Statement stmt,
       conn->Prepare(std::string("INSERT INTO batch_labels (") + kColumns +
                     ") VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, "
@@ -153,28 +153,28 @@ Status BatchLabelRepository::Put(const BatchLabelRow& row, int64_t now_ms) {
 StatusOr<std::optional<BatchLabelRow>> BatchLabelRepository::Get(const std::string& job,
                                                                  const std::string& item_key) {
   internal::LockedConnection conn = shared_.Lock();
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
-      Statement stmt, conn->Prepare(std::string("SELECT ") + kColumns +
-                                    " FROM batch_labels WHERE job = ?1 AND item_key = ?2"));
+  AR3L_ASSIGN_OR_RETURN(Statement stmt,
+                        conn->Prepare(std::string("SELECT ") + kColumns +
+                                      " FROM batch_labels WHERE job = ?1 AND item_key = ?2"));
   stmt.BindText(1, job).BindText(2, item_key);
-  AR3L_STORAGE_ASSIGN_OR_RETURN(bool found, stmt.Step());
+  AR3L_ASSIGN_OR_RETURN(bool found, stmt.Step());
   if (!found) return std::optional<BatchLabelRow>();
-  AR3L_STORAGE_ASSIGN_OR_RETURN(BatchLabelRow row, ReadRow(stmt));
+  AR3L_ASSIGN_OR_RETURN(BatchLabelRow row, ReadRow(stmt));
   return std::optional<BatchLabelRow>(std::move(row));
 }
 
 StatusOr<std::vector<BatchLabelRow>> BatchLabelRepository::List(const std::string& job) {
   internal::LockedConnection conn = shared_.Lock();
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
+  AR3L_ASSIGN_OR_RETURN(
       Statement stmt,
       conn->Prepare(std::string("SELECT ") + kColumns +
                     " FROM batch_labels WHERE job = ?1 ORDER BY ordinal, item_key"));
   stmt.BindText(1, job);
   std::vector<BatchLabelRow> rows;
   while (true) {
-    AR3L_STORAGE_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
+    AR3L_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
     if (!has_row) break;
-    AR3L_STORAGE_ASSIGN_OR_RETURN(BatchLabelRow row, ReadRow(stmt));
+    AR3L_ASSIGN_OR_RETURN(BatchLabelRow row, ReadRow(stmt));
     rows.push_back(std::move(row));
   }
   return rows;
@@ -183,16 +183,16 @@ StatusOr<std::vector<BatchLabelRow>> BatchLabelRepository::List(const std::strin
 StatusOr<std::unordered_map<std::string, BatchItemState>> BatchLabelRepository::States(
     const std::string& job) {
   internal::LockedConnection conn = shared_.Lock();
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
+  AR3L_ASSIGN_OR_RETURN(
       Statement stmt,
       conn->Prepare("SELECT item_key, status, settings FROM batch_labels WHERE job = ?1"));
   stmt.BindText(1, job);
   std::unordered_map<std::string, BatchItemState> states;
   while (true) {
-    AR3L_STORAGE_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
+    AR3L_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
     if (!has_row) break;
     BatchItemState state;
-    AR3L_STORAGE_ASSIGN_OR_RETURN(state.status, ParseStatus(stmt.ColumnText(1)));
+    AR3L_ASSIGN_OR_RETURN(state.status, ParseStatus(stmt.ColumnText(1)));
     state.settings = stmt.ColumnText(2);
     states.emplace(stmt.ColumnText(0), std::move(state));
   }
@@ -201,15 +201,15 @@ StatusOr<std::unordered_map<std::string, BatchItemState>> BatchLabelRepository::
 
 StatusOr<BatchStatusCounts> BatchLabelRepository::Count(const std::string& job) {
   internal::LockedConnection conn = shared_.Lock();
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
+  AR3L_ASSIGN_OR_RETURN(
       Statement stmt,
       conn->Prepare("SELECT status, count(*) FROM batch_labels WHERE job = ?1 GROUP BY status"));
   stmt.BindText(1, job);
   BatchStatusCounts counts;
   while (true) {
-    AR3L_STORAGE_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
+    AR3L_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
     if (!has_row) break;
-    AR3L_STORAGE_ASSIGN_OR_RETURN(BatchItemStatus status, ParseStatus(stmt.ColumnText(0)));
+    AR3L_ASSIGN_OR_RETURN(BatchItemStatus status, ParseStatus(stmt.ColumnText(0)));
     const int64_t count = stmt.ColumnInt64(1);
     switch (status) {
       case BatchItemStatus::kLabelled: counts.labelled = count; break;
@@ -234,7 +234,7 @@ Status BatchLabelRepository::MarkPushed(const std::string& job,
   internal::Transaction transaction(*conn);
   AR3L_RETURN_IF_ERROR(transaction.Begin());
   for (const BatchPush& push : pushes) {
-    AR3L_STORAGE_ASSIGN_OR_RETURN(
+    AR3L_ASSIGN_OR_RETURN(
         Statement stmt,
         conn->Prepare("INSERT INTO batch_pushes (job, item_key, destination, label_id, "
                       "pushed_unix_ms) VALUES (?1, ?2, ?3, ?4, ?5) "
@@ -257,13 +257,13 @@ Status BatchLabelRepository::MarkPushed(const std::string& job,
 StatusOr<std::unordered_set<std::string>> BatchLabelRepository::PushedKeys(
     const std::string& job, const std::string& destination) {
   internal::LockedConnection conn = shared_.Lock();
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
+  AR3L_ASSIGN_OR_RETURN(
       Statement stmt,
       conn->Prepare("SELECT item_key FROM batch_pushes WHERE job = ?1 AND destination = ?2"));
   stmt.BindText(1, job).BindText(2, destination);
   std::unordered_set<std::string> keys;
   while (true) {
-    AR3L_STORAGE_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
+    AR3L_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
     if (!has_row) break;
     keys.insert(stmt.ColumnText(0));
   }

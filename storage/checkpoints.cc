@@ -31,7 +31,7 @@ Checkpoint ReadCheckpoint(const Statement& stmt) {
 }
 
 StatusOr<std::optional<Checkpoint>> StepCheckpoint(Statement& stmt) {
-  AR3L_STORAGE_ASSIGN_OR_RETURN(bool found, stmt.Step());
+  AR3L_ASSIGN_OR_RETURN(bool found, stmt.Step());
   if (!found) return std::optional<Checkpoint>();
   return std::optional<Checkpoint>(ReadCheckpoint(stmt));
 }
@@ -44,7 +44,7 @@ Status CheckpointRepository::Save(const std::string& session_id, int64_t version
   AR3L_RETURN_IF_ERROR(
       ValidateCheckpoint(session_id, version, blob, metrics, shared_.options().limits));
   internal::LockedConnection conn = shared_.Lock();
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
+  AR3L_ASSIGN_OR_RETURN(
       Statement stmt,
       conn->Prepare("INSERT INTO checkpoints (session_id, version, blob, size_bytes, metrics, "
                     "created_unix_ms) VALUES (?1, ?2, ?3, ?4, ?5, ?6)"));
@@ -67,12 +67,12 @@ Status CheckpointRepository::Save(const std::string& session_id, int64_t version
 
 StatusOr<Checkpoint> CheckpointRepository::LoadLatest(const std::string& session_id) {
   internal::LockedConnection conn = shared_.Lock();
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
+  AR3L_ASSIGN_OR_RETURN(
       Statement stmt,
       conn->Prepare("SELECT session_id, version, blob, metrics, created_unix_ms "
                     "FROM checkpoints WHERE session_id = ?1 ORDER BY version DESC LIMIT 1"));
   stmt.BindText(1, session_id);
-  AR3L_STORAGE_ASSIGN_OR_RETURN(std::optional<Checkpoint> checkpoint, StepCheckpoint(stmt));
+  AR3L_ASSIGN_OR_RETURN(std::optional<Checkpoint> checkpoint, StepCheckpoint(stmt));
   if (!checkpoint.has_value()) {
     return NotFoundError("no checkpoint for session '" + session_id + "'");
   }
@@ -81,11 +81,11 @@ StatusOr<Checkpoint> CheckpointRepository::LoadLatest(const std::string& session
 
 StatusOr<Checkpoint> CheckpointRepository::Load(const std::string& session_id, int64_t version) {
   internal::LockedConnection conn = shared_.Lock();
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
-      Statement stmt, conn->Prepare("SELECT session_id, version, blob, metrics, created_unix_ms "
-                                    "FROM checkpoints WHERE session_id = ?1 AND version = ?2"));
+  AR3L_ASSIGN_OR_RETURN(Statement stmt,
+                        conn->Prepare("SELECT session_id, version, blob, metrics, created_unix_ms "
+                                      "FROM checkpoints WHERE session_id = ?1 AND version = ?2"));
   stmt.BindText(1, session_id).BindInt64(2, version);
-  AR3L_STORAGE_ASSIGN_OR_RETURN(std::optional<Checkpoint> checkpoint, StepCheckpoint(stmt));
+  AR3L_ASSIGN_OR_RETURN(std::optional<Checkpoint> checkpoint, StepCheckpoint(stmt));
   if (!checkpoint.has_value()) {
     return NotFoundError("no checkpoint version " + std::to_string(version) + " for session '" +
                          session_id + "'");
@@ -97,14 +97,14 @@ StatusOr<std::vector<CheckpointInfo>> CheckpointRepository::ListVersions(
     const std::string& session_id) {
   internal::LockedConnection conn = shared_.Lock();
   AR3L_RETURN_IF_ERROR(internal::RequireSession(*conn, session_id));
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
+  AR3L_ASSIGN_OR_RETURN(
       Statement stmt,
       conn->Prepare("SELECT version, size_bytes, metrics, created_unix_ms FROM checkpoints "
                     "WHERE session_id = ?1 ORDER BY version"));
   stmt.BindText(1, session_id);
   std::vector<CheckpointInfo> versions;
   while (true) {
-    AR3L_STORAGE_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
+    AR3L_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
     if (!has_row) return versions;
     CheckpointInfo info;
     info.version = stmt.ColumnInt64(0);
@@ -119,7 +119,7 @@ StatusOr<int64_t> CheckpointRepository::Prune(const std::string& session_id, int
   if (keep_newest_n < 0) return InvalidArgumentError("keep_newest_n must be >= 0");
   internal::LockedConnection conn = shared_.Lock();
   AR3L_RETURN_IF_ERROR(internal::RequireSession(*conn, session_id));
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
+  AR3L_ASSIGN_OR_RETURN(
       Statement stmt,
       conn->Prepare("DELETE FROM checkpoints WHERE session_id = ?1 AND version NOT IN "
                     "(SELECT version FROM checkpoints WHERE session_id = ?1 "

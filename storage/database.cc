@@ -46,7 +46,7 @@ Status ValidateOpenArguments(const std::string& path, const DatabaseOptions& opt
 Status EnableWal(Connection& conn) {
   // Also the first statement to read the file, so a garbage file fails here ("file is not a
   // database").
-  AR3L_STORAGE_ASSIGN_OR_RETURN(std::string mode, conn.QueryText("PRAGMA journal_mode = WAL"));
+  AR3L_ASSIGN_OR_RETURN(std::string mode, conn.QueryText("PRAGMA journal_mode = WAL"));
   if (mode != "wal" && mode != "memory") {
     return FailedPreconditionError("could not switch the journal to WAL (got '" + mode + "')");
   }
@@ -55,7 +55,7 @@ Status EnableWal(Connection& conn) {
 
 Status EnableForeignKeys(Connection& conn) {
   AR3L_RETURN_IF_ERROR(conn.Execute("PRAGMA foreign_keys = ON"));
-  AR3L_STORAGE_ASSIGN_OR_RETURN(int64_t enabled, conn.QueryInt64("PRAGMA foreign_keys"));
+  AR3L_ASSIGN_OR_RETURN(int64_t enabled, conn.QueryInt64("PRAGMA foreign_keys"));
   if (enabled != 1) return FailedPreconditionError("SQLite refused to enable foreign keys");
   return Status::Ok();
 }
@@ -84,7 +84,7 @@ StatusOr<std::unique_ptr<Database>> Database::Open(const std::string& path,
     if (!taken.ok()) return taken.status();
     lock.emplace(std::move(*taken));
   }
-  AR3L_STORAGE_ASSIGN_OR_RETURN(internal::SqliteHandle handle, internal::OpenSqlite(path));
+  AR3L_ASSIGN_OR_RETURN(internal::SqliteHandle handle, internal::OpenSqlite(path));
   auto shared = std::make_unique<internal::SharedConnection>(std::move(handle), options);
   {
     internal::LockedConnection conn = shared->Lock();
@@ -115,7 +115,7 @@ const DatabaseOptions& Database::options() const { return shared_->options(); }
 
 Status Database::BackupTo(const std::string& path) {
   if (path.empty()) return InvalidArgumentError("backup path must not be empty");
-  AR3L_STORAGE_ASSIGN_OR_RETURN(internal::SqliteHandle destination, internal::OpenSqlite(path));
+  AR3L_ASSIGN_OR_RETURN(internal::SqliteHandle destination, internal::OpenSqlite(path));
   internal::BackupHandle backup;
   {
     internal::LockedConnection locked = shared_->Lock();
@@ -155,11 +155,11 @@ Status Database::BackupTo(const std::string& path) {
 
 Status Database::CheckIntegrity() {
   internal::LockedConnection conn = shared_->Lock();
-  AR3L_STORAGE_ASSIGN_OR_RETURN(internal::Statement stmt, conn->Prepare("PRAGMA integrity_check"));
+  AR3L_ASSIGN_OR_RETURN(internal::Statement stmt, conn->Prepare("PRAGMA integrity_check"));
   std::string findings;
   int count = 0;
   while (true) {
-    AR3L_STORAGE_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
+    AR3L_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
     if (!has_row) break;
     const std::string finding = stmt.ColumnText(0);
     if (finding == "ok") return Status::Ok();
@@ -171,14 +171,14 @@ Status Database::CheckIntegrity() {
 StatusOr<DatabaseInfo> Database::Describe() {
   internal::LockedConnection conn = shared_->Lock();
   DatabaseInfo info;
-  AR3L_STORAGE_ASSIGN_OR_RETURN(info.schema_version, conn->QueryInt64("PRAGMA user_version"));
-  AR3L_STORAGE_ASSIGN_OR_RETURN(info.journal_mode, conn->QueryText("PRAGMA journal_mode"));
-  AR3L_STORAGE_ASSIGN_OR_RETURN(info.synchronous, conn->QueryInt64("PRAGMA synchronous"));
-  AR3L_STORAGE_ASSIGN_OR_RETURN(int64_t foreign_keys, conn->QueryInt64("PRAGMA foreign_keys"));
+  AR3L_ASSIGN_OR_RETURN(info.schema_version, conn->QueryInt64("PRAGMA user_version"));
+  AR3L_ASSIGN_OR_RETURN(info.journal_mode, conn->QueryText("PRAGMA journal_mode"));
+  AR3L_ASSIGN_OR_RETURN(info.synchronous, conn->QueryInt64("PRAGMA synchronous"));
+  AR3L_ASSIGN_OR_RETURN(int64_t foreign_keys, conn->QueryInt64("PRAGMA foreign_keys"));
   info.foreign_keys = foreign_keys == 1;
-  AR3L_STORAGE_ASSIGN_OR_RETURN(info.busy_timeout_ms, conn->QueryInt64("PRAGMA busy_timeout"));
-  AR3L_STORAGE_ASSIGN_OR_RETURN(info.page_size, conn->QueryInt64("PRAGMA page_size"));
-  AR3L_STORAGE_ASSIGN_OR_RETURN(info.page_count, conn->QueryInt64("PRAGMA page_count"));
+  AR3L_ASSIGN_OR_RETURN(info.busy_timeout_ms, conn->QueryInt64("PRAGMA busy_timeout"));
+  AR3L_ASSIGN_OR_RETURN(info.page_size, conn->QueryInt64("PRAGMA page_size"));
+  AR3L_ASSIGN_OR_RETURN(info.page_count, conn->QueryInt64("PRAGMA page_count"));
   return info;
 }
 

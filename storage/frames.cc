@@ -21,24 +21,24 @@ StatusOr<StoredFrame> FrameRepository::Get(int64_t frame_id) {
 StatusOr<int64_t> FrameRepository::CountForSession(const std::string& session_id) {
   internal::LockedConnection conn = shared_.Lock();
   AR3L_RETURN_IF_ERROR(internal::RequireSession(*conn, session_id));
-  AR3L_STORAGE_ASSIGN_OR_RETURN(internal::Statement stmt,
-                                conn->Prepare("SELECT count(*) FROM frames WHERE session_id = ?1"));
+  AR3L_ASSIGN_OR_RETURN(internal::Statement stmt,
+                        conn->Prepare("SELECT count(*) FROM frames WHERE session_id = ?1"));
   stmt.BindText(1, session_id);
-  AR3L_STORAGE_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
+  AR3L_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
   return has_row ? stmt.ColumnInt64(0) : 0;
 }
 
 StatusOr<std::vector<FrameSummary>> FrameRepository::ListForSession(const std::string& session_id) {
   internal::LockedConnection conn = shared_.Lock();
   AR3L_RETURN_IF_ERROR(internal::RequireSession(*conn, session_id));
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
+  AR3L_ASSIGN_OR_RETURN(
       internal::Statement stmt,
       conn->Prepare("SELECT id, env_id, episode_id, step, ground_truth FROM frames "
                     "WHERE session_id = ?1 ORDER BY id"));
   stmt.BindText(1, session_id);
   std::vector<FrameSummary> frames;
   while (true) {
-    AR3L_STORAGE_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
+    AR3L_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
     if (!has_row) break;
     FrameSummary frame;
     frame.id = stmt.ColumnInt64(0);

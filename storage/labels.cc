@@ -50,7 +50,7 @@ bool IsItemProblem(const Status& status) {
 
 StatusOr<int64_t> InsertLabelRow(Connection& conn, const LabelTarget& target,
                                  const LabelRecord& record, int64_t now_ms) {
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
+  AR3L_ASSIGN_OR_RETURN(
       Statement stmt,
       conn.Prepare("INSERT INTO labels (query_id, session_id, first_frame_id, second_frame_id, "
                    "label, source_backend, model, prompt_style, raw_answer, latency_ms, "
@@ -74,12 +74,12 @@ StatusOr<int64_t> InsertLabelRow(Connection& conn, const LabelTarget& target,
 }
 
 StatusOr<LabelTarget> LoadQueryTarget(Connection& conn, int64_t query_id) {
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
+  AR3L_ASSIGN_OR_RETURN(
       Statement stmt,
       conn.Prepare("SELECT session_id, first_frame_id, second_frame_id FROM queries "
                    "WHERE id = ?1"));
   stmt.BindInt64(1, query_id);
-  AR3L_STORAGE_ASSIGN_OR_RETURN(bool found, stmt.Step());
+  AR3L_ASSIGN_OR_RETURN(bool found, stmt.Step());
   if (!found) return NotFoundError("unknown query id " + std::to_string(query_id));
   LabelTarget target;
   target.query_id = query_id;
@@ -91,16 +91,15 @@ StatusOr<LabelTarget> LoadQueryTarget(Connection& conn, int64_t query_id) {
 
 // The id of the label the query already has, or nullopt.
 StatusOr<std::optional<int64_t>> ExistingLabelId(Connection& conn, int64_t query_id) {
-  AR3L_STORAGE_ASSIGN_OR_RETURN(Statement stmt,
-                                conn.Prepare("SELECT id FROM labels WHERE query_id = ?1"));
+  AR3L_ASSIGN_OR_RETURN(Statement stmt, conn.Prepare("SELECT id FROM labels WHERE query_id = ?1"));
   stmt.BindInt64(1, query_id);
-  AR3L_STORAGE_ASSIGN_OR_RETURN(bool found, stmt.Step());
+  AR3L_ASSIGN_OR_RETURN(bool found, stmt.Step());
   if (!found) return std::optional<int64_t>();
   return std::optional<int64_t>(stmt.ColumnInt64(0));
 }
 
 Status MarkLabelled(Connection& conn, int64_t query_id, int64_t now_ms) {
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
+  AR3L_ASSIGN_OR_RETURN(
       Statement stmt,
       conn.Prepare("UPDATE queries SET status = 'labelled', lease_deadline_unix_ms = NULL, "
                    "updated_unix_ms = ?2 WHERE id = ?1"));
@@ -112,16 +111,14 @@ Status MarkLabelled(Connection& conn, int64_t query_id, int64_t now_ms) {
 StatusOr<LabelOutcome> IngestItem(Connection& conn, const QueryLabel& item,
                                   const StorageLimits& limits, int64_t now_ms) {
   AR3L_RETURN_IF_ERROR(internal::ValidateLabelRecord(item.record, limits));
-  AR3L_STORAGE_ASSIGN_OR_RETURN(LabelTarget target, LoadQueryTarget(conn, item.query_id));
-  AR3L_STORAGE_ASSIGN_OR_RETURN(std::optional<int64_t> existing,
-                                ExistingLabelId(conn, item.query_id));
+  AR3L_ASSIGN_OR_RETURN(LabelTarget target, LoadQueryTarget(conn, item.query_id));
+  AR3L_ASSIGN_OR_RETURN(std::optional<int64_t> existing, ExistingLabelId(conn, item.query_id));
   if (existing.has_value()) {
     LabelOutcome duplicate = Outcome(LabelOutcome::Kind::kDuplicate, *existing);
     duplicate.session_id = target.session_id;
     return duplicate;
   }
-  AR3L_STORAGE_ASSIGN_OR_RETURN(int64_t label_id,
-                                InsertLabelRow(conn, target, item.record, now_ms));
+  AR3L_ASSIGN_OR_RETURN(int64_t label_id, InsertLabelRow(conn, target, item.record, now_ms));
   AR3L_RETURN_IF_ERROR(MarkLabelled(conn, item.query_id, now_ms));
   LabelOutcome accepted = Outcome(LabelOutcome::Kind::kAccepted, label_id);
   accepted.session_id = target.session_id;
@@ -144,12 +141,11 @@ StatusOr<LabelOutcome> IngestItem(Connection& conn, const InlineLabelView& item,
   AR3L_RETURN_IF_ERROR(internal::ValidateFrame("second frame", item.second, limits));
   LabelTarget target;
   target.session_id = item.session_id;
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
-      target.first_frame_id, internal::InsertFrameRow(conn, item.session_id, item.first, now_ms));
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
-      target.second_frame_id, internal::InsertFrameRow(conn, item.session_id, item.second, now_ms));
-  AR3L_STORAGE_ASSIGN_OR_RETURN(int64_t label_id,
-                                InsertLabelRow(conn, target, item.record, now_ms));
+  AR3L_ASSIGN_OR_RETURN(target.first_frame_id,
+                        internal::InsertFrameRow(conn, item.session_id, item.first, now_ms));
+  AR3L_ASSIGN_OR_RETURN(target.second_frame_id,
+                        internal::InsertFrameRow(conn, item.session_id, item.second, now_ms));
+  AR3L_ASSIGN_OR_RETURN(int64_t label_id, InsertLabelRow(conn, target, item.record, now_ms));
   LabelOutcome accepted = Outcome(LabelOutcome::Kind::kAccepted, label_id);
   accepted.session_id = item.session_id;
   return accepted;
@@ -206,8 +202,8 @@ StatusOr<std::vector<LabelOutcome>> IngestBatch(internal::SharedConnection& shar
   internal::Transaction transaction(*conn);
   AR3L_RETURN_IF_ERROR(transaction.Begin());
   for (size_t i = 0; i < count; ++i) {
-    AR3L_STORAGE_ASSIGN_OR_RETURN(
-        LabelOutcome outcome, IngestInSavepoint(*conn, items[i], shared.options().limits, now_ms));
+    AR3L_ASSIGN_OR_RETURN(LabelOutcome outcome,
+                          IngestInSavepoint(*conn, items[i], shared.options().limits, now_ms));
     outcomes.push_back(std::move(outcome));
   }
   AR3L_RETURN_IF_ERROR(transaction.Commit());
@@ -217,8 +213,7 @@ StatusOr<std::vector<LabelOutcome>> IngestBatch(internal::SharedConnection& shar
 template <typename Item>
 StatusOr<LabelOutcome> IngestSingle(internal::SharedConnection& shared, const Item& item,
                                     int64_t now_ms) {
-  AR3L_STORAGE_ASSIGN_OR_RETURN(std::vector<LabelOutcome> outcomes,
-                                IngestBatch(shared, &item, 1, now_ms));
+  AR3L_ASSIGN_OR_RETURN(std::vector<LabelOutcome> outcomes, IngestBatch(shared, &item, 1, now_ms));
   return std::move(outcomes.front());
 }
 
@@ -227,8 +222,8 @@ StatusOr<LabelledPair> ReadLabelledPair(const Statement& stmt) {
   constexpr int kSecondFrameColumn = kFirstFrameColumn + internal::kFrameColumnCount;
   LabelledPair pair;
   pair.label = internal::ReadLabelColumns(stmt, 0);
-  AR3L_STORAGE_ASSIGN_OR_RETURN(pair.first, internal::ReadFrameColumns(stmt, kFirstFrameColumn));
-  AR3L_STORAGE_ASSIGN_OR_RETURN(pair.second, internal::ReadFrameColumns(stmt, kSecondFrameColumn));
+  AR3L_ASSIGN_OR_RETURN(pair.first, internal::ReadFrameColumns(stmt, kFirstFrameColumn));
+  AR3L_ASSIGN_OR_RETURN(pair.second, internal::ReadFrameColumns(stmt, kSecondFrameColumn));
   return pair;
 }
 
@@ -262,11 +257,11 @@ StatusOr<std::vector<LabelOutcome>> LabelRepository::Ingest(
 
 StatusOr<StoredLabel> LabelRepository::Get(int64_t label_id) {
   internal::LockedConnection conn = shared_.Lock();
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
+  AR3L_ASSIGN_OR_RETURN(
       Statement stmt,
       conn->Prepare("SELECT " AR3L_STORAGE_LABEL_COLUMNS("l") " FROM labels l WHERE l.id = ?1"));
   stmt.BindInt64(1, label_id);
-  AR3L_STORAGE_ASSIGN_OR_RETURN(bool found, stmt.Step());
+  AR3L_ASSIGN_OR_RETURN(bool found, stmt.Step());
   if (!found) return NotFoundError("label " + std::to_string(label_id) + " not found");
   return internal::ReadLabelColumns(stmt, 0);
 }
@@ -280,13 +275,13 @@ StatusOr<std::vector<LabelledPair>> LabelRepository::ListForSession(const std::s
   }
   internal::LockedConnection conn = shared_.Lock();
   AR3L_RETURN_IF_ERROR(internal::RequireSession(*conn, session_id));
-  AR3L_STORAGE_ASSIGN_OR_RETURN(Statement stmt, conn->Prepare(kListLabelledPairs));
+  AR3L_ASSIGN_OR_RETURN(Statement stmt, conn->Prepare(kListLabelledPairs));
   stmt.BindText(1, session_id).BindInt64(2, after_label_id).BindInt64(3, limit);
   std::vector<LabelledPair> pairs;
   while (true) {
-    AR3L_STORAGE_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
+    AR3L_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
     if (!has_row) return pairs;
-    AR3L_STORAGE_ASSIGN_OR_RETURN(LabelledPair pair, ReadLabelledPair(stmt));
+    AR3L_ASSIGN_OR_RETURN(LabelledPair pair, ReadLabelledPair(stmt));
     pairs.push_back(std::move(pair));
   }
 }
@@ -299,13 +294,13 @@ StatusOr<std::vector<TrainingLabelRef>> LabelRepository::ListTrainingRefs(
   }
   internal::LockedConnection conn = shared_.Lock();
   AR3L_RETURN_IF_ERROR(internal::RequireSession(*conn, session_id));
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
+  AR3L_ASSIGN_OR_RETURN(
       Statement stmt, conn->Prepare("SELECT id, first_frame_id, second_frame_id, label FROM labels "
                                     "WHERE session_id = ?1 AND id > ?2 ORDER BY id LIMIT ?3"));
   stmt.BindText(1, session_id).BindInt64(2, after_label_id).BindInt64(3, limit);
   std::vector<TrainingLabelRef> refs;
   while (true) {
-    AR3L_STORAGE_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
+    AR3L_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
     if (!has_row) return refs;
     refs.push_back({stmt.ColumnInt64(0), stmt.ColumnInt64(1), stmt.ColumnInt64(2),
                     static_cast<int>(stmt.ColumnInt64(3))});
@@ -315,10 +310,10 @@ StatusOr<std::vector<TrainingLabelRef>> LabelRepository::ListTrainingRefs(
 StatusOr<int64_t> LabelRepository::CountForSession(const std::string& session_id) {
   internal::LockedConnection conn = shared_.Lock();
   AR3L_RETURN_IF_ERROR(internal::RequireSession(*conn, session_id));
-  AR3L_STORAGE_ASSIGN_OR_RETURN(Statement stmt,
-                                conn->Prepare("SELECT count(*) FROM labels WHERE session_id = ?1"));
+  AR3L_ASSIGN_OR_RETURN(Statement stmt,
+                        conn->Prepare("SELECT count(*) FROM labels WHERE session_id = ?1"));
   stmt.BindText(1, session_id);
-  AR3L_STORAGE_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
+  AR3L_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
   return has_row ? stmt.ColumnInt64(0) : 0;
 }
 

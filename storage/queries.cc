@@ -50,9 +50,9 @@ Status ValidateLeaseRequest(const LeaseRequest& request, int64_t now_ms,
 }
 
 StatusOr<Query> LoadQuery(Connection& conn, int64_t query_id) {
-  AR3L_STORAGE_ASSIGN_OR_RETURN(Statement stmt, conn.Prepare(kSelectQuery));
+  AR3L_ASSIGN_OR_RETURN(Statement stmt, conn.Prepare(kSelectQuery));
   stmt.BindInt64(1, query_id);
-  AR3L_STORAGE_ASSIGN_OR_RETURN(bool found, stmt.Step());
+  AR3L_ASSIGN_OR_RETURN(bool found, stmt.Step());
   if (!found) return NotFoundError("query " + std::to_string(query_id) + " not found");
   return internal::ReadQueryColumns(stmt, 0);
 }
@@ -60,7 +60,7 @@ StatusOr<Query> LoadQuery(Connection& conn, int64_t query_id) {
 // Expired leases go back to pending with one more attempt, or to failed at the cap; then
 // pending queries already at the cap (the cap may have been lowered) are failed too.
 StatusOr<int64_t> ReclaimExpired(Connection& conn, int max_attempts, int64_t now_ms) {
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
+  AR3L_ASSIGN_OR_RETURN(
       Statement expire,
       conn.Prepare("UPDATE queries SET attempts = attempts + 1, "
                    "status = CASE WHEN attempts + 1 >= ?2 THEN 'failed' ELSE 'pending' END, "
@@ -71,10 +71,9 @@ StatusOr<int64_t> ReclaimExpired(Connection& conn, int max_attempts, int64_t now
   AR3L_RETURN_IF_ERROR(expire.Run());
   const int64_t expired = conn.changes();
 
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
-      Statement fail_capped,
-      conn.Prepare("UPDATE queries SET status = 'failed', updated_unix_ms = ?1 "
-                   "WHERE status = 'pending' AND attempts >= ?2"));
+  AR3L_ASSIGN_OR_RETURN(Statement fail_capped,
+                        conn.Prepare("UPDATE queries SET status = 'failed', updated_unix_ms = ?1 "
+                                     "WHERE status = 'pending' AND attempts >= ?2"));
   fail_capped.BindInt64(1, now_ms).BindInt64(2, max_attempts);
   AR3L_RETURN_IF_ERROR(fail_capped.Run());
   return expired;
@@ -96,14 +95,14 @@ StatusOr<std::vector<int64_t>> OldestPendingIds(Connection& conn, const LeaseReq
   stmt.BindInt64(2, request.max_queries);
   std::vector<int64_t> ids;
   while (true) {
-    AR3L_STORAGE_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
+    AR3L_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
     if (!has_row) return ids;
     ids.push_back(stmt.ColumnInt64(0));
   }
 }
 
 Status MarkLeased(Connection& conn, int64_t query_id, const LeaseRequest& request, int64_t now_ms) {
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
+  AR3L_ASSIGN_OR_RETURN(
       Statement stmt,
       conn.Prepare("UPDATE queries SET status = 'leased', lease_deadline_unix_ms = ?2, "
                    "labeler_id = ?3, updated_unix_ms = ?4 WHERE id = ?1"));
@@ -115,26 +114,25 @@ Status MarkLeased(Connection& conn, int64_t query_id, const LeaseRequest& reques
 }
 
 StatusOr<LeasedQuery> LoadLeasedQuery(Connection& conn, int64_t query_id) {
-  AR3L_STORAGE_ASSIGN_OR_RETURN(Statement stmt, conn.Prepare(kSelectLeasedQuery));
+  AR3L_ASSIGN_OR_RETURN(Statement stmt, conn.Prepare(kSelectLeasedQuery));
   stmt.BindInt64(1, query_id);
-  AR3L_STORAGE_ASSIGN_OR_RETURN(bool found, stmt.Step());
+  AR3L_ASSIGN_OR_RETURN(bool found, stmt.Step());
   if (!found) return InternalError("leased query " + std::to_string(query_id) + " vanished");
   constexpr int kGoalColumn = internal::kQueryColumnCount;
   constexpr int kFirstFrameColumn = kGoalColumn + 1;
   constexpr int kSecondFrameColumn = kFirstFrameColumn + internal::kFrameColumnCount;
   LeasedQuery leased;
-  AR3L_STORAGE_ASSIGN_OR_RETURN(leased.query, internal::ReadQueryColumns(stmt, 0));
+  AR3L_ASSIGN_OR_RETURN(leased.query, internal::ReadQueryColumns(stmt, 0));
   leased.goal = stmt.ColumnText(kGoalColumn);
-  AR3L_STORAGE_ASSIGN_OR_RETURN(leased.first, internal::ReadFrameColumns(stmt, kFirstFrameColumn));
-  AR3L_STORAGE_ASSIGN_OR_RETURN(leased.second,
-                                internal::ReadFrameColumns(stmt, kSecondFrameColumn));
+  AR3L_ASSIGN_OR_RETURN(leased.first, internal::ReadFrameColumns(stmt, kFirstFrameColumn));
+  AR3L_ASSIGN_OR_RETURN(leased.second, internal::ReadFrameColumns(stmt, kSecondFrameColumn));
   return leased;
 }
 
 StatusOr<QueryStatusCounts> ReadStatusCounts(Statement& stmt) {
   QueryStatusCounts counts;
   while (true) {
-    AR3L_STORAGE_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
+    AR3L_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
     if (!has_row) return counts;
     const std::string status = stmt.ColumnText(0);
     const int64_t count = stmt.ColumnInt64(1);
@@ -157,11 +155,11 @@ StatusOr<int64_t> QueryRepository::CreateWithFrames(const std::string& session_i
   internal::LockedConnection conn = shared_.Lock();
   internal::Transaction transaction(*conn);
   AR3L_RETURN_IF_ERROR(transaction.Begin());
-  AR3L_STORAGE_ASSIGN_OR_RETURN(int64_t first_id,
-                                internal::InsertFrameRow(*conn, session_id, first, now_ms));
-  AR3L_STORAGE_ASSIGN_OR_RETURN(int64_t second_id,
-                                internal::InsertFrameRow(*conn, session_id, second, now_ms));
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
+  AR3L_ASSIGN_OR_RETURN(int64_t first_id,
+                        internal::InsertFrameRow(*conn, session_id, first, now_ms));
+  AR3L_ASSIGN_OR_RETURN(int64_t second_id,
+                        internal::InsertFrameRow(*conn, session_id, second, now_ms));
+  AR3L_ASSIGN_OR_RETURN(
       Statement stmt,
       conn->Prepare("INSERT INTO queries (session_id, first_frame_id, second_frame_id, status, "
                     "created_unix_ms, updated_unix_ms) VALUES (?1, ?2, ?3, 'pending', ?4, ?4)"));
@@ -183,12 +181,12 @@ StatusOr<std::vector<LeasedQuery>> QueryRepository::Lease(const LeaseRequest& re
   }
   AR3L_RETURN_IF_ERROR(
       ReclaimExpired(*conn, shared_.options().max_query_attempts, now_ms).status());
-  AR3L_STORAGE_ASSIGN_OR_RETURN(std::vector<int64_t> ids, OldestPendingIds(*conn, request));
+  AR3L_ASSIGN_OR_RETURN(std::vector<int64_t> ids, OldestPendingIds(*conn, request));
   std::vector<LeasedQuery> leased;
   leased.reserve(ids.size());
   for (int64_t id : ids) {
     AR3L_RETURN_IF_ERROR(MarkLeased(*conn, id, request, now_ms));
-    AR3L_STORAGE_ASSIGN_OR_RETURN(LeasedQuery query, LoadLeasedQuery(*conn, id));
+    AR3L_ASSIGN_OR_RETURN(LeasedQuery query, LoadLeasedQuery(*conn, id));
     leased.push_back(std::move(query));
   }
   AR3L_RETURN_IF_ERROR(transaction.Commit());
@@ -199,8 +197,8 @@ StatusOr<int64_t> QueryRepository::ReclaimExpiredLeases(int64_t now_ms) {
   internal::LockedConnection conn = shared_.Lock();
   internal::Transaction transaction(*conn);
   AR3L_RETURN_IF_ERROR(transaction.Begin());
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
-      int64_t expired, ReclaimExpired(*conn, shared_.options().max_query_attempts, now_ms));
+  AR3L_ASSIGN_OR_RETURN(int64_t expired,
+                        ReclaimExpired(*conn, shared_.options().max_query_attempts, now_ms));
   AR3L_RETURN_IF_ERROR(transaction.Commit());
   return expired;
 }
@@ -212,12 +210,12 @@ StatusOr<Query> QueryRepository::Fail(int64_t query_id, const std::string& reaso
   internal::LockedConnection conn = shared_.Lock();
   internal::Transaction transaction(*conn);
   AR3L_RETURN_IF_ERROR(transaction.Begin());
-  AR3L_STORAGE_ASSIGN_OR_RETURN(Query query, LoadQuery(*conn, query_id));
+  AR3L_ASSIGN_OR_RETURN(Query query, LoadQuery(*conn, query_id));
   if (query.status == QueryStatus::kLabelled || query.status == QueryStatus::kFailed) {
     return FailedPreconditionError("query " + std::to_string(query_id) + " is already " +
                                    QueryStatusName(query.status));
   }
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
+  AR3L_ASSIGN_OR_RETURN(
       Statement stmt,
       conn->Prepare("UPDATE queries SET attempts = attempts + ?5, "
                     "status = CASE WHEN attempts + ?5 >= ?2 THEN 'failed' ELSE 'pending' END, "
@@ -229,7 +227,7 @@ StatusOr<Query> QueryRepository::Fail(int64_t query_id, const std::string& reaso
       .BindText(3, reason)
       .BindInt64(4, now_ms);
   AR3L_RETURN_IF_ERROR(stmt.Run());
-  AR3L_STORAGE_ASSIGN_OR_RETURN(Query updated, LoadQuery(*conn, query_id));
+  AR3L_ASSIGN_OR_RETURN(Query updated, LoadQuery(*conn, query_id));
   AR3L_RETURN_IF_ERROR(transaction.Commit());
   return updated;
 }
@@ -242,17 +240,17 @@ StatusOr<Query> QueryRepository::Get(int64_t query_id) {
 StatusOr<QueryStatusCounts> QueryRepository::CountByStatus(const std::string& session_id) {
   internal::LockedConnection conn = shared_.Lock();
   AR3L_RETURN_IF_ERROR(internal::RequireSession(*conn, session_id));
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
-      Statement stmt, conn->Prepare("SELECT status, count(*) FROM queries WHERE session_id = ?1 "
-                                    "GROUP BY status"));
+  AR3L_ASSIGN_OR_RETURN(Statement stmt,
+                        conn->Prepare("SELECT status, count(*) FROM queries WHERE session_id = ?1 "
+                                      "GROUP BY status"));
   stmt.BindText(1, session_id);
   return ReadStatusCounts(stmt);
 }
 
 StatusOr<QueryStatusCounts> QueryRepository::CountAllByStatus() {
   internal::LockedConnection conn = shared_.Lock();
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
-      Statement stmt, conn->Prepare("SELECT status, count(*) FROM queries GROUP BY status"));
+  AR3L_ASSIGN_OR_RETURN(Statement stmt,
+                        conn->Prepare("SELECT status, count(*) FROM queries GROUP BY status"));
   return ReadStatusCounts(stmt);
 }
 

@@ -32,7 +32,7 @@ Status DeleteSessionRows(Connection& conn, const std::string& id) {
        {"DELETE FROM labels WHERE session_id = ?1", "DELETE FROM queries WHERE session_id = ?1",
         "DELETE FROM frames WHERE session_id = ?1", "DELETE FROM checkpoints WHERE session_id = ?1",
         "DELETE FROM sessions WHERE id = ?1"}) {
-    AR3L_STORAGE_ASSIGN_OR_RETURN(Statement stmt, conn.Prepare(sql));
+    AR3L_ASSIGN_OR_RETURN(Statement stmt, conn.Prepare(sql));
     stmt.BindText(1, id);
     AR3L_RETURN_IF_ERROR(stmt.Run());
   }
@@ -44,7 +44,7 @@ Status DeleteSessionRows(Connection& conn, const std::string& id) {
 StatusOr<Session> SessionRepository::Create(const Session& session, int64_t now_ms) {
   AR3L_RETURN_IF_ERROR(internal::ValidateSession(session, shared_.options().limits));
   internal::LockedConnection conn = shared_.Lock();
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
+  AR3L_ASSIGN_OR_RETURN(
       Statement stmt,
       conn->Prepare("INSERT INTO sessions (id, goal, config, model_version, created_unix_ms) "
                     "VALUES (?1, ?2, ?3, 0, ?4)"));
@@ -65,19 +65,19 @@ StatusOr<Session> SessionRepository::Create(const Session& session, int64_t now_
 
 StatusOr<Session> SessionRepository::Get(const std::string& id) {
   internal::LockedConnection conn = shared_.Lock();
-  AR3L_STORAGE_ASSIGN_OR_RETURN(Statement stmt, conn->Prepare(kSelectSession));
+  AR3L_ASSIGN_OR_RETURN(Statement stmt, conn->Prepare(kSelectSession));
   stmt.BindText(1, id);
-  AR3L_STORAGE_ASSIGN_OR_RETURN(bool found, stmt.Step());
+  AR3L_ASSIGN_OR_RETURN(bool found, stmt.Step());
   if (!found) return NotFoundError("session '" + id + "' not found");
   return ReadSession(stmt);
 }
 
 StatusOr<std::vector<Session>> SessionRepository::List() {
   internal::LockedConnection conn = shared_.Lock();
-  AR3L_STORAGE_ASSIGN_OR_RETURN(Statement stmt, conn->Prepare(kSelectAllSessions));
+  AR3L_ASSIGN_OR_RETURN(Statement stmt, conn->Prepare(kSelectAllSessions));
   std::vector<Session> sessions;
   while (true) {
-    AR3L_STORAGE_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
+    AR3L_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
     if (!has_row) return sessions;
     sessions.push_back(ReadSession(stmt));
   }
@@ -95,8 +95,8 @@ Status SessionRepository::Delete(const std::string& id) {
 Status SessionRepository::SetModelVersion(const std::string& id, int64_t model_version) {
   if (model_version < 0) return InvalidArgumentError("model_version must be >= 0");
   internal::LockedConnection conn = shared_.Lock();
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
-      Statement stmt, conn->Prepare("UPDATE sessions SET model_version = ?2 WHERE id = ?1"));
+  AR3L_ASSIGN_OR_RETURN(Statement stmt,
+                        conn->Prepare("UPDATE sessions SET model_version = ?2 WHERE id = ?1"));
   stmt.BindText(1, id).BindInt64(2, model_version);
   AR3L_RETURN_IF_ERROR(stmt.Run());
   if (conn->changes() == 0) return NotFoundError("session '" + id + "' not found");

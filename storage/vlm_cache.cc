@@ -27,12 +27,12 @@ StatusOr<std::optional<VlmCacheEntry>> VlmCacheRepository::Get(const std::string
   AR3L_RETURN_IF_ERROR(ValidateKey(key, shared_.options().limits));
   internal::LockedConnection conn = shared_.Lock();
   // One statement both counts the hit and reads the entry.
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
+  AR3L_ASSIGN_OR_RETURN(
       internal::Statement stmt,
       conn->Prepare("UPDATE vlm_cache SET hits = hits + 1 WHERE key = ?1 RETURNING answer, "
                     "backend, model, input_tokens, output_tokens, created_unix_ms, hits"));
   stmt.BindText(1, key);
-  AR3L_STORAGE_ASSIGN_OR_RETURN(bool found, stmt.Step());
+  AR3L_ASSIGN_OR_RETURN(bool found, stmt.Step());
   if (!found) return std::optional<VlmCacheEntry>();
   VlmCacheEntry entry;
   entry.answer = stmt.ColumnText(0);
@@ -52,7 +52,7 @@ Status VlmCacheRepository::Put(const std::string& key, const VlmCacheEntry& entr
   AR3L_RETURN_IF_ERROR(ValidateKey(key, limits));
   AR3L_RETURN_IF_ERROR(ValidateEntry(entry, limits));
   internal::LockedConnection conn = shared_.Lock();
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
+  AR3L_ASSIGN_OR_RETURN(
       internal::Statement stmt,
       conn->Prepare("INSERT INTO vlm_cache (key, answer, backend, model, input_tokens, "
                     "output_tokens, created_unix_ms, hits) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, 0) "

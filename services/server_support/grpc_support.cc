@@ -199,6 +199,19 @@ StatusOr<std::unique_ptr<HttpServer>> StartMetricsServer(const std::string& addr
   return server;
 }
 
+std::unique_ptr<grpc::Server> StartGrpcServer(const char* component, grpc::ServerBuilder* builder,
+                                              const std::string& listen, const int* port,
+                                              const char* service_name) {
+  std::unique_ptr<grpc::Server> server = builder->BuildAndStart();
+  if (!server || *port == 0) {
+    LogEvent(component, "error", "listen", "\"address\":" + JsonQuoted(listen));
+    return nullptr;
+  }
+  server->GetHealthCheckService()->SetServingStatus(true);
+  server->GetHealthCheckService()->SetServingStatus(service_name, true);
+  return server;
+}
+
 int StartMetricsEndpoint(const char* component, const std::string& listen,
                          const MetricsRegistry* registry, std::function<bool()> healthy,
                          std::unique_ptr<HttpServer>* http) {

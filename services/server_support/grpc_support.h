@@ -63,6 +63,12 @@ StatusOr<std::unique_ptr<HttpServer>> StartMetricsServer(const std::string& addr
 // The start-up both servers share, logged as their JSON lines under `component` ("reward-server",
 // "labeler"). Each returns the process exit code on failure (after logging the event), 0 on
 // success.
+// builder->BuildAndStart(), then every service and `service_name` SERVING on the health
+// service. `port` is the one AddListeningPort filled in; when nothing was bound (no server, or
+// port 0) logs {"event":"listen","address":`listen`} and returns null (exit 1).
+std::unique_ptr<grpc::Server> StartGrpcServer(const char* component, grpc::ServerBuilder* builder,
+                                              const std::string& listen, const int* port,
+                                              const char* service_name);
 // /metrics and /healthz on `listen` unless it is "off" (then *http stays null): on failure
 // {"event":"metrics_listen","error":...}, exit 2 for a bad address, 1 when it cannot be bound.
 int StartMetricsEndpoint(const char* component, const std::string& listen,

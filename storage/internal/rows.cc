@@ -104,17 +104,16 @@ Status ValidateLabelRecord(const LabelRecord& record, const StorageLimits& limit
 }
 
 Status RequireSession(Connection& conn, const std::string& session_id) {
-  AR3L_STORAGE_ASSIGN_OR_RETURN(Statement stmt,
-                                conn.Prepare("SELECT 1 FROM sessions WHERE id = ?1"));
+  AR3L_ASSIGN_OR_RETURN(Statement stmt, conn.Prepare("SELECT 1 FROM sessions WHERE id = ?1"));
   stmt.BindText(1, session_id);
-  AR3L_STORAGE_ASSIGN_OR_RETURN(bool found, stmt.Step());
+  AR3L_ASSIGN_OR_RETURN(bool found, stmt.Step());
   if (!found) return NotFoundError("session '" + session_id + "' not found");
   return Status::Ok();
 }
 
 StatusOr<int64_t> InsertFrameRow(Connection& conn, const std::string& session_id,
                                  const Frame& frame, int64_t now_ms) {
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
+  AR3L_ASSIGN_OR_RETURN(
       Statement stmt,
       conn.Prepare("INSERT INTO frames (session_id, env_id, episode_id, step, encoding, width, "
                    "height, data, size_bytes, ground_truth, created_unix_ms) "
@@ -139,11 +138,11 @@ StatusOr<int64_t> InsertFrameRow(Connection& conn, const std::string& session_id
 }
 
 StatusOr<StoredFrame> LoadFrame(Connection& conn, int64_t frame_id) {
-  AR3L_STORAGE_ASSIGN_OR_RETURN(
+  AR3L_ASSIGN_OR_RETURN(
       Statement stmt,
       conn.Prepare("SELECT " AR3L_STORAGE_FRAME_COLUMNS("f") " FROM frames f WHERE f.id = ?1"));
   stmt.BindInt64(1, frame_id);
-  AR3L_STORAGE_ASSIGN_OR_RETURN(bool found, stmt.Step());
+  AR3L_ASSIGN_OR_RETURN(bool found, stmt.Step());
   if (!found) return NotFoundError("frame " + std::to_string(frame_id) + " not found");
   return ReadFrameColumns(stmt, 0);
 }
@@ -156,7 +155,7 @@ StatusOr<StoredFrame> ReadFrameColumns(const Statement& stmt, int first_column) 
   stored.frame.env_id = stmt.ColumnText(c + 2);
   stored.frame.episode_id = stmt.ColumnText(c + 3);
   stored.frame.step = stmt.ColumnInt64(c + 4);
-  AR3L_STORAGE_ASSIGN_OR_RETURN(stored.frame.encoding, ParseEncoding(stmt.ColumnText(c + 5)));
+  AR3L_ASSIGN_OR_RETURN(stored.frame.encoding, ParseEncoding(stmt.ColumnText(c + 5)));
   stored.frame.width = static_cast<int>(stmt.ColumnInt64(c + 6));
   stored.frame.height = static_cast<int>(stmt.ColumnInt64(c + 7));
   stored.frame.data = stmt.ColumnBlob(c + 8);
@@ -173,7 +172,7 @@ StatusOr<Query> ReadQueryColumns(const Statement& stmt, int first_column) {
   query.session_id = stmt.ColumnText(c + 1);
   query.first_frame_id = stmt.ColumnInt64(c + 2);
   query.second_frame_id = stmt.ColumnInt64(c + 3);
-  AR3L_STORAGE_ASSIGN_OR_RETURN(query.status, ParseQueryStatus(stmt.ColumnText(c + 4)));
+  AR3L_ASSIGN_OR_RETURN(query.status, ParseQueryStatus(stmt.ColumnText(c + 4)));
   query.lease_deadline_unix_ms = stmt.ColumnOptionalInt64(c + 5);
   query.labeler_id = stmt.ColumnText(c + 6);
   query.attempts = static_cast<int>(stmt.ColumnInt64(c + 7));

@@ -153,14 +153,14 @@ StatusOr<int64_t> ReadUserVersion(Connection& conn) {
 
 // A file that already holds another application's tables must not get ours mixed in.
 Status CheckOwnership(Connection& conn, int64_t user_version) {
-  AR3L_STORAGE_ASSIGN_OR_RETURN(int64_t application_id, conn.QueryInt64("PRAGMA application_id"));
+  AR3L_ASSIGN_OR_RETURN(int64_t application_id, conn.QueryInt64("PRAGMA application_id"));
   if (application_id == kApplicationId) return Status::Ok();
   if (application_id != 0) {
     return FailedPreconditionError("not an AR3L database (application_id " +
                                    std::to_string(application_id) + ")");
   }
-  AR3L_STORAGE_ASSIGN_OR_RETURN(int64_t object_count,
-                                conn.QueryInt64("SELECT count(*) FROM sqlite_schema"));
+  AR3L_ASSIGN_OR_RETURN(int64_t object_count,
+                        conn.QueryInt64("SELECT count(*) FROM sqlite_schema"));
   // Ours before migration 1 ran: a new file (or one left empty by a failed first open).
   if (user_version != 0 || object_count != 0) {
     return FailedPreconditionError(
@@ -173,7 +173,7 @@ Status ApplyMigration(Connection& conn, const Migration& migration) {
   Transaction transaction(conn);
   AR3L_RETURN_IF_ERROR(transaction.Begin());
   // Re-read under the write lock: another process may have migrated in the meantime.
-  AR3L_STORAGE_ASSIGN_OR_RETURN(int64_t version, ReadUserVersion(conn));
+  AR3L_ASSIGN_OR_RETURN(int64_t version, ReadUserVersion(conn));
   if (version >= migration.version) return Status::Ok();
   if (version != migration.version - 1) {
     return InternalError("schema migration " + std::to_string(migration.version) +
@@ -204,7 +204,7 @@ std::vector<Migration> Migrations() {
 int LatestSchemaVersion() { return Migrations().back().version; }
 
 Status Migrate(Connection& conn, const std::vector<Migration>& migrations) {
-  AR3L_STORAGE_ASSIGN_OR_RETURN(int64_t version, ReadUserVersion(conn));
+  AR3L_ASSIGN_OR_RETURN(int64_t version, ReadUserVersion(conn));
   const int latest = migrations.empty() ? 0 : migrations.back().version;
   AR3L_RETURN_IF_ERROR(CheckOwnership(conn, version));
   if (version > latest) {

@@ -197,14 +197,13 @@ StatusOr<StatementHandle> Connection::PrepareHandle(const std::string& sql, unsi
 StatusOr<Statement> Connection::Prepare(const std::string& sql) {
   auto it = cache_.find(sql);
   if (it == cache_.end()) {
-    AR3L_STORAGE_ASSIGN_OR_RETURN(StatementHandle handle,
-                                  PrepareHandle(sql, SQLITE_PREPARE_PERSISTENT));
+    AR3L_ASSIGN_OR_RETURN(StatementHandle handle, PrepareHandle(sql, SQLITE_PREPARE_PERSISTENT));
     it = cache_.emplace(sql, CachedStatement{std::move(handle), false}).first;
   }
   CachedStatement& cached = it->second;
   if (cached.in_use) {
     // The same SQL is already stepping further up the stack: use a private copy.
-    AR3L_STORAGE_ASSIGN_OR_RETURN(StatementHandle handle, PrepareHandle(sql, 0));
+    AR3L_ASSIGN_OR_RETURN(StatementHandle handle, PrepareHandle(sql, 0));
     sqlite3_stmt* raw = handle.get();
     return Statement(db_.get(), raw, nullptr, std::move(handle));
   }
@@ -213,7 +212,7 @@ StatusOr<Statement> Connection::Prepare(const std::string& sql) {
 }
 
 Status Connection::Execute(const std::string& sql) {
-  AR3L_STORAGE_ASSIGN_OR_RETURN(Statement stmt, Prepare(sql));
+  AR3L_ASSIGN_OR_RETURN(Statement stmt, Prepare(sql));
   return stmt.Run();
 }
 
@@ -238,15 +237,15 @@ Status Connection::ExecuteScript(std::string_view script) {
 }
 
 StatusOr<int64_t> Connection::QueryInt64(const std::string& sql) {
-  AR3L_STORAGE_ASSIGN_OR_RETURN(Statement stmt, Prepare(sql));
-  AR3L_STORAGE_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
+  AR3L_ASSIGN_OR_RETURN(Statement stmt, Prepare(sql));
+  AR3L_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
   if (!has_row) return InternalError(SqlSnippet(sql) + ": returned no row");
   return stmt.ColumnInt64(0);
 }
 
 StatusOr<std::string> Connection::QueryText(const std::string& sql) {
-  AR3L_STORAGE_ASSIGN_OR_RETURN(Statement stmt, Prepare(sql));
-  AR3L_STORAGE_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
+  AR3L_ASSIGN_OR_RETURN(Statement stmt, Prepare(sql));
+  AR3L_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
   if (!has_row) return InternalError(SqlSnippet(sql) + ": returned no row");
   return stmt.ColumnText(0);
 }

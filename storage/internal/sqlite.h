@@ -12,18 +12,7 @@
 #include <string_view>
 #include <unordered_map>
 
-#include "common/status.h"
-
-// Evaluates `expr` (a StatusOr<T>); returns its status on error, else moves the value into
-// `lhs`, which may be a declaration ("auto x") or an existing variable.
-#define AR3L_STORAGE_ASSIGN_OR_RETURN(lhs, expr) \
-  AR3L_STORAGE_ASSIGN_OR_RETURN_IMPL(AR3L_STORAGE_CONCAT(ar3l_status_or_, __LINE__), lhs, expr)
-#define AR3L_STORAGE_ASSIGN_OR_RETURN_IMPL(tmp, lhs, expr) \
-  auto tmp = (expr);                                       \
-  if (!tmp.ok()) return tmp.status();                      \
-  lhs = std::move(tmp).value()
-#define AR3L_STORAGE_CONCAT(a, b) AR3L_STORAGE_CONCAT_INNER(a, b)
-#define AR3L_STORAGE_CONCAT_INNER(a, b) a##b
+#include "common/status.h"  // AR3L_ASSIGN_OR_RETURN, used by every repository
 
 namespace ar3l::storage::internal {
 

@@ -105,6 +105,12 @@ void FinishErrorReply(ChatReply& reply, const ParsedBody& parsed,
 // ---- reading a reply: one skeleton, the providers' differences in a ReplyShape -----------
 
 // What differs between the providers' replies; ParseJsonReply does the rest.
+// The provider withheld the answer (a safety block, a refusal), for `reason`.
+void MarkBlocked(ChatReply& reply, std::string reason) {
+  reply.blocked = true;
+  reply.block_reason = std::move(reason);
+}
+
 struct ReplyShape {
   // The error: body["error"]; its message, or the error itself when it is a string
   // (`error_may_be_text`: some OpenAI-compatible servers send {"error": "text"}).
@@ -156,8 +162,7 @@ ChatReply ParseJsonReply(const HttpReply& http, const ReplyShape& shape) {
   }
   if (reply.text.empty() && std::count(shape.blocking_finishes.begin(),
                                        shape.blocking_finishes.end(), reply.finish_reason) > 0) {
-    reply.blocked = true;
-    reply.block_reason = reply.finish_reason;
+    MarkBlocked(reply, reply.finish_reason);
   }
   return reply;
 }
@@ -279,8 +284,7 @@ class GeminiFormat final : public JsonWireFormat {
     if (auto feedback = body.find("promptFeedback"); feedback != body.end()) {
       const std::string block = StringAt(*feedback, "blockReason");
       if (!block.empty()) {
-        reply.blocked = true;
-        reply.block_reason = block;
+        MarkBlocked(reply, block);
         return nullptr;
       }
     }
@@ -380,8 +384,7 @@ class OpenAiFormat final : public JsonWireFormat {
       }
       const std::string refusal = StringAt(message, "refusal");
       if (reply.text.empty() && !refusal.empty()) {
-        reply.blocked = true;
-        reply.block_reason = "refusal";
+        MarkBlocked(reply, "refusal");
       }
     }
     return nullptr;
@@ -446,8 +449,7 @@ class AnthropicFormat final : public JsonWireFormat {
       if (StringAt(block, "type") == "text") reply.text += StringAt(block, "text");
     }
     if (reply.finish_reason == "refusal") {
-      reply.blocked = true;
-      reply.block_reason = "refusal";
+      MarkBlocked(reply, "refusal");
     }
     return nullptr;
   }

@@ -159,13 +159,8 @@ int Serve(ServeOptions options) {
     builder.AddListeningPort(options.listen, *credentials, &port);
     builder.SetMaxReceiveMessageSize(64 << 20);
     builder.RegisterService(&service);
-    server = builder.BuildAndStart();
-    if (!server || port == 0) {
-      Log("error", "listen", "\"address\":" + JsonQuoted(options.listen));
-      return 1;
-    }
-    server->GetHealthCheckService()->SetServingStatus(true);
-    server->GetHealthCheckService()->SetServingStatus("ar3l.v1.LabelerService", true);
+    server = StartGrpcServer(kComponent, &builder, options.listen, &port, "ar3l.v1.LabelerService");
+    if (!server) return 1;
   }
   std::atomic<bool> serving{true};
   std::unique_ptr<HttpServer> http;

@@ -118,13 +118,9 @@ int Run(const ServerOptions& options) {
   std::vector<std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface>> guards;
   guards.push_back(ReflectionTokenGuard(*token));
   builder.experimental().SetInterceptorCreators(std::move(guards));
-  std::unique_ptr<grpc::Server> server = builder.BuildAndStart();
-  if (!server || port == 0) {
-    Log("error", "listen", "\"address\":" + Quoted(options.listen));
-    return 1;
-  }
-  server->GetHealthCheckService()->SetServingStatus(true);
-  server->GetHealthCheckService()->SetServingStatus("ar3l.v1.RewardService", true);
+  std::unique_ptr<grpc::Server> server =
+      StartGrpcServer(kComponent, &builder, options.listen, &port, "ar3l.v1.RewardService");
+  if (!server) return 1;
 
   std::atomic<bool> serving{true};
   std::unique_ptr<HttpServer> http;
