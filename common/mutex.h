@@ -6,6 +6,7 @@
 #include <chrono>
 #include <condition_variable>
 #include <mutex>
+#include <utility>
 
 #include "common/thread_annotations.h"
 
@@ -60,14 +61,12 @@ class CondVar {
     cv_.wait(lock, done);
     lock.release();
   }
-  // Waits until `done()` or `timeout` has passed; returns done().
+  // Waits until `done()` or `timeout` has passed (on the steady clock, as
+  // std::condition_variable::wait_for); returns done().
   template <typename Rep, typename Period, typename Predicate>
   bool WaitFor(Mutex* mu, std::chrono::duration<Rep, Period> timeout, Predicate done)
       AR3L_REQUIRES(mu) {
-    std::unique_lock<std::mutex> lock(mu->mu_, std::adopt_lock);
-    const bool result = cv_.wait_for(lock, timeout, done);
-    lock.release();
-    return result;
+    return WaitUntil(mu, std::chrono::steady_clock::now() + timeout, std::move(done));
   }
   // Waits until `done()` or `deadline`; returns done().
   template <typename ClockType, typename Duration, typename Predicate>
