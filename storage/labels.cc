@@ -295,15 +295,26 @@ StatusOr<std::vector<TrainingLabelRef>> LabelRepository::ListTrainingRefs(
   internal::LockedConnection conn = shared_.Lock();
   AR3L_RETURN_IF_ERROR(internal::RequireSession(*conn, session_id));
   AR3L_ASSIGN_OR_RETURN(
-      Statement stmt, conn->Prepare("SELECT id, first_frame_id, second_frame_id, label FROM labels "
-                                    "WHERE session_id = ?1 AND id > ?2 ORDER BY id LIMIT ?3"));
+      Statement stmt,
+      conn->Prepare("SELECT l.id, l.first_frame_id, l.second_frame_id, l.label, l.query_id, "
+                    "f1.ground_truth, f2.ground_truth FROM labels l "
+                    "JOIN frames f1 ON f1.id = l.first_frame_id "
+                    "JOIN frames f2 ON f2.id = l.second_frame_id "
+                    "WHERE l.session_id = ?1 AND l.id > ?2 ORDER BY l.id LIMIT ?3"));
   stmt.BindText(1, session_id).BindInt64(2, after_label_id).BindInt64(3, limit);
   std::vector<TrainingLabelRef> refs;
   while (true) {
     AR3L_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
     if (!has_row) return refs;
-    refs.push_back({stmt.ColumnInt64(0), stmt.ColumnInt64(1), stmt.ColumnInt64(2),
-                    static_cast<int>(stmt.ColumnInt64(3))});
+    TrainingLabelRef ref;
+    ref.label_id = stmt.ColumnInt64(0);
+    ref.first_frame_id = stmt.ColumnInt64(1);
+    ref.second_frame_id = stmt.ColumnInt64(2);
+    ref.label = static_cast<int>(stmt.ColumnInt64(3));
+    ref.query_id = stmt.ColumnOptionalInt64(4);
+    ref.first_ground_truth = stmt.ColumnOptionalDouble(5);
+    ref.second_ground_truth = stmt.ColumnOptionalDouble(6);
+    refs.push_back(ref);
   }
 }
 

@@ -1,5 +1,6 @@
 #include "storage/queries.h"
 
+#include <cmath>
 #include <cstdint>
 
 #include "storage/internal/rows.h"
@@ -147,8 +148,17 @@ StatusOr<QueryStatusCounts> ReadStatusCounts(Statement& stmt) {
 
 StatusOr<int64_t> QueryRepository::CreateWithFrames(const std::string& session_id,
                                                     const Frame& first, const Frame& second,
-                                                    int64_t now_ms) {
+                                                    int64_t now_ms,
+                                                    const QuerySelection& selection) {
   const StorageLimits& limits = shared_.options().limits;
+  if (selection.strategy != "uniform" && selection.strategy != "disagreement" &&
+      selection.strategy != "entropy") {
+    return InvalidArgumentError("selection.strategy: '" + selection.strategy +
+                                "' is not uniform, disagreement or entropy");
+  }
+  if (selection.score && !std::isfinite(*selection.score)) {
+    return InvalidArgumentError("selection.score: not finite");
+  }
   AR3L_RETURN_IF_ERROR(internal::ValidateId("session id", session_id, limits));
   AR3L_RETURN_IF_ERROR(internal::ValidateFrame("first frame", first, limits));
   AR3L_RETURN_IF_ERROR(internal::ValidateFrame("second frame", second, limits));
@@ -162,8 +172,10 @@ StatusOr<int64_t> QueryRepository::CreateWithFrames(const std::string& session_i
   AR3L_ASSIGN_OR_RETURN(
       Statement stmt,
       conn->Prepare("INSERT INTO queries (session_id, first_frame_id, second_frame_id, status, "
-                    "created_unix_ms, updated_unix_ms) VALUES (?1, ?2, ?3, 'pending', ?4, ?4)"));
+                    "created_unix_ms, updated_unix_ms, selected_by, selection_score) "
+                    "VALUES (?1, ?2, ?3, 'pending', ?4, ?4, ?5, ?6)"));
   stmt.BindText(1, session_id).BindInt64(2, first_id).BindInt64(3, second_id).BindInt64(4, now_ms);
+  stmt.BindText(5, selection.strategy).BindOptionalDouble(6, selection.score);
   AR3L_RETURN_IF_ERROR(stmt.Run());
   const int64_t query_id = conn->last_insert_rowid();
   AR3L_RETURN_IF_ERROR(transaction.Commit());

@@ -25,9 +25,11 @@ class QueryRepository {
   explicit QueryRepository(internal::SharedConnection& shared) : shared_(shared) {}
 
   // Inserts both frames and a pending query over them in one transaction; returns the query
-  // id. INVALID_ARGUMENT for a malformed frame, NOT_FOUND when the session does not exist.
+  // id. INVALID_ARGUMENT for a malformed frame or selection (an unknown strategy, a score that
+  // is not finite), NOT_FOUND when the session does not exist.
   StatusOr<int64_t> CreateWithFrames(const std::string& session_id, const Frame& first,
-                                     const Frame& second, int64_t now_ms);
+                                     const Frame& second, int64_t now_ms,
+                                     const QuerySelection& selection = {});
 
   // In one transaction: returns expired leases (of every session) to pending (attempts + 1)
   // or marks them failed at the attempt cap, then leases up to max_queries of the oldest pending

@@ -50,6 +50,13 @@ enum class QueryStatus { kPending, kLeased, kLabelled, kFailed };
 // "pending", "leased", "labelled" or "failed".
 const char* QueryStatusName(QueryStatus status);
 
+// How the sampler chose a query's pair.
+struct QuerySelection {
+  // "uniform", "disagreement" or "entropy"; "" for queries stored before schema version 3.
+  std::string strategy = "uniform";
+  std::optional<double> score;  // the strategy's score of the pair; none for uniform draws
+};
+
 // A preference query: "which of these two frames is closer to the goal?".
 struct Query {
   int64_t id = 0;
@@ -63,6 +70,7 @@ struct Query {
   std::string last_error;
   int64_t created_unix_ms = 0;
   int64_t updated_unix_ms = 0;
+  QuerySelection selection;
 };
 
 // What a labeler receives from Lease: the query, its session's goal and both frames.
@@ -122,7 +130,10 @@ struct TrainingLabelRef {
   int64_t label_id = 0;
   int64_t first_frame_id = 0;
   int64_t second_frame_id = 0;
-  int label = 0;  // as LabelRecord::label
+  int label = 0;                    // as LabelRecord::label
+  std::optional<int64_t> query_id;  // nullopt for inline pairs
+  // The frames' ground truth, when the trainer sent one (accuracy reports only).
+  std::optional<double> first_ground_truth, second_ground_truth;
 };
 
 // A label for a leased query.

@@ -126,6 +126,14 @@ class DemoConfig:
     vlm_requests_per_minute: int = 0
     vlm_max_queries: int = 0  # the labeler's VLM query budget (0 = none)
     labeler_in_flight: int = 8
+    # Label efficiency (examples/ringworld/labels_to_success.py): the sessions' query
+    # selection, the scripted teacher's flip probability, and the greedy progress that counts
+    # as success (labels stored when an evaluation first reaches it are reported).
+    query_strategy: str = "uniform"
+    query_uniform_share: Optional[float] = None  # None: the server's default (0.2)
+    audit_fraction: Optional[float] = None  # None: the server's default (0.1)
+    scripted_mistake: float = 0.0
+    success_progress: float = 0.9
 
 
 def evaluate(agent: TabularQAgent, rng: np.random.Generator, steps: int = EPISODE_STEPS) -> float:
@@ -175,6 +183,8 @@ class Run:
     error: Optional[str] = None
     counters: Dict[str, int] = field(default_factory=dict)
     labels_used: int = 0
+    labels_at_success: Optional[int] = None  # labels stored when progress first >= success
+    steps_at_success: Optional[int] = None
 
 
 def train(run: Run, client: Any, config: DemoConfig, stop: threading.Event) -> None:
@@ -197,6 +207,7 @@ def train(run: Run, client: Any, config: DemoConfig, stop: threading.Event) -> N
             updates_per_1000_steps=config.updates_per_1000_steps,
             seed=run.seed,
             **absolute_term_fields(run),
+            **selection_fields(config),
         )
         run.session_id = session.id
         check_effective_config(session, run)
@@ -252,6 +263,9 @@ def train(run: Run, client: Any, config: DemoConfig, stop: threading.Event) -> N
                     run.curve_steps.append(run.env_steps)
                     run.curve_progress.append(run.progress)
                     next_eval += config.eval_every
+                    if run.labels_at_success is None and run.progress >= config.success_progress:
+                        run.labels_at_success = int(client.stats(session.id).counters.labels)
+                        run.steps_at_success = run.env_steps
                 choices = agent.act(states)
                 obs, rewards, dones, infos = env.step(agent.to_env_actions(choices))
                 # The agent's reward is the service's (the wrapper replaced the env's); the
@@ -307,6 +321,19 @@ def train(run: Run, client: Any, config: DemoConfig, stop: threading.Event) -> N
     finally:
         run.wall_s = time.monotonic() - started
         run.done = True
+
+
+def selection_fields(config: DemoConfig) -> Dict[str, Any]:
+    """The SessionConfig fields of the label-efficiency settings that differ from the
+    server's defaults (none by default, so `make demo` creates its sessions as before)."""
+    fields: Dict[str, Any] = {}
+    if config.query_strategy != "uniform":
+        fields["query_strategy"] = config.query_strategy
+    if config.query_uniform_share is not None:
+        fields["query_uniform_share"] = config.query_uniform_share
+    if config.audit_fraction is not None:
+        fields["audit_fraction"] = config.audit_fraction
+    return fields
 
 
 def absolute_term_number(variant: str) -> int:
@@ -612,6 +639,8 @@ def summarize(runs: List[Run], config: DemoConfig, lab: Optional[Any], wall_s: f
                 for r in group
             ],
             "labels_used": float(np.mean([r.labels_used for r in group])),
+            "labels_at_success_per_seed": [r.labels_at_success for r in group],
+            "steps_at_success_per_seed": [r.steps_at_success for r in group],
             "labels_used_per_seed": [r.labels_used for r in group],
             "vlm_queries": float(np.mean([vlm_queries(r) for r in group])),
             "vlm_queries_per_seed": [vlm_queries(r) for r in group],
@@ -776,9 +805,10 @@ def run_experiment(
         for v in config.variants
         for s in config.seeds
     ]  # fmt: skip
-    with running_services(
-        config, build, log=log, scripted_args=["--scripted-cyclic-period", str(POSITIONS)]
-    ) as services:
+    scripted = ["--scripted-cyclic-period", str(POSITIONS)]
+    if config.scripted_mistake > 0:
+        scripted += ["--scripted-mistake", str(config.scripted_mistake), "--scripted-seed", "1"]
+    with running_services(config, build, log=log, scripted_args=scripted) as services:
         client = ar3l.RewardClient(services["server"].address, timeout=60.0)
         threads = [
             threading.Thread(target=train, args=(r, client, config, stop), daemon=True,

@@ -178,8 +178,13 @@ std::string TrainingMetrics::ToJson() const {
   out.precision(9);
   out << "{\"updates\":" << updates << ",\"labels_used\":" << labels_used
       << ",\"absolute_loss\":" << absolute_loss << ",\"absolute_accuracy\":" << absolute_accuracy
-      << ",\"relative_loss\":" << relative_loss << ",\"relative_accuracy\":" << relative_accuracy
-      << "}";
+      << ",\"relative_loss\":" << relative_loss << ",\"relative_accuracy\":" << relative_accuracy;
+  if (audit_pairs != 0) {
+    out << ",\"audit_pairs\":" << audit_pairs
+        << ",\"audit_absolute_accuracy\":" << audit_absolute_accuracy
+        << ",\"audit_relative_accuracy\":" << audit_relative_accuracy;
+  }
+  out << "}";
   return out.str();
 }
 
@@ -295,6 +300,12 @@ StatusOr<EncodedFrames> EncoderPass::Finish() {
             .contiguous();  // [N, M, E]
     out.absolute.assign(absolute.data_ptr<float>(), absolute.data_ptr<float>() + st.count);
     out.absolute_std.assign(spread.data_ptr<float>(), spread.data_ptr<float>() + st.count);
+    const torch::Tensor members =
+        torch::stack(
+            std::vector<torch::Tensor>(st.outputs.begin(), st.outputs.begin() + st.members), 1)
+            .contiguous();  // [N, M]
+    out.absolute_members.assign(members.data_ptr<float>(),
+                                members.data_ptr<float>() + members.numel());
     out.embeddings.assign(embeddings.data_ptr<float>(),
                           embeddings.data_ptr<float>() + embeddings.numel());
   } catch (const std::exception& e) {
@@ -393,6 +404,12 @@ StatusOr<PairAccuracy> RewardModels::Evaluate(const float* first, const float* s
   if (out.absolute_pairs > 0) out.absolute = double(absolute_correct) / out.absolute_pairs;
   out.relative = double(relative_correct) / out.relative_pairs;
   return out;
+}
+
+void RewardModels::RecordAudit(const PairAccuracy& audit) {
+  metrics_.audit_pairs = static_cast<uint64_t>(audit.relative_pairs);
+  metrics_.audit_absolute_accuracy = audit.absolute;
+  metrics_.audit_relative_accuracy = audit.relative;
 }
 
 StatusOr<std::string> RewardModels::Serialize() const {

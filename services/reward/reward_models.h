@@ -27,6 +27,11 @@ struct TrainingMetrics {
   uint64_t labels_used = 0;  // labelled pairs in the training set at the last update
   double absolute_loss = 0, absolute_accuracy = 0;  // means over the last Train() call
   double relative_loss = 0, relative_accuracy = 0;
+  // Accuracy on the session's audit set (labels never trained on), when this version was
+  // measured on one: audit_pairs > 0. Kept in the checkpoint row's metrics JSON, not in the
+  // checkpoint bytes (their format is unchanged), so a restored version is measured again.
+  uint64_t audit_pairs = 0;
+  double audit_absolute_accuracy = 0, audit_relative_accuracy = 0;
   std::string ToJson() const;
 };
 
@@ -36,6 +41,7 @@ struct EncodedFrames {
   int embedding_width = 0;          // ensemble_size * embedding_dim
   std::vector<float> absolute;      // [count] mean of the members' tanh scores
   std::vector<float> absolute_std;  // [count] their population standard deviation
+  std::vector<float> absolute_members;  // [count, members] each member's tanh score
   std::vector<float> embeddings;    // [count, embedding_width] relative embeddings, frame-major
   const float* embedding(int i) const { return embeddings.data() + size_t(i) * embedding_width; }
 };
@@ -107,6 +113,10 @@ class RewardModels {
   // Held-out accuracy on labelled pairs: first/second [count, 3, H, W], labels in {-1, 0, 1}.
   StatusOr<PairAccuracy> Evaluate(const float* first, const float* second, const int* labels,
                                   int count) const;
+
+  // Attaches this version's audit-set accuracy to its metrics. Only before the snapshot is
+  // shared (published): snapshots are immutable once readers hold them.
+  void RecordAudit(const PairAccuracy& audit);
 
   // Both ensembles, the config, the version and the metrics as bytes. Round trips exactly.
   StatusOr<std::string> Serialize() const;

@@ -179,6 +179,8 @@ StatusOr<Query> ReadQueryColumns(const Statement& stmt, int first_column) {
   query.last_error = stmt.ColumnText(c + 8);
   query.created_unix_ms = stmt.ColumnInt64(c + 9);
   query.updated_unix_ms = stmt.ColumnInt64(c + 10);
+  query.selection.strategy = stmt.ColumnText(c + 11);
+  query.selection.score = stmt.ColumnOptionalDouble(c + 12);
   return query;
 }
 

@@ -21,7 +21,8 @@
   alias ".id, " alias ".session_id, " alias ".first_frame_id, "                       \
   alias ".second_frame_id, " alias ".status, " alias ".lease_deadline_unix_ms, "      \
   alias ".labeler_id, " alias ".attempts, " alias ".last_error, "                     \
-  alias ".created_unix_ms, " alias ".updated_unix_ms"
+  alias ".created_unix_ms, " alias ".updated_unix_ms, " alias ".selected_by, "        \
+  alias ".selection_score"
 #define AR3L_STORAGE_LABEL_COLUMNS(alias)                                             \
   alias ".id, " alias ".query_id, " alias ".session_id, " alias ".first_frame_id, "   \
   alias ".second_frame_id, " alias ".label, " alias ".source_backend, "               \
@@ -32,7 +33,7 @@
 namespace ar3l::storage::internal {
 
 inline constexpr int kFrameColumnCount = 12;
-inline constexpr int kQueryColumnCount = 11;
+inline constexpr int kQueryColumnCount = 13;
 inline constexpr int kLabelColumnCount = 14;
 
 // Non-empty and at most limits.max_id_bytes.

@@ -147,6 +147,14 @@ CREATE TABLE batch_pushes (
 ) STRICT, WITHOUT ROWID;
 )sql";
 
+// Version 3: how the sampler chose each query (issue 16's active query selection). Rows from
+// before keep '' and no score.
+constexpr char kQuerySelection[] = R"sql(
+ALTER TABLE queries ADD COLUMN selected_by TEXT NOT NULL DEFAULT ''
+    CHECK (selected_by IN ('', 'uniform', 'disagreement', 'entropy'));
+ALTER TABLE queries ADD COLUMN selection_score REAL;
+)sql";
+
 StatusOr<int64_t> ReadUserVersion(Connection& conn) {
   return conn.QueryInt64("PRAGMA user_version");
 }
@@ -198,6 +206,7 @@ std::vector<Migration> Migrations() {
   return {
       {1, "initial schema", kInitialSchema},
       {2, "batch labelling results", kBatchLabels},
+      {3, "query selection", kQuerySelection},
   };
 }
 

@@ -51,8 +51,8 @@ class QuerySamplerTest : public ::testing::Test {
   }
 
   std::unique_ptr<QuerySampler> Sampler() {
-    return NewUniformQuerySampler("s1", settings_, db_.get(), DecodeLimits{},
-                                  [] { return int64_t{1000}; });
+    return NewReplayQuerySampler(
+        "s1", settings_, db_.get(), DecodeLimits{}, [] { return int64_t{1000}; }, nullptr, nullptr);
   }
 
   fs::path dir_;

@@ -57,6 +57,7 @@ class SessionTest : public ::testing::Test {
     s.model.seed = 3;
     s.replay_keep_fraction = 1.0;
     s.checkpoint_every_versions = 1;
+    s.audit_fraction = 0;  // every label trains (label_efficiency_test.cc covers the audit set)
     return s;
   }
 

@@ -666,6 +666,17 @@ TEST_F(ServiceTest, EverySessionConfigErrorNamesItsField) {
       {"absolute_term",
        [](auto& c) { c.set_absolute_term(static_cast<v1::SessionConfig::AbsoluteTerm>(7)); }},
       {"potential_gamma", [](auto& c) { c.set_potential_gamma(2); }},
+      {"query_strategy", [](auto& c) { c.set_query_strategy(static_cast<v1::QueryStrategy>(9)); }},
+      {"query_candidates", [](auto& c) { c.set_query_candidates(101); }},
+      {"query_uniform_share", [](auto& c) { c.set_query_uniform_share(1.5); }},
+      {"audit_fraction", [](auto& c) { c.set_audit_fraction(0.6); }},
+      {"audit_fraction", [](auto& c) { c.set_audit_fraction(-0.1); }},
+      {"promotion_margin", [](auto& c) { c.set_promotion_margin(-1); }},
+      {"promotion_gate",
+       [](auto& c) {
+         c.set_promotion_gate(true);
+         c.set_audit_fraction(0);
+       }},
   };
   for (const Case& c : cases) {
     v1::SessionConfig config;

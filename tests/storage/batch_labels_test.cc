@@ -223,7 +223,7 @@ TEST(StorageBatchLabelsMigrationTest, VersionOneDatabaseIsUpgraded) {
   }
   AR3L_ASSERT_OK_AND_ASSIGN(std::unique_ptr<Database> db, Database::Open(path));
   AR3L_ASSERT_OK_AND_ASSIGN(DatabaseInfo info, db->Describe());
-  EXPECT_EQ(info.schema_version, 2);
+  EXPECT_EQ(info.schema_version, Database::LatestSchemaVersion());
   AR3L_ASSERT_OK_AND_ASSIGN(Session session, db->sessions().Get("s1"));
   EXPECT_EQ(session.goal, "g");
   AR3L_ASSERT_OK(db->batch_labels().Put(Row("a", "1", BatchItemStatus::kLabelled), 1));

@@ -3,11 +3,14 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <cmath>
 #include <set>
 #include <thread>
 #include <vector>
 
 #include "storage/database.h"
+#include "storage/internal/schema.h"
+#include "storage/internal/sqlite.h"
 #include "tests/storage/test_support.h"
 
 namespace ar3l::storage {
@@ -283,6 +286,62 @@ TEST_F(StorageQueriesTest, ConcurrentLeasersOnSeparateConnectionsNeverShareAQuer
   first.join();
   second.join();
   ExpectDisjointAndComplete(a, b, all);
+}
+
+}  // namespace
+}  // namespace ar3l::storage
+
+namespace ar3l::storage {
+namespace {
+
+TEST_F(StorageQueriesTest, CreateWithFramesRecordsHowThePairWasChosen) {
+  AR3L_ASSERT_OK_AND_ASSIGN(
+      int64_t active, db_->queries().CreateWithFrames("s1", MakeRawFrame(1), MakeRawFrame(2), 5,
+                                                      {"disagreement", 0.125}));
+  AR3L_ASSERT_OK_AND_ASSIGN(Query query, db_->queries().Get(active));
+  EXPECT_EQ(query.selection.strategy, "disagreement");
+  EXPECT_EQ(query.selection.score, 0.125);
+  AR3L_ASSERT_OK_AND_ASSIGN(
+      int64_t plain, db_->queries().CreateWithFrames("s1", MakeRawFrame(3), MakeRawFrame(4), 5));
+  AR3L_ASSERT_OK_AND_ASSIGN(query, db_->queries().Get(plain));
+  EXPECT_EQ(query.selection.strategy, "uniform");
+  EXPECT_FALSE(query.selection.score.has_value());
+  AR3L_ASSERT_OK_AND_ASSIGN(std::vector<LeasedQuery> leased,
+                            db_->queries().Lease(Request(10, 1000), 6));
+  ASSERT_EQ(leased.size(), 2u);
+  EXPECT_EQ(leased[0].query.selection.strategy, "disagreement");  // the lease carries it too
+
+  auto bad = db_->queries().CreateWithFrames("s1", MakeRawFrame(5), MakeRawFrame(6), 5,
+                                             {"greedy", std::nullopt});
+  AR3L_EXPECT_CODE(bad, StatusCode::kInvalidArgument);
+  EXPECT_NE(bad.status().message().find("selection.strategy"), std::string::npos);
+  AR3L_EXPECT_CODE(db_->queries().CreateWithFrames("s1", MakeRawFrame(5), MakeRawFrame(6), 5,
+                                                   {"entropy", std::nan("")}),
+                   StatusCode::kInvalidArgument);
+}
+
+// A query written before schema version 3 reads as chosen by nobody in particular.
+TEST(StorageQuerySelectionMigrationTest, VersionTwoQueriesReadWithNoStrategy) {
+  testing::TempDir dir;
+  const std::string path = dir.File("v2.db");
+  {
+    StatusOr<internal::SqliteHandle> handle = internal::OpenSqlite(path);
+    ASSERT_TRUE(handle.ok()) << handle.status().ToString();
+    internal::Connection conn(std::move(handle).value());
+    const std::vector<internal::Migration> all = internal::Migrations();
+    AR3L_ASSERT_OK(internal::Migrate(conn, {all[0], all[1]}));
+    AR3L_ASSERT_OK(conn.ExecuteScript(
+        "INSERT INTO sessions (id, goal, config, created_unix_ms) VALUES ('s1', 'g', '', 1);"
+        "INSERT INTO frames (session_id, env_id, episode_id, step, encoding, width, height, data, "
+        "size_bytes, created_unix_ms) VALUES ('s1', 'e', 'p', 0, 'png', 1, 1, x'01', 1, 1), "
+        "('s1', 'e', 'p', 1, 'png', 1, 1, x'02', 1, 1);"
+        "INSERT INTO queries (session_id, first_frame_id, second_frame_id, created_unix_ms, "
+        "updated_unix_ms) VALUES ('s1', 1, 2, 1, 1);"));
+  }
+  AR3L_ASSERT_OK_AND_ASSIGN(std::unique_ptr<Database> db, Database::Open(path));
+  AR3L_ASSERT_OK_AND_ASSIGN(Query query, db->queries().Get(1));
+  EXPECT_EQ(query.selection.strategy, "");
+  EXPECT_FALSE(query.selection.score.has_value());
 }
 
 }  // namespace

@@ -68,6 +68,7 @@ _ENCODINGS = {
     "unspecified": common_pb2.Image.ENCODING_UNSPECIFIED,
 }
 _ABSOLUTE_TERMS = ("level", "potential", "unspecified")  # SessionConfig.AbsoluteTerm names
+_QUERY_STRATEGIES = ("uniform", "disagreement", "entropy", "unspecified")  # QueryStrategy names
 
 
 def _read_pem(value: Union[bytes, str, "os.PathLike[str]", None], what: str) -> Optional[bytes]:
@@ -94,12 +95,14 @@ def session_config(goal: Optional[str] = None, base: Any = None, **fields: Any) 
         base: An optional ``SessionConfig`` to start from.
         **fields: Any other ``SessionConfig`` field, e.g. ``alpha=0.5, k=16, frozen=True,
             input_width=64, query_image_encoding="jpeg", absolute_term="potential",
-            potential_gamma=0.99``. ``None`` leaves a field unset (server default); for the
+            potential_gamma=0.99, query_strategy="disagreement"``. ``None`` leaves a field
+            unset (server default); for the
             ``optional`` fields (alpha, tau, seed, potential_gamma, ...) an explicit 0 is sent
             as 0. ``query_image_encoding`` also takes "png" or "jpeg"; ``absolute_term`` also
             takes "level" (the default: dual uses absolute(x_t)) or "potential" (dual uses the
             potential-shaped (potential_gamma * absolute(x_t) - absolute(x_prev)) / 2; set
-            ``potential_gamma`` to the learner's discount, unset = 0.99).
+            ``potential_gamma`` to the learner's discount, unset = 0.99). ``query_strategy``
+            also takes "uniform", "disagreement" or "entropy".
 
     Raises:
         AR3LError: INVALID_ARGUMENT for an unknown field or a value of the wrong type. Ranges
@@ -138,6 +141,16 @@ def session_config(goal: Optional[str] = None, base: Any = None, **fields: Any) 
                     f"config.absolute_term: {value!r} is not one of level, potential"
                 )
             value = pb.SessionConfig.AbsoluteTerm.Value(f"ABSOLUTE_TERM_{key.upper()}")
+        if name == "query_strategy" and isinstance(value, str):
+            key = value.lower()
+            if key.startswith("query_strategy_"):
+                key = key[len("query_strategy_") :]
+            if key not in _QUERY_STRATEGIES:
+                raise invalid_argument(
+                    f"config.query_strategy: {value!r} is not one of uniform, disagreement, "
+                    "entropy"
+                )
+            value = common_pb2.QueryStrategy.Value(f"QUERY_STRATEGY_{key.upper()}")
         try:
             setattr(config, name, value)
         except (TypeError, ValueError) as error:

@@ -1,6 +1,7 @@
 # The reward engine: sessions, per-env stream state, replay buffer, sampler, online trainer.
 # Knows nothing of gRPC; the handlers translate to and from it.
 add_library(ar3l_reward_engine
+  candidate_scoring.cc
   env_streams.cc
   frame_intake.cc
   inference_batcher.cc

@@ -2,6 +2,8 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
+#include <cstdio>
 #include <utility>
 
 #include "common/log.h"
@@ -14,8 +16,32 @@ namespace {
 
 constexpr int kLabelPage = 256;
 constexpr auto kWorkerPeriod = std::chrono::milliseconds(50);
+// Audit pairs per Evaluate call: bounds the float copies (64 pairs at 84x84: 11 MB).
+constexpr size_t kAuditChunk = 64;
+
+uint64_t SplitMix64(uint64_t x) {
+  x += 0x9E3779B97F4A7C15ull;
+  x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ull;
+  x = (x ^ (x >> 27)) * 0x94D049BB133111EBull;
+  return x ^ (x >> 31);
+}
+
+std::string Fixed(double value) {
+  char text[32];
+  std::snprintf(text, sizeof(text), "%.4f", value);
+  return text;
+}
 
 }  // namespace
+
+bool AuditSet::Holds(const storage::TrainingLabelRef& label, uint64_t seed, double fraction) {
+  if (fraction <= 0) return false;
+  // Query ids and inline label ids are separate sequences: the low bit keeps them apart.
+  const uint64_t key =
+      label.query_id ? uint64_t(*label.query_id) << 1 : (uint64_t(label.label_id) << 1) | 1;
+  const double u = double(SplitMix64(SplitMix64(seed) ^ key) >> 11) * 0x1.0p-53;  // [0, 1)
+  return u < fraction;
+}
 
 bool OnlineTrainer::Wake::WaitForRound(bool at_once) {
   MutexLock lock(&mu_);
@@ -144,7 +170,9 @@ uint64_t OnlineTrainer::RunDueUpdates(uint64_t new_steps, uint64_t backlog) {
   if (now == 0) return backlog;
   backlog -= now;
   // A round stops between updates once a stop is asked for, so it never holds shutdown up.
-  if (Status s = TrainAndPublish(static_cast<int>(now), [this] { return wake_.stop_requested(); });
+  if (Status s = TrainAndPublish(
+          static_cast<int>(now), [this] { return wake_.stop_requested(); },
+          /*audit_now=*/false);
       !s.ok()) {
     Warn("train", s);
   }
@@ -158,12 +186,125 @@ Status OnlineTrainer::LoadNewLabelsLocked() {
     if (!page.ok()) return page.status();
     for (const storage::TrainingLabelRef& ref : *page) {
       last_label_id_ = ref.label_id;
-      AR3L_RETURN_IF_ERROR(
-          trainer_->AddStoredPair(ref.first_frame_id, ref.second_frame_id, ref.label));
-      ++labels_loaded_;
+      AR3L_RETURN_IF_ERROR(AddLabel(ref));
     }
     if (page->size() < static_cast<size_t>(kLabelPage)) return Status::Ok();
   }
+}
+
+Status OnlineTrainer::AddLabel(const storage::TrainingLabelRef& ref) {
+  if (ref.first_ground_truth && ref.second_ground_truth &&
+      *ref.first_ground_truth != *ref.second_ground_truth) {
+    const int truth = *ref.second_ground_truth > *ref.first_ground_truth ? 1 : 0;
+    ++labels_with_ground_truth_;
+    if (ref.label == truth) ++labels_agreeing_ground_truth_;
+  }
+  if (!AuditSet::Holds(ref, settings_.model.seed, settings_.audit_fraction)) {
+    AR3L_RETURN_IF_ERROR(
+        trainer_->AddStoredPair(ref.first_frame_id, ref.second_frame_id, ref.label));
+    ++labels_loaded_;
+    return Status::Ok();
+  }
+  const ModelConfig& mc = settings_.model;
+  AuditPair pair;
+  pair.label = ref.label;
+  pair.first.resize(3ull * mc.input_height * mc.input_width);
+  pair.second.resize(pair.first.size());
+  // A frame that does not load (a damaged row; LoadTrainingFrame warns) leaves the pair out.
+  if (!LoadTrainingFrame(ref.first_frame_id, pair.first.data()).ok() ||
+      !LoadTrainingFrame(ref.second_frame_id, pair.second.data()).ok()) {
+    return Status::Ok();
+  }
+  audit_.push_back(std::move(pair));
+  if (audit_.size() > kMaxAuditPairs) audit_.pop_front();
+  ++audit_revision_;
+  ++labels_audit_;
+  return Status::Ok();
+}
+
+void OnlineTrainer::ResetLoadedLabels() {
+  labels_loaded_ = 0;
+  labels_audit_ = 0;
+  labels_with_ground_truth_ = 0;
+  labels_agreeing_ground_truth_ = 0;
+  audit_.clear();
+  ++audit_revision_;
+  updates_since_audit_ = 0;
+}
+
+bool OnlineTrainer::AuditDue() const {
+  if (audit_.empty()) return false;
+  const uint64_t pairs = audit_.size();
+  const uint64_t batch = static_cast<uint64_t>(std::max(1, settings_.model.batch_size));
+  const uint64_t interval = std::max<uint64_t>(1, (4 * pairs + 3 * batch - 1) / (3 * batch));
+  return updates_since_audit_ >= interval;
+}
+
+StatusOr<PairAccuracy> OnlineTrainer::MeasureOnAudit(const RewardModels& models) {
+  const size_t floats = size_t(models.frame_floats());
+  std::vector<float> first, second;
+  std::vector<int> labels;
+  int64_t absolute_correct = 0, relative_correct = 0;
+  PairAccuracy total;
+  for (size_t start = 0; start < audit_.size(); start += kAuditChunk) {
+    const size_t n = std::min(kAuditChunk, audit_.size() - start);
+    first.resize(n * floats);
+    second.resize(n * floats);
+    labels.resize(n);
+    for (size_t i = 0; i < n; ++i) {
+      const AuditPair& pair = audit_[start + i];
+      std::transform(pair.first.begin(), pair.first.end(), first.begin() + i * floats,
+                     [](uint8_t v) { return float(v) / 255.0f; });
+      std::transform(pair.second.begin(), pair.second.end(), second.begin() + i * floats,
+                     [](uint8_t v) { return float(v) / 255.0f; });
+      labels[i] = pair.label;
+    }
+    AR3L_ASSIGN_OR_RETURN(PairAccuracy chunk, models.Evaluate(first.data(), second.data(),
+                                                              labels.data(), static_cast<int>(n)));
+    absolute_correct += std::llround(chunk.absolute * chunk.absolute_pairs);
+    relative_correct += std::llround(chunk.relative * chunk.relative_pairs);
+    total.absolute_pairs += chunk.absolute_pairs;
+    total.relative_pairs += chunk.relative_pairs;
+  }
+  if (total.absolute_pairs > 0) total.absolute = double(absolute_correct) / total.absolute_pairs;
+  if (total.relative_pairs > 0) total.relative = double(relative_correct) / total.relative_pairs;
+  return total;
+}
+
+StatusOr<bool> OnlineTrainer::PassesGate(const RewardModels& candidate) {
+  if (audit_.size() < kGateMinAuditPairs) return true;
+  const std::shared_ptr<const RewardModels> serving = models_->Load();
+  if (!serving_audit_ || serving_audit_->version != serving->version() ||
+      serving_audit_->audit_revision != audit_revision_) {
+    AR3L_ASSIGN_OR_RETURN(PairAccuracy accuracy, MeasureOnAudit(*serving));
+    serving_audit_ = ServingAudit{serving->version(), audit_revision_, accuracy};
+  }
+  const PairAccuracy& was = serving_audit_->accuracy;
+  const TrainingMetrics& now = candidate.metrics();
+  const double margin = settings_.promotion_margin;
+  // The absolute model is judged only when the audit set has decisive (0/1) labels.
+  const bool absolute_worse =
+      was.absolute_pairs > 0 && now.audit_absolute_accuracy < was.absolute - margin;
+  const bool relative_worse = now.audit_relative_accuracy < was.relative - margin;
+  const bool promote = !absolute_worse && !relative_worse;
+  ++(promote ? snapshots_promoted_ : snapshots_refused_);
+  LogEvent(
+      "reward-server", promote ? "info" : "warning",
+      promote ? "snapshot_promoted" : "snapshot_refused",
+      "\"session\":" + JsonQuoted(id_) + ",\"version\":" + std::to_string(candidate.version()) +
+          ",\"serving_version\":" + std::to_string(serving->version()) +
+          ",\"audit_pairs\":" + std::to_string(audit_.size()) +
+          ",\"absolute_accuracy\":" + Fixed(now.audit_absolute_accuracy) +
+          ",\"serving_absolute_accuracy\":" + Fixed(was.absolute) +
+          ",\"relative_accuracy\":" + Fixed(now.audit_relative_accuracy) +
+          ",\"serving_relative_accuracy\":" + Fixed(was.relative) + ",\"margin\":" + Fixed(margin));
+  if (promote) {
+    serving_audit_ =
+        ServingAudit{candidate.version(), audit_revision_,
+                     PairAccuracy{now.audit_absolute_accuracy, now.audit_relative_accuracy,
+                                  was.absolute_pairs, was.relative_pairs}};
+  }
+  return promote;
 }
 
 void OnlineTrainer::UseStoredTrainingFrames() {
@@ -191,14 +332,29 @@ Status OnlineTrainer::LoadTrainingFrame(int64_t frame_id, uint8_t* chw) {
   return Status::Ok();
 }
 
-Status OnlineTrainer::TrainAndPublish(int updates, const std::function<bool()>& should_stop) {
+Status OnlineTrainer::TrainAndPublish(int updates, const std::function<bool()>& should_stop,
+                                      bool audit_now) {
   const uint64_t before = trainer_->metrics().updates;
   auto metrics = trainer_->Train(updates, limits_.compute_pool, should_stop);
   if (!metrics.ok()) return metrics.status();
   const uint64_t done = metrics->updates - before;
   if (done == 0) return Status::Ok();  // stopped before the first: nothing new
   train_updates_ += done;
-  return Publish(trainer_->Snapshot());
+  updates_since_audit_ += done;
+  const bool measure = !audit_.empty() && (audit_now || AuditDue());
+  // Under the gate only measured snapshots are published: the others are not even copied.
+  if (settings_.promotion_gate && !measure && !audit_.empty()) return Status::Ok();
+  std::unique_ptr<RewardModels> snapshot = trainer_->Snapshot();
+  if (measure) {
+    AR3L_ASSIGN_OR_RETURN(PairAccuracy audit, MeasureOnAudit(*snapshot));
+    snapshot->RecordAudit(audit);
+    updates_since_audit_ = 0;
+    if (settings_.promotion_gate) {
+      AR3L_ASSIGN_OR_RETURN(bool promote, PassesGate(*snapshot));
+      if (!promote) return Status::Ok();
+    }
+  }
+  return Publish(std::move(snapshot));
 }
 
 Status OnlineTrainer::Publish(std::unique_ptr<RewardModels> models) {
@@ -233,10 +389,14 @@ StatusOr<TrainingMetrics> OnlineTrainer::TrainNow(int updates,
   MutexLock lock(&mu_);
   AR3L_RETURN_IF_ERROR(LoadNewLabelsLocked());
   if (trainer_->pair_count() == 0) {
-    return FailedPreconditionError("session " + id_ + " has no labels to train on yet");
+    return FailedPreconditionError(
+        "session " + id_ + " has no labels to train on yet" +
+        (labels_audit_ != 0
+             ? " (" + std::to_string(labels_audit_.load()) + " held out as the audit set)"
+             : std::string()));
   }
   const uint64_t before = trainer_->metrics().updates;
-  AR3L_RETURN_IF_ERROR(TrainAndPublish(updates, should_stop));
+  AR3L_RETURN_IF_ERROR(TrainAndPublish(updates, should_stop, /*audit_now=*/true));
   const std::shared_ptr<const RewardModels> snapshot = models_->Load();
   if (snapshot->version() > last_checkpoint_version_) AR3L_RETURN_IF_ERROR(Checkpoint(*snapshot));
   const uint64_t done = trainer_->metrics().updates - before;
@@ -258,7 +418,7 @@ StatusOr<uint64_t> OnlineTrainer::ImportCheckpoint(const std::string& bytes) {
   trainer_ = std::move(*trainer);
   UseStoredTrainingFrames();
   last_label_id_ = 0;  // the new trainer starts with no pairs: reload every label
-  labels_loaded_ = 0;
+  ResetLoadedLabels();
   AR3L_RETURN_IF_ERROR(LoadNewLabelsLocked());
   auto snapshot = trainer_->Snapshot();
   const uint64_t version = snapshot->version();
@@ -285,6 +445,11 @@ void OnlineTrainer::AddCounters(SessionCounters* c) const {
   c->labels_loaded = labels_loaded_.load();
   c->train_updates = train_updates_.load();
   c->train_updates_dropped = train_updates_dropped_.load();
+  c->labels_audit = labels_audit_.load();
+  c->labels_with_ground_truth = labels_with_ground_truth_.load();
+  c->labels_agreeing_ground_truth = labels_agreeing_ground_truth_.load();
+  c->snapshots_promoted = snapshots_promoted_.load();
+  c->snapshots_refused = snapshots_refused_.load();
 }
 
 void OnlineTrainer::Warn(const std::string& event, const Status& status) const {

@@ -9,13 +9,26 @@
 // A round holds the trainer's lock; TrainNow and ImportCheckpoint take it too, so they wait
 // for a round and the worker waits for them. Reward calls never take it: they read the
 // published ModelSnapshot.
+//
+// The audit set: a label whose id hash (AuditSet::Holds) falls under audit_fraction is never
+// trained on; it is kept (its frames at the model input size, the newest kMaxAuditPairs) to
+// measure each snapshot. A snapshot is measured when the updates since the last measurement
+// reach 4N / (3 * batch_size) for N audit pairs, so that its forward passes over 2N frames stay
+// near a quarter of the training compute (an update is a forward and a backward pass, ~3
+// forwards, over 2 * batch_size frames); TrainNow always measures. The promotion gate
+// (settings.promotion_gate) publishes only measured snapshots, and refuses one whose audit
+// accuracy of either model is below the serving snapshot's, measured on the same audit set,
+// by more than promotion_margin; with fewer than kGateMinAuditPairs audit pairs it passes
+// every snapshot. A refused snapshot is never served; training goes on from its weights.
 #pragma once
 
 #include <atomic>
 #include <cstdint>
+#include <deque>
 #include <functional>
 #include <memory>
 #include <mutex>
+#include <optional>
 #include <string>
 #include <thread>
 #include <vector>
@@ -35,6 +48,12 @@
 namespace ar3l::reward {
 
 class PreferenceTrainer;
+
+// Which labels form a session's audit set: a hash of the label's query id (of its own id for an
+// inline pair) and the session's seed below `fraction`, so the choice survives restarts.
+struct AuditSet {
+  static bool Holds(const storage::TrainingLabelRef& label, uint64_t seed, double fraction);
+};
 
 class OnlineTrainer {
  public:
@@ -72,8 +91,12 @@ class OnlineTrainer {
   // Idempotent; repeats the first call's result.
   Status Shutdown();
 
-  // Fills labels_loaded, train_updates, train_updates_dropped.
+  // Fills labels_loaded, train_updates, train_updates_dropped, labels_audit, the teacher's
+  // ground-truth agreement and the promotion gate's decisions.
   void AddCounters(SessionCounters* counters) const;
+
+  static constexpr size_t kMaxAuditPairs = 1024;    // the newest; bounds memory and time
+  static constexpr size_t kGateMinAuditPairs = 20;  // fewer: the gate checks nothing
 
  private:
   // The worker's wake-ups; its own lock, so that waking and stopping never wait for a round.
@@ -107,8 +130,20 @@ class OnlineTrainer {
   // Reads stored frame `frame_id` and prepares it at the model input size as uint8 CHW
   // ([3, H, W]), as live frames are.
   Status LoadTrainingFrame(int64_t frame_id, uint8_t* chw) AR3L_REQUIRES(mu_);
-  // Publishes the updates run, if any: fewer than `updates` when `should_stop` said so.
-  Status TrainAndPublish(int updates, const std::function<bool()>& should_stop) AR3L_REQUIRES(mu_);
+  // Publishes the updates run, if any: fewer than `updates` when `should_stop` said so. The
+  // snapshot is measured on the audit set when due (always with `audit_now`), and under the
+  // promotion gate published only when measured and not worse (see above).
+  Status TrainAndPublish(int updates, const std::function<bool()>& should_stop, bool audit_now)
+      AR3L_REQUIRES(mu_);
+  // One loaded label into the trainer or the audit set, counted.
+  Status AddLabel(const storage::TrainingLabelRef& ref) AR3L_REQUIRES(mu_);
+  bool AuditDue() const AR3L_REQUIRES(mu_);
+  // The audit set's accuracy of `models` (at least one audit pair).
+  StatusOr<PairAccuracy> MeasureOnAudit(const RewardModels& models) AR3L_REQUIRES(mu_);
+  // The gate's decision on `candidate` (measured): true = publish. Counted and logged.
+  StatusOr<bool> PassesGate(const RewardModels& candidate) AR3L_REQUIRES(mu_);
+  // Forgets the audit set and the label counts (ImportCheckpoint reloads every label).
+  void ResetLoadedLabels() AR3L_REQUIRES(mu_);
   Status Publish(std::unique_ptr<RewardModels> models) AR3L_REQUIRES(mu_);
   Status Checkpoint(const RewardModels& models) AR3L_REQUIRES(mu_);
   void Warn(const std::string& event, const Status& status) const;
@@ -123,6 +158,21 @@ class OnlineTrainer {
   const std::function<uint64_t()> env_steps_;
 
   std::atomic<uint64_t> labels_loaded_{0}, train_updates_{0}, train_updates_dropped_{0};
+  std::atomic<uint64_t> labels_audit_{0}, labels_with_ground_truth_{0},
+      labels_agreeing_ground_truth_{0}, snapshots_promoted_{0}, snapshots_refused_{0};
+
+  // One held-out label: its frames as the trainer would see them ([3, H, W] uint8 each).
+  struct AuditPair {
+    std::vector<uint8_t> first, second;
+    int label = 0;
+  };
+  // The serving snapshot's audit accuracy, valid while the audit set and the version are
+  // the ones it was measured at.
+  struct ServingAudit {
+    uint64_t version = 0;
+    uint64_t audit_revision = 0;
+    PairAccuracy accuracy;
+  };
 
   Mutex mu_;  // held for a whole round, a TrainNow, an ImportCheckpoint
   std::unique_ptr<PreferenceTrainer> trainer_ AR3L_GUARDED_BY(mu_);
@@ -132,6 +182,10 @@ class OnlineTrainer {
   StepSchedule pair_schedule_ AR3L_GUARDED_BY(mu_);
   StepSchedule update_schedule_ AR3L_GUARDED_BY(mu_);
   uint64_t steps_seen_ AR3L_GUARDED_BY(mu_) = 0;
+  std::deque<AuditPair> audit_ AR3L_GUARDED_BY(mu_);  // oldest first
+  uint64_t audit_revision_ AR3L_GUARDED_BY(mu_) = 0;  // + 1 per change of audit_
+  uint64_t updates_since_audit_ AR3L_GUARDED_BY(mu_) = 0;
+  std::optional<ServingAudit> serving_audit_ AR3L_GUARDED_BY(mu_);
 
   Wake wake_;
   std::thread worker_;  // Start and Shutdown only

@@ -3,8 +3,8 @@
 //    in what form) for later queries;
 //  * SampleQueries, on the session's worker thread: draws pairs of kept frames and writes
 //    each pair, with both frames as the VLM will see them, as a PENDING query to storage.
-// A strategy (uniform today; disagreement or entropy based ones later) is one implementation;
-// the session only calls this interface. Implementations are thread-safe.
+// The session only calls this interface; the replay sampler below implements the uniform and
+// the active strategies. Implementations are thread-safe.
 #pragma once
 
 #include <cstdint>
@@ -13,6 +13,8 @@
 
 #include "common/image.h"
 #include "common/status.h"
+#include "services/reward/compute_pool.h"
+#include "services/reward/engine/model_snapshot.h"
 #include "services/reward/engine/pass_scoring.h"
 #include "services/reward/engine/session_counters.h"
 #include "services/reward/engine/session_settings.h"
@@ -31,18 +33,26 @@ class QuerySampler {
   // Writes up to `pairs` new queries (fewer when too few distinct frames are held). Returns a
   // storage error, which ends the round.
   virtual Status SampleQueries(uint64_t pairs) = 0;
-  // Fills queries_sampled and replay_*.
+  // Fills queries_sampled, queries_sampled_active, query_candidates_scored,
+  // query_scoring_seconds and replay_*.
   virtual void AddCounters(SessionCounters* counters) const = 0;
 };
 
-// The uniform strategy: each rewarded frame is kept with probability replay_keep_fraction in a
+// The replay sampler: each rewarded frame is kept with probability replay_keep_fraction in a
 // ReplayBuffer (raw frames compressed as PNG or JPEG at query_image_max_side, PNG/JPEG kept as
-// sent); the two frames of a query are drawn uniformly over the held (episode, step)
-// positions, a byte-identical pair drawn again (8 attempts per pair), and shrunk to
-// query_image_max_side. Draws are seeded by settings.model.seed.
-std::unique_ptr<QuerySampler> NewUniformQuerySampler(std::string session_id,
-                                                     const SessionSettings& settings,
-                                                     storage::Database* db, DecodeLimits decode,
-                                                     UnixMsClock clock);
+// sent). A query's two frames are drawn uniformly over the held (episode, step) positions (a
+// byte-identical pair is drawn again, 8 attempts per pair) and shrunk to query_image_max_side.
+// Under settings.query_strategy DISAGREEMENT or ENTROPY, each query is still uniform with
+// probability query_uniform_share; the others are chosen together: query_candidates uniform
+// candidate pairs per query, their distinct frames decoded at the model input size and encoded
+// by the current snapshot of `models` in one pass (on `pool` at background priority, so live
+// inference goes first), scored (candidate_scoring.h), and the highest-scoring distinct pairs
+// written, each with its strategy and score. Draws are seeded by settings.model.seed.
+// `models` is read only under an active strategy (it may be null under uniform).
+std::unique_ptr<QuerySampler> NewReplayQuerySampler(std::string session_id,
+                                                    const SessionSettings& settings,
+                                                    storage::Database* db, DecodeLimits decode,
+                                                    UnixMsClock clock, const ModelSnapshot* models,
+                                                    ComputePool* pool);
 
 }  // namespace ar3l::reward

@@ -25,6 +25,12 @@ struct SessionCounters {
   double env_reward_sum = 0;       // of observations that carried one
   uint64_t env_reward_frames = 0;  // observations that carried one
   uint64_t relabel_calls = 0, relabel_frames = 0, relabel_frame_errors = 0;
+  uint64_t queries_sampled_active = 0;   // chosen by an active strategy's score
+  uint64_t query_candidates_scored = 0;  // candidate pairs the active strategy scored
+  double query_scoring_seconds = 0;      // the worker's time spent scoring them
+  uint64_t labels_audit = 0;             // loaded labels held out of training
+  uint64_t labels_with_ground_truth = 0, labels_agreeing_ground_truth = 0;  // teacher accuracy
+  uint64_t snapshots_promoted = 0, snapshots_refused = 0;  // promotion gate decisions
 };
 
 // Thread-safe.

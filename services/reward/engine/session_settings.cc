@@ -42,7 +42,28 @@ Status ParseFlag(const std::string& key, const std::string& value, bool* flag) {
   return Status::Ok();
 }
 
+Status ParseQueryStrategy(const std::string& value, QueryStrategy* strategy) {
+  for (QueryStrategy s :
+       {QueryStrategy::kUniform, QueryStrategy::kDisagreement, QueryStrategy::kEntropy}) {
+    if (value == QueryStrategyName(s)) {
+      *strategy = s;
+      return Status::Ok();
+    }
+  }
+  return InvalidArgumentError("session settings: query_strategy='" + value +
+                              "' is not uniform, disagreement or entropy");
+}
+
 }  // namespace
+
+const char* QueryStrategyName(QueryStrategy strategy) {
+  switch (strategy) {
+    case QueryStrategy::kDisagreement: return "disagreement";
+    case QueryStrategy::kEntropy: return "entropy";
+    case QueryStrategy::kUniform: break;
+  }
+  return "uniform";
+}
 
 Status SessionSettings::Validate() const {
   if (goal.empty()) return InvalidArgumentError("config.goal: must not be empty");
@@ -94,6 +115,25 @@ Status SessionSettings::Validate() const {
   if (checkpoint_every_versions < 1) {
     return InvalidArgumentError("config.checkpoint_every_versions: must be >= 1");
   }
+  if (query_candidates < 1 || query_candidates > 100) {
+    return InvalidArgumentError("config.query_candidates: " + std::to_string(query_candidates) +
+                                " is outside 1..100");
+  }
+  if (!(query_uniform_share >= 0.0 && query_uniform_share <= 1.0)) {
+    return InvalidArgumentError("config.query_uniform_share: " + Shown(query_uniform_share) +
+                                " is outside [0, 1]");
+  }
+  if (!(audit_fraction >= 0.0 && audit_fraction <= 0.5)) {
+    return InvalidArgumentError("config.audit_fraction: " + Shown(audit_fraction) +
+                                " is outside [0, 0.5]");
+  }
+  if (!(promotion_margin >= 0.0 && promotion_margin <= 1.0)) {
+    return InvalidArgumentError("config.promotion_margin: " + Shown(promotion_margin) +
+                                " is outside [0, 1]");
+  }
+  if (promotion_gate && audit_fraction == 0.0) {
+    return InvalidArgumentError("config.promotion_gate: needs an audit set (audit_fraction is 0)");
+  }
   Status model_status = model.Validate();
   // ModelConfig's messages start with the field's name.
   if (!model_status.ok()) return InvalidArgumentError("config." + model_status.message());
@@ -119,12 +159,19 @@ std::string SessionSettings::ToText() const {
       << "query_image_jpeg_quality=" << query_image_jpeg_quality << '\n'
       << "checkpoint_every_versions=" << checkpoint_every_versions << '\n'
       << "keep_checkpoints=" << keep_checkpoints << '\n'
-      << "frozen=" << (frozen ? 1 : 0) << '\n';
+      << "frozen=" << (frozen ? 1 : 0) << '\n'
+      << "query_strategy=" << QueryStrategyName(query_strategy) << '\n'
+      << "query_candidates=" << query_candidates << '\n'
+      << "query_uniform_share=" << Number(query_uniform_share) << '\n'
+      << "audit_fraction=" << Number(audit_fraction) << '\n'
+      << "promotion_gate=" << (promotion_gate ? 1 : 0) << '\n'
+      << "promotion_margin=" << Number(promotion_margin) << '\n';
   return out.str();
 }
 
 StatusOr<SessionSettings> SessionSettings::FromText(const std::string& text) {
   SessionSettings s;
+  s.audit_fraction = 0;  // absent in settings stored before the audit set: none
   std::istringstream in(text);
   std::string line;
   while (std::getline(in, line)) {
@@ -178,6 +225,18 @@ StatusOr<SessionSettings> SessionSettings::FromText(const std::string& text) {
       parsed = ParseField(key, value, &s.query_image_jpeg_quality);
     } else if (key == "keep_checkpoints") {
       parsed = ParseField(key, value, &s.keep_checkpoints);
+    } else if (key == "query_strategy") {
+      parsed = ParseQueryStrategy(value, &s.query_strategy);
+    } else if (key == "query_candidates") {
+      parsed = ParseField(key, value, &s.query_candidates);
+    } else if (key == "query_uniform_share") {
+      parsed = ParseField(key, value, &s.query_uniform_share);
+    } else if (key == "audit_fraction") {
+      parsed = ParseField(key, value, &s.audit_fraction);
+    } else if (key == "promotion_gate") {
+      parsed = ParseFlag(key, value, &s.promotion_gate);
+    } else if (key == "promotion_margin") {
+      parsed = ParseField(key, value, &s.promotion_margin);
     } else {
       return InvalidArgumentError("session settings: unknown key '" + key + "'");
     }

@@ -11,6 +11,11 @@
 
 namespace ar3l::reward {
 
+// How the sampler chooses query pairs (SessionConfig.query_strategy).
+enum class QueryStrategy { kUniform, kDisagreement, kEntropy };
+// "uniform", "disagreement", "entropy" (as stored with each query).
+const char* QueryStrategyName(QueryStrategy strategy);
+
 struct SessionSettings {
   std::string goal;
   RewardRule rule;    // alpha 0.5, tau 0.52, k 16
@@ -29,6 +34,17 @@ struct SessionSettings {
   uint32_t checkpoint_every_versions = 10;
   uint32_t keep_checkpoints = 3;  // newest checkpoints kept in the database
   bool frozen = false;            // inference only: no sampling, no training
+
+  // Query selection (query_sampler.h): the strategy, candidate pairs scored per query, and the
+  // share of queries an active strategy still draws uniformly.
+  QueryStrategy query_strategy = QueryStrategy::kUniform;
+  uint32_t query_candidates = 10;
+  double query_uniform_share = 0.2;
+  // The audit set and the promotion gate (online_trainer.h). Settings stored before these
+  // existed read as audit_fraction 0 (no audit set), so restored sessions train as before.
+  double audit_fraction = 0.1;
+  bool promotion_gate = false;
+  double promotion_margin = 0.02;
 
   Status Validate() const;
   std::string ToText() const;  // "key=value" lines

@@ -23,6 +23,28 @@ Status CheckLabelerId(const std::string& labeler_id) {
                               " bytes; at most " + std::to_string(kMaxIdBytes));
 }
 
+StatusOr<QueryStrategy> QueryStrategyFromProto(int value, const std::string& field) {
+  switch (value) {
+    case v1::QUERY_STRATEGY_UNSPECIFIED:
+    case v1::QUERY_STRATEGY_UNIFORM: return QueryStrategy::kUniform;
+    case v1::QUERY_STRATEGY_DISAGREEMENT: return QueryStrategy::kDisagreement;
+    case v1::QUERY_STRATEGY_ENTROPY: return QueryStrategy::kEntropy;
+    default:
+      return InvalidArgumentError(field + ": " + std::to_string(value) +
+                                  " is not QUERY_STRATEGY_UNIFORM (1), _DISAGREEMENT (2) or "
+                                  "_ENTROPY (3)");
+  }
+}
+
+v1::QueryStrategy QueryStrategyToProto(QueryStrategy strategy) {
+  switch (strategy) {
+    case QueryStrategy::kDisagreement: return v1::QUERY_STRATEGY_DISAGREEMENT;
+    case QueryStrategy::kEntropy: return v1::QUERY_STRATEGY_ENTROPY;
+    case QueryStrategy::kUniform: break;
+  }
+  return v1::QUERY_STRATEGY_UNIFORM;
+}
+
 StatusOr<SessionSettings> SettingsFromProto(const v1::SessionConfig& c) {
   SessionSettings s;
   s.goal = c.goal();
@@ -79,6 +101,13 @@ StatusOr<SessionSettings> SettingsFromProto(const v1::SessionConfig& c) {
     s.checkpoint_every_versions = c.checkpoint_every_versions();
   if (c.keep_checkpoints() != 0) s.keep_checkpoints = c.keep_checkpoints();
   s.frozen = c.frozen();
+  AR3L_ASSIGN_OR_RETURN(s.query_strategy,
+                        QueryStrategyFromProto(c.query_strategy(), "config.query_strategy"));
+  if (c.query_candidates() != 0) s.query_candidates = c.query_candidates();
+  if (c.has_query_uniform_share()) s.query_uniform_share = c.query_uniform_share();
+  if (c.has_audit_fraction()) s.audit_fraction = c.audit_fraction();
+  s.promotion_gate = c.promotion_gate();
+  if (c.has_promotion_margin()) s.promotion_margin = c.promotion_margin();
   AR3L_RETURN_IF_ERROR(s.Validate());
   return s;
 }
@@ -113,6 +142,12 @@ v1::SessionConfig SettingsToProto(const SessionSettings& s) {
   c.set_checkpoint_every_versions(s.checkpoint_every_versions);
   c.set_keep_checkpoints(s.keep_checkpoints);
   c.set_frozen(s.frozen);
+  c.set_query_strategy(QueryStrategyToProto(s.query_strategy));
+  c.set_query_candidates(s.query_candidates);
+  c.set_query_uniform_share(s.query_uniform_share);
+  c.set_audit_fraction(s.audit_fraction);
+  c.set_promotion_gate(s.promotion_gate);
+  c.set_promotion_margin(s.promotion_margin);
   return c;
 }
 
@@ -158,6 +193,9 @@ void MetricsToProto(const TrainingMetrics& m, v1::TrainingMetrics* out) {
   out->set_absolute_accuracy(m.absolute_accuracy);
   out->set_relative_loss(m.relative_loss);
   out->set_relative_accuracy(m.relative_accuracy);
+  out->set_audit_pairs(m.audit_pairs);
+  out->set_audit_absolute_accuracy(m.audit_absolute_accuracy);
+  out->set_audit_relative_accuracy(m.audit_relative_accuracy);
 }
 
 StatusOr<storage::LabelSubmission> SubmissionFromProto(const v1::LabelRecord& record) {
@@ -285,6 +323,15 @@ void QueryToProto(const storage::LeasedQuery& leased, v1::Query* out) {
   }
   out->set_attempts(static_cast<uint32_t>(leased.query.attempts));
   out->set_status(v1::Query::LEASED);
+  const std::string& strategy = leased.query.selection.strategy;
+  if (strategy == "disagreement") {
+    out->set_selected_by(v1::QUERY_STRATEGY_DISAGREEMENT);
+  } else if (strategy == "entropy") {
+    out->set_selected_by(v1::QUERY_STRATEGY_ENTROPY);
+  } else if (strategy == "uniform") {
+    out->set_selected_by(v1::QUERY_STRATEGY_UNIFORM);
+  }  // "": stored before the column existed, UNSPECIFIED
+  if (leased.query.selection.score) out->set_selection_score(*leased.query.selection.score);
 }
 
 v1::Query::Status QueryStatusToProto(storage::QueryStatus status) {
@@ -314,6 +361,14 @@ v1::Counters CountersToProto(const SessionCounters& c,
   out.set_relabel_calls(c.relabel_calls);
   out.set_relabel_frames(c.relabel_frames);
   out.set_relabel_frame_errors(c.relabel_frame_errors);
+  out.set_queries_sampled_active(c.queries_sampled_active);
+  out.set_query_candidates_scored(c.query_candidates_scored);
+  out.set_query_scoring_seconds(c.query_scoring_seconds);
+  out.set_labels_audit(c.labels_audit);
+  out.set_labels_with_ground_truth(c.labels_with_ground_truth);
+  out.set_labels_agreeing_ground_truth(c.labels_agreeing_ground_truth);
+  out.set_snapshots_promoted(c.snapshots_promoted);
+  out.set_snapshots_refused(c.snapshots_refused);
   if (queries) {
     out.set_queries_pending(queries->pending);
     out.set_queries_leased(queries->leased);

@@ -26,6 +26,10 @@ namespace ar3l::reward::server {
 Status RequireSessionId(const std::string& id);
 Status CheckLabelerId(const std::string& labeler_id);
 
+// SessionConfig.query_strategy (an int, as an unknown enum value arrives); `field` names it.
+StatusOr<QueryStrategy> QueryStrategyFromProto(int value, const std::string& field);
+v1::QueryStrategy QueryStrategyToProto(QueryStrategy strategy);
+
 // Unset fields take the defaults documented in the proto; errors name the field.
 StatusOr<SessionSettings> SettingsFromProto(const v1::SessionConfig& config);
 v1::SessionConfig SettingsToProto(const SessionSettings& settings);

@@ -1,5 +1,6 @@
 #include "services/reward/server/service_metrics.h"
 
+#include <cmath>
 #include <vector>
 
 namespace ar3l::reward::server {
@@ -79,6 +80,54 @@ void ServiceMetrics::RegisterSessionFamilies(MetricsRegistry* registry, SessionM
               [](const Session& s) { return double(s.counters().train_updates_dropped); });
   per_session(MetricType::kCounter, "ar3l_labels_used", "Labels in each session's training set.",
               [](const Session& s) { return double(s.counters().labels_loaded); });
+  per_model("ar3l_audit_accuracy",
+            "Accuracy of the served models on the session's audit set (labels never trained on); "
+            "0 until measured.",
+            &TrainingMetrics::audit_absolute_accuracy, &TrainingMetrics::audit_relative_accuracy);
+  per_session(MetricType::kGauge, "ar3l_audit_pairs",
+              "Audit pairs the served models' audit accuracy was measured on.",
+              [](const Session& s) { return double(s.models()->metrics().audit_pairs); });
+  per_session(MetricType::kGauge, "ar3l_labels_audit",
+              "Labels held out as each session's audit set.",
+              [](const Session& s) { return double(s.counters().labels_audit); });
+  per_session(
+      MetricType::kGauge, "ar3l_teacher_accuracy",
+      "Share of labels agreeing with the frames' ground truth, over the labels whose frames "
+      "carry different ground truths (NaN when none do).",
+      [](const Session& s) {
+        const SessionCounters c = s.counters();
+        return c.labels_with_ground_truth == 0
+                   ? std::nan("")
+                   : double(c.labels_agreeing_ground_truth) / c.labels_with_ground_truth;
+      });
+  (void)registry->AddCallbackFamily(
+      MetricType::kCounter, "ar3l_queries_sampled_total",
+      "Queries sampled, by how they were chosen: the active strategy's score, or a uniform draw.",
+      {"session", "selected_by"}, [manager] {
+        std::vector<LabeledValue> out;
+        for (const auto& s : manager->List()) {
+          const SessionCounters c = s->counters();
+          out.push_back({{s->id(), "active"}, double(c.queries_sampled_active)});
+          out.push_back(
+              {{s->id(), "uniform"}, double(c.queries_sampled - c.queries_sampled_active)});
+        }
+        return out;
+      });
+  per_session(MetricType::kCounter, "ar3l_query_scoring_seconds_total",
+              "Time the session's worker spent scoring candidate query pairs.",
+              [](const Session& s) { return s.counters().query_scoring_seconds; });
+  (void)registry->AddCallbackFamily(
+      MetricType::kCounter, "ar3l_promotion_decisions_total",
+      "Snapshots the promotion gate checked on the audit set, by decision.",
+      {"session", "decision"}, [manager] {
+        std::vector<LabeledValue> out;
+        for (const auto& s : manager->List()) {
+          const SessionCounters c = s->counters();
+          out.push_back({{s->id(), "promoted"}, double(c.snapshots_promoted)});
+          out.push_back({{s->id(), "refused"}, double(c.snapshots_refused)});
+        }
+        return out;
+      });
 }
 
 void ServiceMetrics::CountCall(const char* rpc, const char* code,
