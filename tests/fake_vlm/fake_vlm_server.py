@@ -66,6 +66,8 @@ DEFAULT_CONFIG = {
     "enforce_token_cap": False,
     "known_models": None,
     "log_limit": 10000,
+    "position_bias": 0,
+    "position_bias_seed": 0,
 }
 
 CHATTY_VARIANTS = 7
@@ -142,6 +144,11 @@ def validate_config(cfg, base=None):
     for k in ("insufficient_quota", "malformed_json", "safety_block", "usage", "enforce_token_cap"):
         if not isinstance(out[k], bool):
             raise ConfigError("%s must be true or false" % k)
+    pb = out["position_bias"]
+    if not (_is_num(pb) and 0 <= pb <= 1):
+        raise ConfigError("position_bias must be a number in [0, 1]")
+    if not (_is_int(out["position_bias_seed"]) and out["position_bias_seed"] >= 0):
+        raise ConfigError("position_bias_seed must be an integer >= 0")
     km = out["known_models"]
     if km is not None and not (isinstance(km, list) and all(isinstance(m, str) for m in km)):
         raise ConfigError("known_models must be null or a list of strings")
@@ -337,6 +344,21 @@ def decide(cfg, truth):
         # invert the label: label-1 truth (second) -> first; label-0 truth (first or equal) -> second
         d = "first" if d == "second" else "second"
     return d
+
+
+def position_biased(cfg, images):
+    """True when this image pair gets the position-biased answer ("second").
+
+    A pure function of (seed, sha of Image 1, sha of Image 2): every turn of a conversation,
+    every retry and every concurrent copy of the same request agree, while the swapped pair
+    (sha2, sha1) is an independent draw. Deterministic for a given seed, whatever the order
+    in which requests arrive."""
+    p = cfg["position_bias"]
+    if p <= 0 or len(images) != 2:
+        return False
+    key = "%d:%s:%s" % (cfg["position_bias_seed"], images[0]["sha256"], images[1]["sha256"])
+    u = int.from_bytes(hashlib.sha256(key.encode()).digest()[:8], "big") / 2.0 ** 64
+    return u < p
 
 
 def make_answer(cfg, kind, decision, answer_index):
@@ -1328,8 +1350,12 @@ class Handler(http.server.BaseHTTPRequestHandler):
         if len(images) == 2:
             truth = st.dataset.lookup(images[0]["sha256"], images[1]["sha256"])
         decision = decide(cfg, truth)
+        biased = position_biased(cfg, images)
+        if biased:
+            decision = "second"  # "Image 2", whatever the images show
         entry["truth"] = truth
         entry["decision"] = decision
+        entry["position_biased"] = biased
         with st.lock:
             st.answered[provider] += 1
             n = st.answered[provider]

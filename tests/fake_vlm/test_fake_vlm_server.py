@@ -606,3 +606,57 @@ def test_concurrency(fake):
     s = fake.stats()
     assert s["max_concurrent"] >= 16, s["max_concurrent"]
     assert all(e["elapsed_ms"] >= 299 for e in s["log"])
+
+
+def test_position_bias(fake):
+    # Underneath: every unknown pair is "first" (digit 1); a biased answer is "Image 2".
+    fake.config(unknown_answer="first", position_bias=0.3, position_bias_seed=7)
+    pairs = [(b"\x89PNG-a-%d" % i * 30, b"\x89PNG-b-%d" % i * 30) for i in range(300)]
+
+    def answers(order=False, provider="gemini"):
+        out = []
+        for a, b in pairs:
+            if order:
+                a, b = b, a
+            st, _, r = fake.ask(provider, BUILD[provider](a, b, [S1]))
+            assert st == 200, r
+            out.append(answer_text(provider, r))
+        return out
+
+    first = answers()
+    assert set(first) <= {"1", "2"}
+    biased = first.count("2")
+    assert 60 <= biased <= 120, biased  # p = 0.3 of 300, binomial sd about 8
+    assert answers() == first  # deterministic: the same pair gets the same draw
+    assert answers(provider="openai") == first  # a function of the images, not the provider
+    swapped = answers(order=True)
+    both = sum(1 for x, y in zip(first, swapped) if x == y == "2")
+    assert both < biased  # the swapped pair is its own draw
+    log = fake.stats()["log"]
+    assert sum(1 for e in log if e["position_biased"]) == 3 * biased + swapped.count("2")
+    assert all(e["decision"] == "second" for e in log if e["position_biased"])
+    # Another seed, other draws; p = 0 and p = 1 are never and always.
+    fake.config(unknown_answer="first", position_bias=0.3, position_bias_seed=8)
+    assert answers() != first
+    fake.config(unknown_answer="first", position_bias=1)
+    assert set(answers()[:20]) == {"2"}
+    fake.config(unknown_answer="first")
+    assert set(answers()[:20]) == {"1"}
+
+
+def test_position_bias_multi_turn_agrees(fake):
+    # Every turn of a conversation sees the same images, so stage 1 and stage 2 agree.
+    fake.config(unknown_answer="first", position_bias=0.5, position_bias_seed=3)
+    for i in range(40):
+        a, b = b"\x89PNG-m-%d" % i * 30, b"\x89PNG-n-%d" % i * 30
+        opinion = answer_text("gemini", fake.ask("gemini", gemini_body(a, b, [S2_1]))[2])
+        digit = answer_text("gemini", fake.ask("gemini", gemini_body(a, b, [S2_1, S2_2ND], [opinion]))[2])
+        assert (digit == "2") == opinion.startswith("Image 2"), (opinion, digit)
+
+
+@pytest.mark.parametrize("cfg", [{"position_bias": -0.1}, {"position_bias": 1.5}, {"position_bias": "0.3"},
+                                 {"position_bias": True}, {"position_bias_seed": -1},
+                                 {"position_bias_seed": 1.5}])
+def test_position_bias_validation(fake, cfg):
+    st, _, r = fake.request("POST", "/_control/config", cfg)
+    assert st == 400 and "position_bias" in r["error"], r
