@@ -1,9 +1,10 @@
 # Tests of the labeler (services/labeler).
 find_package(nlohmann_json 3 REQUIRED)
 
-# Prompts, answer parsing, scripted teacher, wire formats, limits: no servers.
+# Prompts, answer parsing, scripted teacher, wire formats, limits, the double check's rule:
+# no servers.
 ar3l_add_test(labeler_unit_tests
-  SOURCES parsing_test.cc core_unit_test.cc
+  SOURCES parsing_test.cc core_unit_test.cc double_check_test.cc
   LIBS ar3l_labeler_core nlohmann_json::nlohmann_json)
 
 # The fake VLM server (tests/fake_vlm) as a process for C++ tests.

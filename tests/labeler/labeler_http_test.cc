@@ -416,6 +416,155 @@ TEST_F(LabelerHttpTest, TokensOfAFailedConversationCountAgainstTheBudget) {
   EXPECT_GT(labeler->budget().tokens(), 500u) << "the first turn's tokens were paid for";
 }
 
+// ---- the order-swapped double check ---------------------------------------------------------
+
+// A fake VLM that knows the truth of two pairs (a pair folder indexed by file hash): `first_`,
+// `second_` with label 1 (Image 2 better) and `other_first`, `other_second` with label 0.
+class DoubleCheckHttpTest : public LabelerHttpTest {
+ protected:
+  void SetUp() override {
+    LabelerHttpTest::SetUp();
+    other_first_ = Png(60);
+    other_second_ = Png(140);
+    const std::string root = dir_ + "/pairs";
+    WriteFile(root + "/task/1/00.png", first_);
+    WriteFile(root + "/task/1/01.png", second_);
+    WriteFile(root + "/task/0/10.png", other_first_);
+    WriteFile(root + "/task/0/11.png", other_second_);
+    truth_ =
+        std::make_unique<FakeVlm>(std::vector<std::string>{"--api-key", kKey, "--dataset", root});
+    ASSERT_TRUE(truth_->Start());
+  }
+
+  static void WriteFile(const std::string& path, const std::string& bytes) {
+    std::filesystem::create_directories(std::filesystem::path(path).parent_path());
+    std::ofstream(path, std::ios::binary) << bytes;
+  }
+
+  std::unique_ptr<Labeler> MakeChecked() {
+    BackendConfig backend = Backend("gemini");
+    backend.base_url = truth_->base_url();
+    LabelerOptions options;
+    options.double_check = true;
+    return Make({backend}, options);
+  }
+
+  PairRequest OtherPair(const std::string& style = "") {
+    PairRequest request = Pair(style);
+    request.first = View(other_first_);
+    request.second = View(other_second_);
+    return request;
+  }
+
+  std::string other_first_, other_second_;
+  std::unique_ptr<FakeVlm> truth_;
+};
+
+TEST_F(DoubleCheckHttpTest, ConsistentPairsAreLabelledWithTheSwappedAnswerMappedBack) {
+  auto labeler = MakeChecked();
+  auto second_better = labeler->LabelPair(Pair());
+  ASSERT_TRUE(second_better.ok()) << second_better.status().ToString();
+  ASSERT_TRUE(second_better->label.has_value()) << second_better->invalid_reason;
+  EXPECT_EQ(*second_better->label, 1);
+  EXPECT_TRUE(second_better->double_checked);
+  EXPECT_FALSE(second_better->inconsistent);
+  // Two conversations: as asked ("2") and swapped ("1": the same frame, now Image 1).
+  ASSERT_EQ(second_better->raw_answers.size(), 2u);
+  EXPECT_EQ(second_better->raw_answers[0], "[as asked: Image 1 = first, Image 2 = second]\n2");
+  EXPECT_EQ(second_better->raw_answers[1], "[swapped: Image 1 = second, Image 2 = first]\n1");
+  json stats = truth_->StatsWithLog(2);
+  ASSERT_EQ(stats["log"].size(), 2u);
+  EXPECT_EQ(stats["log"][0]["image_sha256"][0], Sha256Hex(first_));
+  EXPECT_EQ(stats["log"][1]["image_sha256"][0], Sha256Hex(second_));
+  EXPECT_EQ(stats["log"][1]["image_sha256"][1], Sha256Hex(first_));
+  EXPECT_EQ(second_better->input_tokens, stats["log"][0]["usage"][0].get<uint32_t>() +
+                                             stats["log"][1]["usage"][0].get<uint32_t>());
+  EXPECT_EQ(second_better->attempts, 2u);
+
+  // A two-turn prompt: four turns, the first one better in both orders.
+  auto first_better = labeler->LabelPair(OtherPair("S2"));
+  ASSERT_TRUE(first_better.ok()) << first_better.status().ToString();
+  EXPECT_EQ(first_better->label, 0) << first_better->invalid_reason;
+  EXPECT_EQ(first_better->raw_answers.size(), 4u);
+  EXPECT_EQ(truth_->total_requests(), 6);
+  EXPECT_EQ(labeler->counters().labels_second_better.load(), 1u);
+  EXPECT_EQ(labeler->counters().labels_first_better.load(), 1u);
+  EXPECT_EQ(labeler->counters().inconsistent_answers.load(), 0u);
+}
+
+TEST_F(DoubleCheckHttpTest, PositionBiasedAnswersAreInconsistentAndNeverLabelled) {
+  auto labeler = MakeChecked();
+  truth_->Configure({{"position_bias", 1.0}});  // "Image 2", whatever the images
+  for (const PairRequest& request : {Pair(), OtherPair()}) {
+    auto result = labeler->LabelPair(request);
+    ASSERT_TRUE(result.ok()) << result.status().ToString();
+    EXPECT_FALSE(result->label.has_value());
+    EXPECT_TRUE(result->inconsistent);
+    EXPECT_EQ(result->invalid_reason.rfind("inconsistent: as asked Image 2 better (label 1); "
+                                           "swapped Image 2 better (label 1)",
+                                           0),
+              0u)
+        << result->invalid_reason;
+    EXPECT_EQ(result->invalid_reason.find(kKey), std::string::npos);
+    EXPECT_EQ(result->raw_answers.size(), 2u);
+  }
+  EXPECT_EQ(labeler->counters().inconsistent_answers.load(), 2u);
+  EXPECT_EQ(labeler->counters().labels_second_better.load() +
+                labeler->counters().labels_first_better.load() +
+                labeler->counters().labels_equal.load(),
+            0u);
+  // Each conversation did give a label: the backend counts them, not the pair's fate.
+  EXPECT_EQ(labeler->backends()[0]->counters().labels.load(), 4u);
+  EXPECT_EQ(truth_->total_requests(), 4);
+}
+
+TEST_F(DoubleCheckHttpTest, BothConversationsComeFromTheCacheOnASecondRun) {
+  truth_->Configure({{"position_bias", 0.5}, {"position_bias_seed", 3}});
+  std::vector<PairResult> first_run;
+  {
+    auto labeler = MakeChecked();
+    for (const PairRequest& request : {Pair(), OtherPair()}) {
+      auto result = labeler->LabelPair(request);
+      ASSERT_TRUE(result.ok()) << result.status().ToString();
+      EXPECT_FALSE(result->cached);
+      first_run.push_back(*result);
+    }
+    EXPECT_EQ(labeler->counters().cache_misses.load(), 4u);
+  }
+  const int64_t asked = truth_->total_requests();
+  EXPECT_EQ(asked, 4);
+  // A restarted labeler on the same database: the same answers (inconsistent ones included:
+  // asking again would not change them), nothing sent to the VLM.
+  db_.reset();
+  auto labeler = MakeChecked();
+  for (size_t i = 0; i < 2; ++i) {
+    auto result = labeler->LabelPair(i == 0 ? Pair() : OtherPair());
+    ASSERT_TRUE(result.ok()) << result.status().ToString();
+    EXPECT_TRUE(result->cached);
+    EXPECT_EQ(result->latency_ms, 0u);
+    EXPECT_EQ(result->label, first_run[i].label);
+    EXPECT_EQ(result->inconsistent, first_run[i].inconsistent);
+    EXPECT_EQ(result->raw_answers, first_run[i].raw_answers);
+  }
+  EXPECT_EQ(labeler->counters().cache_hits.load(), 4u);
+  EXPECT_EQ(labeler->counters().cache_misses.load(), 0u);
+  EXPECT_EQ(truth_->total_requests(), asked);
+}
+
+TEST_F(DoubleCheckHttpTest, AnInvalidFirstAnswerIsNotAskedSwapped) {
+  auto labeler = MakeChecked();
+  truth_->Configure({{"mode", "garbage"}});
+  auto result = labeler->LabelPair(Pair());
+  ASSERT_TRUE(result.ok()) << result.status().ToString();
+  EXPECT_FALSE(result->label.has_value());
+  EXPECT_FALSE(result->inconsistent);
+  EXPECT_TRUE(result->double_checked);
+  EXPECT_EQ(result->invalid_reason.rfind("unparseable", 0), 0u) << result->invalid_reason;
+  ASSERT_EQ(result->raw_answers.size(), 1u);
+  EXPECT_EQ(result->raw_answers[0].rfind("[as asked: ", 0), 0u);
+  EXPECT_EQ(truth_->total_requests(), 1);
+}
+
 TEST_F(LabelerHttpTest, BadRequestsAreInvalidArguments) {
   auto labeler = Make({Backend("gemini")}, {}, /*cache=*/false);
   PairRequest empty_goal = Pair();

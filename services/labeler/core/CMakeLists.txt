@@ -5,6 +5,7 @@ add_library(ar3l_labeler_core
   answer_parser.cc
   backends.cc
   cli_options.cc
+  double_check.cc
   http_client.cc
   labeler.cc
   limits.cc

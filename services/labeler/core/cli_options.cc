@@ -198,6 +198,16 @@ CommonFlags::CommonFlags(FlagSet* set) {
   set->Add("max-tokens", IntFlag("max-tokens", 0, INT64_MAX,
                                  [&l](int64_t v) { l.max_tokens = static_cast<uint64_t>(v); }));
   set->Add("db", TextFlag(&options_.db));
+  set->AddSwitch("double-check", [&l](const std::string& value) -> Status {
+    // A config file says "double-check = true"; anything but a clear yes or no is a mistake
+    // worth stopping for (a silent "off" would halve the cost and the label quality unseen).
+    if (value == "true" || value == "false") {
+      l.double_check = value == "true";
+      return Status::Ok();
+    }
+    return InvalidArgumentError("--double-check: \"" + value +
+                                "\" is not true or false (the bare flag means true)");
+  });
 }
 
 StatusOr<CommonOptions> CommonFlags::Finish() {
@@ -273,6 +283,9 @@ Labeler:
   --max-queries N           VLM query budget (default 0 = none)
   --max-tokens N            token budget, input + output (default 0 = none)
   --db PATH                 response cache and batch results (default ./ar3l-labeler.db; off = none)
+  --double-check            ask every pair in both orders, keep the label only when the answers
+                            agree after swapping; otherwise no label ("inconsistent: ...").
+                            Two conversations per pair (default off)
   --config FILE             name = value lines, read before the other flags
 )";
 }

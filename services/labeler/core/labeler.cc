@@ -6,6 +6,7 @@
 
 #include "common/codec.h"
 #include "services/labeler/core/answer_parser.h"
+#include "services/labeler/core/double_check.h"
 #include "storage/database.h"
 
 namespace ar3l::labeler {
@@ -206,26 +207,26 @@ void Labeler::CountLabel(const PairResult& result) {
     counters_.labels_equal.fetch_add(1);
 }
 
-StatusOr<PairResult> Labeler::LabelPair(const PairRequest& request) {
+StatusOr<Labeler::PreparedPair> Labeler::Prepare(const PairRequest& request) const {
   AR3L_RETURN_IF_ERROR(ValidateGoal(request.goal, options_.max_goal_bytes));
-  Backend* backend = backends_.front().get();
+  PreparedPair pair;
+  pair.backend = backends_.front().get();
   if (!request.backend.empty()) {
-    backend = nullptr;
+    pair.backend = nullptr;
     for (const auto& candidate : backends_) {
-      if (candidate->config().kind == request.backend) backend = candidate.get();
+      if (candidate->config().kind == request.backend) pair.backend = candidate.get();
     }
-    if (backend == nullptr) {
+    if (pair.backend == nullptr) {
       return InvalidArgumentError("backend: this labeler has no backend \"" + request.backend +
                                   "\"");
     }
   }
-  const BackendConfig& config = backend->config();
-  PromptStyle style = config.prompt_style;
+  pair.style = pair.backend->config().prompt_style;
   if (!request.prompt_style.empty()) {
     StatusOr<PromptStyle> parsed = ParsePromptStyle(request.prompt_style);
     if (!parsed.ok())
       return Status(parsed.status().code(), "prompt_style: " + parsed.status().message());
-    style = *parsed;
+    pair.style = *parsed;
   }
   for (const auto& [name, value] :
        {std::pair{"ground_truth_first", request.ground_truth_first},
@@ -233,25 +234,56 @@ StatusOr<PairResult> Labeler::LabelPair(const PairRequest& request) {
     if (value && !std::isfinite(*value))
       return InvalidArgumentError(std::string(name) + ": not finite");
   }
-  StatusOr<VlmImage> first = PrepareImage(request.first, "first");
-  if (!first.ok()) return first.status();
-  StatusOr<VlmImage> second = PrepareImage(request.second, "second");
-  if (!second.ok()) return second.status();
+  AR3L_ASSIGN_OR_RETURN(pair.first, PrepareImage(request.first, "first"));
+  AR3L_ASSIGN_OR_RETURN(pair.second, PrepareImage(request.second, "second"));
+  return pair;
+}
 
+StatusOr<PairResult> Labeler::LabelPair(const PairRequest& request) {
+  AR3L_ASSIGN_OR_RETURN(const PreparedPair pair, Prepare(request));
   counters_.in_flight.fetch_add(1);
   struct InFlight {
     std::atomic<int64_t>& gauge;
     ~InFlight() { gauge.fetch_sub(1); }
   } in_flight{counters_.in_flight};
 
+  StatusOr<PairResult> result = AskOnce(request, pair, /*swapped=*/false);
+  if (result.ok() && options_.double_check) {
+    result = DoubleCheck(request, pair, std::move(*result));
+  }
+  if (result.ok()) CountLabel(*result);
+  return result;
+}
+
+StatusOr<PairResult> Labeler::DoubleCheck(const PairRequest& request, const PreparedPair& pair,
+                                          PairResult asked) {
+  // An answer without a label gives the pair none whatever the other order says: do not pay
+  // for the second conversation.
+  if (!asked.label) return MarkOrder(std::move(asked), /*swapped=*/false);
+  AR3L_ASSIGN_OR_RETURN(const PairResult swapped, AskOnce(request, pair, /*swapped=*/true));
+  if (!swapped.label) return SwappedInvalid(asked, swapped);
+  PairResult combined = CombineOrders(asked, swapped);
+  if (combined.inconsistent) counters_.inconsistent_answers.fetch_add(1);
+  return combined;
+}
+
+StatusOr<PairResult> Labeler::AskOnce(const PairRequest& request, const PreparedPair& pair,
+                                      bool swapped) {
+  Backend* backend = pair.backend;
+  const BackendConfig& config = backend->config();
+  const PromptStyle style = pair.style;
+  const VlmImage& first = swapped ? pair.second : pair.first;
+  const VlmImage& second = swapped ? pair.first : pair.second;
   PairResult result;
   result.source_backend = config.kind;
   result.model = config.model;
   result.prompt_style = PromptStyleName(style);
   const bool is_vlm = config.kind != "scripted";
   const bool use_cache = is_vlm && cache_ != nullptr;
+  // The swapped question has its own key (the images' hashes in the other order), so both
+  // conversations are cached and a rerun asks neither.
   const std::string key =
-      use_cache ? CacheKey(config, style, request.goal, *first, *second) : std::string();
+      use_cache ? CacheKey(config, style, request.goal, first, second) : std::string();
   std::optional<InFlightTicket> ticket;
   if (use_cache && !request.bypass_cache) {
     // The same pair asked twice at once is asked of the VLM once: later callers wait for the
@@ -259,7 +291,6 @@ StatusOr<PairResult> Labeler::LabelPair(const PairRequest& request) {
     while (true) {
       if (FromCache(key, style, result)) {
         counters_.cache_hits.fetch_add(1);
-        CountLabel(result);
         return result;
       }
       ticket.reset();
@@ -277,11 +308,11 @@ StatusOr<PairResult> Labeler::LabelPair(const PairRequest& request) {
 
   PairTask task;
   task.goal = request.goal;
-  task.first = &*first;
-  task.second = &*second;
+  task.first = &first;
+  task.second = &second;
   task.prompt_style = style;
-  task.ground_truth_first = request.ground_truth_first;
-  task.ground_truth_second = request.ground_truth_second;
+  task.ground_truth_first = swapped ? request.ground_truth_second : request.ground_truth_first;
+  task.ground_truth_second = swapped ? request.ground_truth_first : request.ground_truth_second;
   task.cancel = request.cancel;
   task.budget = &budget_;
   const auto started = std::chrono::steady_clock::now();
@@ -301,7 +332,6 @@ StatusOr<PairResult> Labeler::LabelPair(const PairRequest& request) {
   result.attempts = answer->attempts;
   backend->counters().latency_ms_sum.fetch_add(result.latency_ms);
   (result.label ? backend->counters().labels : backend->counters().invalid_answers).fetch_add(1);
-  CountLabel(result);
   if (use_cache) {
     storage::VlmCacheEntry entry;
     entry.answer = EncodeCachedAnswer(*answer);

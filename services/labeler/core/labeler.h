@@ -35,6 +35,9 @@ struct LabelerOptions {
   uint64_t max_queries = 0;  // VLM queries this run may make; 0 = no cap
   uint64_t max_tokens = 0;   // input + output tokens this run may use; 0 = no cap
   size_t max_goal_bytes = 4096;
+  // Ask every pair in both orders and keep the label only when the answers agree
+  // (services/labeler/core/double_check.h). Two conversations per pair, each cached.
+  bool double_check = false;
 };
 
 struct PairRequest {
@@ -61,6 +64,10 @@ struct PairResult {
   uint32_t output_tokens = 0;
   bool cached = false;
   uint32_t attempts = 0;
+  // Asked in both orders (--double-check); raw_answers holds both, each marked with its order.
+  bool double_checked = false;
+  // The two orders disagreed: no label, invalid_reason starts "inconsistent:".
+  bool inconsistent = false;
 };
 
 // Labeler-wide counters (the pull loop fills the reward-server ones).
@@ -77,6 +84,7 @@ struct LabelerCounters {
   std::atomic<uint64_t> labels_second_better{0};
   std::atomic<uint64_t> labels_first_better{0};
   std::atomic<uint64_t> labels_equal{0};
+  std::atomic<uint64_t> inconsistent_answers{0};  // double check: the orders disagreed
 };
 
 class Labeler {
@@ -88,7 +96,8 @@ class Labeler {
                                                    std::vector<BackendConfig> backends,
                                                    storage::Database* cache);
 
-  // Labels one pair (see LabelerService.LabelPair for the error codes). Thread-safe.
+  // Labels one pair (see LabelerService.LabelPair for the error codes); with
+  // options().double_check in both orders. Thread-safe.
   StatusOr<PairResult> LabelPair(const PairRequest& request);
 
   const LabelerOptions& options() const { return options_; }
@@ -129,6 +138,20 @@ class Labeler {
     bool owner;
   };
   InFlightTicket TakeTicket(const std::string& key, const std::atomic<bool>* cancel);
+  // A request checked and its images prepared for the API.
+  struct PreparedPair {
+    Backend* backend = nullptr;
+    PromptStyle style = PromptStyle::kS1;
+    VlmImage first;
+    VlmImage second;
+  };
+  StatusOr<PreparedPair> Prepare(const PairRequest& request) const;
+  // One conversation about the pair, in the given order (`swapped`: second as Image 1): the
+  // cache, the budget, the backend. Counts no label (LabelPair does, once per pair).
+  StatusOr<PairResult> AskOnce(const PairRequest& request, const PreparedPair& pair, bool swapped);
+  // The swapped question after `asked`, and the double-checked result.
+  StatusOr<PairResult> DoubleCheck(const PairRequest& request, const PreparedPair& pair,
+                                   PairResult asked);
   // Fills `result` from the cache; false on a miss.
   bool FromCache(const std::string& key, PromptStyle style, PairResult& result);
 

@@ -105,6 +105,8 @@ grpc::Status LabelerServiceImpl::LabelPair(grpc::ServerContext* context,
         response->set_output_tokens(result->output_tokens);
         response->set_cached(result->cached);
         response->set_attempts(result->attempts);
+        response->set_double_checked(result->double_checked);
+        response->set_inconsistent(result->inconsistent);
       }
     }
   }
@@ -143,6 +145,8 @@ void StatsToProto(const Labeler& labeler, v1::LabelerStats* out) {
   out->set_max_tokens(labeler.budget().max_tokens());
   out->set_budget_exhausted(labeler.budget().exhausted());
   out->set_budget_reason(labeler.budget().reason());
+  out->set_double_check(labeler.options().double_check);
+  out->set_inconsistent_answers(c.inconsistent_answers.load());
   for (const auto& backend : labeler.backends()) {
     const BackendCounters& b = backend->counters();
     v1::BackendStats* stats = out->add_backends();
@@ -179,6 +183,9 @@ void RegisterLabelerMetrics(const Labeler* labeler, MetricsRegistry* metrics) {
       [c] { return double(c->cache_hits.load()); });
   add(MetricType::kCounter, "ar3l_labeler_cache_misses_total", "Answers not in the cache.",
       [c] { return double(c->cache_misses.load()); });
+  add(MetricType::kCounter, "ar3l_labeler_inconsistent_answers_total",
+      "Pairs whose two orders disagreed under --double-check (given no label).",
+      [c] { return double(c->inconsistent_answers.load()); });
   add(MetricType::kGauge, "ar3l_labeler_in_flight", "Pairs being labelled right now.",
       [c] { return double(c->in_flight.load()); });
   add(MetricType::kGauge, "ar3l_labeler_budget_exhausted", "1 once a budget cap was reached.",

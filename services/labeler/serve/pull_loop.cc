@@ -188,6 +188,14 @@ void PullLoop::Handle(Work& work) {
     return;
   }
   if (!result->label) {
+    // A failed attempt (release = false), inconsistent answers too: with the response cache a
+    // new lease gets the same two answers, so the server's attempt cap must end the query
+    // (FAILED) instead of it going round forever.
+    if (result->inconsistent) {
+      Log("info", "inconsistent_answers",
+          "\"query_id\":" + std::to_string(query.id) +
+              ",\"reason\":" + JsonQuoted(result->invalid_reason));
+    }
     GiveBack(work.server, {{query.id, result->invalid_reason}});
     return;
   }
