@@ -333,6 +333,73 @@ TEST_F(LabelerBatchTest, EvalAsksAgainWhenTheImageSettingsChange) {
   EXPECT_EQ(ReadJson(File("results.json"))["overall"]["accuracy"], 1.0);
 }
 
+// The order-swapped double check against a position-biased fake (oracle underneath): every
+// accepted label is right, the biased answers are recorded as inconsistent (invalid, error
+// "inconsistent: ..."), and the report gives acceptance and requests per accepted label.
+TEST_F(LabelerBatchTest, EvalDoubleCheckDropsPositionBiasedAnswers) {
+  fake_->Configure({{"position_bias", 0.5}, {"position_bias_seed", 1}});
+  const std::vector<std::string> flags = {"--tasks", "CartPole-v1"};
+  CommandResult plain = Eval("gemini", flags, "plain.json");
+  ASSERT_EQ(plain.exit_code, 0) << plain.err;
+  const json single = ReadJson(File("plain.json"))["overall"];
+  EXPECT_LT(single["accuracy"].get<double>(), 0.9);  // about 1 - p / 2
+  EXPECT_EQ(single["acceptance_rate"], 1.0);
+  EXPECT_EQ(single["requests_per_accepted_label"], 1.0);
+  EXPECT_EQ(single["inconsistent"], 0);
+  EXPECT_FALSE(ReadJson(File("plain.json"))["double_check"].get<bool>());
+
+  std::vector<std::string> checked_flags = flags;
+  checked_flags.push_back("--double-check");
+  CommandResult checked = Eval("gemini", checked_flags, "checked.json");
+  ASSERT_EQ(checked.exit_code, 0) << checked.err;
+  const json results = ReadJson(File("checked.json"));
+  EXPECT_TRUE(results["double_check"].get<bool>());
+  const json overall = results["overall"];
+  const int64_t labelled = overall["labelled"].get<int64_t>();
+  const int64_t inconsistent = overall["inconsistent"].get<int64_t>();
+  EXPECT_GT(inconsistent, 20);  // about p of 100
+  EXPECT_GT(labelled, 20);
+  EXPECT_EQ(labelled + inconsistent, 100);
+  EXPECT_EQ(overall["invalid"], inconsistent);
+  EXPECT_EQ(overall["accepted_accuracy"], 1.0);
+  EXPECT_DOUBLE_EQ(overall["acceptance_rate"].get<double>(), labelled / 100.0);
+  EXPECT_EQ(overall["vlm_requests"], 200);  // two S1 conversations per pair
+  EXPECT_DOUBLE_EQ(overall["requests_per_accepted_label"].get<double>(), 200.0 / labelled);
+  EXPECT_NE(checked.err.find(std::to_string(inconsistent) + " of the invalid inconsistent"),
+            std::string::npos)
+      << checked.err;
+  // Its own job (the plain one stays), each row with both orders' answers, marked.
+  const std::vector<storage::BatchLabelRow> rows =
+      Rows("eval:" + fs::canonical(kPairs).string() + ":gemini:gemini-2.0-flash:S1:double-check");
+  ASSERT_EQ(rows.size(), 100u);
+  for (const storage::BatchLabelRow& row : rows) {
+    const json answers = json::parse(row.raw_answers);
+    ASSERT_EQ(answers.size(), 2u) << row.item_key;
+    EXPECT_EQ(answers[0].get<std::string>().rfind("[as asked: ", 0), 0u) << row.raw_answers;
+    EXPECT_EQ(answers[1].get<std::string>().rfind("[swapped: ", 0), 0u) << row.raw_answers;
+    if (row.status == storage::BatchItemStatus::kInvalid) {
+      EXPECT_EQ(row.error.rfind("inconsistent: ", 0), 0u) << row.error;
+      EXPECT_FALSE(row.label.has_value());
+    } else {
+      // Right: label 1 for truth 1; 0, or -1 for the set's identical frames, for truth 0.
+      ASSERT_TRUE(row.label.has_value() && row.truth.has_value());
+      EXPECT_EQ(*row.label == 1, *row.truth == 1) << row.item_key;
+    }
+  }
+  // A rerun asks nothing: the results are stored, and both orders are in the cache.
+  const int64_t asked = Requests();
+  CommandResult rerun = Eval("gemini", checked_flags, "rerun.json");
+  ASSERT_EQ(rerun.exit_code, 0) << rerun.err;
+  EXPECT_NE(rerun.err.find("100 already done"), std::string::npos) << rerun.err;
+  EXPECT_EQ(ReadJson(File("rerun.json"))["overall"], overall);
+  CommandResult again =
+      Eval("gemini", {"--tasks", "CartPole-v1", "--double-check", "--job", "x"}, "again.json");
+  ASSERT_EQ(again.exit_code, 0) << again.err;
+  EXPECT_EQ(ReadJson(File("again.json"))["overall"]["cached"], 100);
+  EXPECT_EQ(Requests(), asked);
+  ExpectNoKeyAnywhere();
+}
+
 // ---- batch ------------------------------------------------------------------------------------
 
 TEST_F(LabelerBatchTest, BatchResumesWithoutAskingAgain) {
@@ -626,6 +693,14 @@ TEST_F(LabelerBatchTest, UsageErrorsExitTwoAndHelpExitsZero) {
   EXPECT_EQ(Run({"batch", "--dataset", kPairs, "--from-db", db(), "--session", "s"}).exit_code, 2);
   EXPECT_EQ(Run({"batch", "--db", db()}).exit_code, 2);  // nothing to do
   EXPECT_EQ(Run({"batch", "--dataset", kPairs, "--in-flight", "0"}).exit_code, 2);
+  for (const std::string command : {"batch", "eval", "serve"}) {
+    CommandResult bad = Run({command, "--double-check=maybe"});
+    EXPECT_EQ(bad.exit_code, 2) << command << ": " << bad.err;
+    EXPECT_NE(bad.err.find("--double-check: \"maybe\" is not true or false"), std::string::npos)
+        << command << ": " << bad.err;
+    CommandResult help = Run({command, "--help"});
+    EXPECT_NE(help.out.find("--double-check"), std::string::npos) << command;
+  }
 }
 
 }  // namespace

@@ -38,7 +38,8 @@ std::string Help() {
          SourceFlagsHelp(true) +
          RunFlagsHelp(
              "batch:<source>:<backend>:<model>:<prompt>, the source being the\n"
-             "                            dataset path or db:<path>:<session>:seed<S>") +
+             "                            dataset path or db:<path>:<session>:seed<S>;\n"
+             "                            :double-check appended with --double-check") +
          R"(Push (inline pairs with their images, IngestLabels; items a session accepted are not sent
 to it again):
   --push ADDRESS            host:port of the reward server
@@ -171,7 +172,8 @@ int RunBatch(const std::vector<std::string>& args) {
     reward_db = std::move(*opened);
   }
   const std::string job = batch.run.job.empty()
-                              ? DefaultJobName(kCommand, batch.source, common.backends.front())
+                              ? DefaultJobName(kCommand, batch.source, common.backends.front(),
+                                               common.labeler.double_check)
                               : batch.run.job;
 
   int code = 0;

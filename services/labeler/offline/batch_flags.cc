@@ -135,13 +135,13 @@ StatusOr<std::vector<BatchItem>> LoadItems(const SourceFlags& source,
 }
 
 std::string DefaultJobName(const std::string& prefix, const SourceFlags& source,
-                           const BackendConfig& backend) {
+                           const BackendConfig& backend, bool double_check) {
   const std::string where = source.from_db.empty()
                                 ? AbsolutePath(source.dataset)
                                 : "db:" + AbsolutePath(source.from_db) + ":" + source.session +
                                       ":seed" + std::to_string(source.seed);
   return prefix + ":" + where + ":" + backend.kind + ":" + backend.model + ":" +
-         PromptStyleName(backend.prompt_style);
+         PromptStyleName(backend.prompt_style) + (double_check ? ":double-check" : "");
 }
 
 std::optional<int> ParseCommandStart(const std::string& command,

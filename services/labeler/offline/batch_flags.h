@@ -62,9 +62,10 @@ StatusOr<std::unique_ptr<storage::Database>> OpenLabelerDatabase(const std::stri
 StatusOr<std::vector<BatchItem>> LoadItems(const SourceFlags& source, storage::Database* reward_db);
 
 // "<prefix>:<source>:<backend>:<model>:<prompt>", the source being the absolute dataset path
-// or "db:<absolute path>:<session>:seed<S>".
+// or "db:<absolute path>:<session>:seed<S>"; ":double-check" appended with `double_check`, so
+// that results with and without it live side by side.
 std::string DefaultJobName(const std::string& prefix, const SourceFlags& source,
-                           const BackendConfig& backend);
+                           const BackendConfig& backend, bool double_check = false);
 
 // The start both commands share: declares --help and the backend/labeler flags on `set`
 // (which holds the command's own), splits `args`, answers --help (prints `help`), applies the

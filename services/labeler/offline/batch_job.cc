@@ -79,6 +79,8 @@ std::string AnswerSettings(const Labeler& labeler) {
                              {"max_image_side", options.max_image_side},
                              {"reencode_as", ImageEncodingName(options.reencode_as)},
                              {"jpeg_quality", options.jpeg_quality}};
+  // Only when on, so that results stored before the flag existed stay valid.
+  if (options.double_check) settings["double_check"] = true;
   if (backend.kind == "scripted") {
     const ScriptedTeacherOptions& scripted = backend.scripted;
     settings["scripted"] = {{"beta", scripted.beta},
@@ -122,6 +124,7 @@ class RunState {
       case BatchItemStatus::kInvalid: ++summary_.invalid; break;
       case BatchItemStatus::kFailed: ++summary_.failed; break;
     }
+    if (IsInconsistentRow(row)) ++summary_.inconsistent;
     if (row.cached) ++summary_.cached;
     summary_.input_tokens += static_cast<uint64_t>(row.input_tokens);
     summary_.output_tokens += static_cast<uint64_t>(row.output_tokens);
@@ -341,13 +344,20 @@ StatusOr<JobSummary> RunLabelJob(const std::vector<BatchItem>& items, Labeler& l
   return summary;
 }
 
+bool IsInconsistentRow(const BatchLabelRow& row) {
+  return row.status == BatchItemStatus::kInvalid && row.error.rfind(kInconsistentPrefix, 0) == 0;
+}
+
 std::string SummaryLine(const std::string& title, const std::string& job,
                         const JobSummary& summary) {
   const double rate = summary.seconds > 0 ? summary.finished() / summary.seconds : 0;
   std::ostringstream line;
   line << title << " \"" << job << "\": " << summary.items << " items: " << summary.labelled
        << " labelled, " << summary.invalid << " invalid, " << summary.failed << " failed ("
-       << summary.cached << " cached) this run; " << summary.already_done << " already done; ";
+       << summary.cached << " cached";
+  if (summary.inconsistent > 0)
+    line << "; " << summary.inconsistent << " of the invalid inconsistent";
+  line << ") this run; " << summary.already_done << " already done; ";
   if (summary.stale > 0) line << summary.stale << " asked again (settings changed); ";
   line << summary.not_run << " not run; " << std::fixed << std::setprecision(1) << summary.seconds
        << " s, " << rate << " pairs/s; tokens " << summary.input_tokens << " in, "

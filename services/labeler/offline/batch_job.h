@@ -38,6 +38,7 @@ struct JobSummary {
   uint64_t labelled = 0;
   uint64_t invalid = 0;
   uint64_t failed = 0;
+  uint64_t inconsistent = 0;  // of `invalid`: the double check's two orders disagreed
   uint64_t cached = 0;
   uint64_t input_tokens = 0;
   uint64_t output_tokens = 0;
@@ -71,6 +72,11 @@ std::string SummaryLine(const std::string& title, const std::string& job,
 // failure `error` with the backend's identity from `backend`.
 storage::BatchLabelRow MakeRow(const std::string& job, size_t ordinal, const BatchItem& item,
                                const BackendConfig& backend, const StatusOr<PairResult>& result);
+
+// How an item whose double check disagreed is stored: status invalid, the error (the
+// labeler's invalid reason) starting with this.
+inline constexpr char kInconsistentPrefix[] = "inconsistent:";
+bool IsInconsistentRow(const storage::BatchLabelRow& row);
 
 // The labels' prediction for accuracy (the paper's y_hat = max(y - 1, 0) for S1 answers):
 // label 1 (Image 2 better) predicts 1; label 0 and -1 (equal/unsure) predict 0.

@@ -37,7 +37,8 @@ std::string Help() {
          "label 1 -> 1, label 0 or -1 -> 0 (S1: y_hat = max(y - 1, 0)); an invalid answer or a\n"
          "failed query counts as wrong. Results are stored like `batch` results, so a rerun\n"
          "resumes and repeated questions come from the response cache.\n\n" +
-         SourceFlagsHelp(false) + RunFlagsHelp("eval:<dataset path>:<backend>:<model>:<prompt>") +
+         SourceFlagsHelp(false) +
+         RunFlagsHelp("eval:<dataset path>:<backend>:<model>:<prompt>[:double-check]") +
          R"(Report:
   --out FILE                results JSON (required): overall.accuracy, tasks.<task>.accuracy, ...
   --markdown FILE           Markdown table (default: --out with the extension .md)
@@ -98,6 +99,7 @@ Status Report(const EvalFlags& eval, const CommonOptions& common, const std::str
   context.backend = backend.kind;
   context.model = backend.model;
   context.prompt_style = PromptStyleName(backend.prompt_style);
+  context.double_check = common.labeler.double_check;
   context.stop_reason = summary.stop_reason;
   context.wall_time_s = summary.seconds;
   context.finished_this_run = summary.finished();
@@ -109,11 +111,15 @@ Status Report(const EvalFlags& eval, const CommonOptions& common, const std::str
   const AccuracyStats& all = report.overall;
   std::fprintf(
       stderr,
-      "eval: accuracy %.4f over %llu items (invalid %llu, failed %llu, not run %llu); "
-      "wrote %s and %s\n",
+      "eval: accuracy %.4f over %llu items (invalid %llu, of them inconsistent %llu; failed "
+      "%llu, not run %llu); accepted %.4f, accuracy of accepted labels %.4f, %.2f requests per "
+      "accepted label; wrote %s and %s\n",
       all.accuracy().value_or(0.0), static_cast<unsigned long long>(all.n),
-      static_cast<unsigned long long>(all.invalid), static_cast<unsigned long long>(all.failed),
-      static_cast<unsigned long long>(report.not_run), eval.out.c_str(), eval.markdown.c_str());
+      static_cast<unsigned long long>(all.invalid),
+      static_cast<unsigned long long>(all.inconsistent),
+      static_cast<unsigned long long>(all.failed), static_cast<unsigned long long>(report.not_run),
+      all.acceptance_rate().value_or(0.0), all.accepted_accuracy().value_or(0.0),
+      all.requests_per_accepted_label().value_or(0.0), eval.out.c_str(), eval.markdown.c_str());
   return Status::Ok();
 }
 
@@ -138,7 +144,8 @@ int RunEval(const std::vector<std::string>& args) {
   StatusOr<std::unique_ptr<storage::Database>> db = OpenLabelerDatabase(common.db);
   if (!db.ok()) return RuntimeError(kCommand, db.status().ToString());
   const std::string job = eval.run.job.empty()
-                              ? DefaultJobName(kCommand, eval.source, common.backends.front())
+                              ? DefaultJobName(kCommand, eval.source, common.backends.front(),
+                                               common.labeler.double_check)
                               : eval.run.job;
 
   StatusOr<JobSummary> summary = Label(eval, common, job, *items, **db);

@@ -20,6 +20,12 @@ std::optional<double> Ratio(uint64_t numerator, uint64_t denominator) {
 
 json Number(const std::optional<double>& value) { return value ? json(*value) : json(nullptr); }
 
+// Model turns answered for a row: the length of its stored raw answers (a JSON array).
+uint64_t ModelTurns(const std::string& raw_answers) {
+  const json turns = json::parse(raw_answers, nullptr, false);
+  return turns.is_array() ? turns.size() : 0;
+}
+
 json StatsJson(const AccuracyStats& s) {
   return json{{"n", s.n},
               {"correct", s.correct},
@@ -38,6 +44,11 @@ json StatsJson(const AccuracyStats& s) {
               {"invalid_rate", Number(Ratio(s.invalid, s.n))},
               {"failed", s.failed},
               {"failed_rate", Number(Ratio(s.failed, s.n))},
+              {"inconsistent", s.inconsistent},
+              {"accepted_accuracy", Number(s.accepted_accuracy())},
+              {"acceptance_rate", Number(s.acceptance_rate())},
+              {"vlm_requests", s.vlm_requests},
+              {"requests_per_accepted_label", Number(s.requests_per_accepted_label())},
               {"cached", s.cached},
               {"latency_ms_total", s.latency_ms_total},
               {"latency_ms_mean", Number(Ratio(s.latency_ms_total, s.timed))},
@@ -64,7 +75,9 @@ std::string MarkdownRow(const std::string& name, const AccuracyStats& s) {
          " | " + Fixed(s.label_1_accuracy(), "%.3f") + " | " + Fixed(s.label_0_accuracy(), "%.3f") +
          " | " + std::to_string(s.tp) + " | " + std::to_string(s.fp) + " | " +
          std::to_string(s.tn) + " | " + std::to_string(s.fn) + " | " + std::to_string(s.invalid) +
-         " | " + std::to_string(s.failed) + " | " +
+         " | " + std::to_string(s.failed) + " | " + std::to_string(s.inconsistent) + " | " +
+         Fixed(s.acceptance_rate(), "%.3f") + " | " + Fixed(s.accepted_accuracy(), "%.3f") + " | " +
+         Fixed(s.requests_per_accepted_label(), "%.2f") + " | " +
          Fixed(Ratio(s.latency_ms_total, s.timed), "%.0f") + " | " +
          std::to_string(s.input_tokens) + " | " + std::to_string(s.output_tokens) + " |\n";
 }
@@ -78,6 +91,7 @@ void AccuracyStats::Add(const BatchLabelRow& row, int truth) {
   input_tokens += static_cast<uint64_t>(row.input_tokens);
   output_tokens += static_cast<uint64_t>(row.output_tokens);
   if (row.cached) ++cached;
+  vlm_requests += ModelTurns(row.raw_answers);
   if (row.status == BatchItemStatus::kFailed) {
     ++failed;
     return;
@@ -88,6 +102,7 @@ void AccuracyStats::Add(const BatchLabelRow& row, int truth) {
   }
   if (row.status == BatchItemStatus::kInvalid || !row.label) {
     ++invalid;
+    if (IsInconsistentRow(row)) ++inconsistent;
     return;
   }
   ++labelled;
@@ -110,6 +125,11 @@ std::optional<double> AccuracyStats::label_1_accuracy() const {
 }
 std::optional<double> AccuracyStats::label_0_accuracy() const {
   return Ratio(correct_label_0, n_label_0);
+}
+std::optional<double> AccuracyStats::accepted_accuracy() const { return Ratio(correct, labelled); }
+std::optional<double> AccuracyStats::acceptance_rate() const { return Ratio(labelled, n); }
+std::optional<double> AccuracyStats::requests_per_accepted_label() const {
+  return Ratio(vlm_requests, labelled);
 }
 
 EvalReport BuildEvalReport(const std::vector<BatchItem>& items,
@@ -157,6 +177,7 @@ std::string EvalReportJson(const EvalReport& report, const EvalContext& context)
       {"backend", context.backend},
       {"model", context.model},
       {"prompt_style", context.prompt_style},
+      {"double_check", context.double_check},
       {"items", report.items},
       {"not_run", report.not_run},
       {"complete", report.not_run == 0 && context.stop_reason.empty()},
@@ -176,9 +197,12 @@ std::string EvalReportJson(const EvalReport& report, const EvalContext& context)
 std::string EvalReportMarkdown(const EvalReport& report, const EvalContext& context) {
   std::string text = "# Label accuracy: " + Cell(context.backend) +
                      (context.model.empty() ? "" : " " + Cell(context.model)) + ", prompt " +
-                     Cell(context.prompt_style) + "\n\n";
+                     Cell(context.prompt_style) +
+                     (context.double_check ? ", double check (both orders)" : "") + "\n\n";
   text += "Dataset `" + context.dataset + "`, job `" + context.job + "`. Predicted class: label " +
-          "1 -> 1, label 0 or -1 -> 0. Invalid answers and failed queries count as wrong.\n";
+          "1 -> 1, label 0 or -1 -> 0. Invalid answers and failed queries count as wrong in "
+          "`accuracy`; `accepted acc` is over the labelled items only, `accepted` their share, "
+          "`requests/label` model turns answered per accepted label.\n";
   if (report.not_run > 0 || !context.stop_reason.empty()) {
     text += "\n**Incomplete:** " + std::to_string(report.not_run) + " of " +
             std::to_string(report.items) + " items not run" +
@@ -186,8 +210,10 @@ std::string EvalReportMarkdown(const EvalReport& report, const EvalContext& cont
   }
   text +=
       "\n| task | n | accuracy | label-1 acc | label-0 acc | tp | fp | tn | fn | invalid | "
-      "failed | mean latency ms | input tokens | output tokens |\n"
-      "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n";
+      "failed | inconsistent | accepted | accepted acc | requests/label | mean latency ms | "
+      "input tokens | output tokens |\n"
+      "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+      "\n";
   for (const auto& [name, stats] : report.tasks) text += MarkdownRow(name, stats);
   text += MarkdownRow("overall", report.overall);
   return text;

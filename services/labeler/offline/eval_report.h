@@ -7,6 +7,12 @@
 // invalid answer (unparseable, safety block) or a failed query has no prediction and counts as
 // wrong; both are also counted on their own. The confusion counts (positive = class 1) cover
 // answered items only.
+//
+// For the double check (and any run that leaves items unlabelled) the report also gives the
+// accuracy of the accepted labels alone (correct / labelled), the acceptance rate (labelled /
+// n) and the requests per accepted label: model turns answered (one HTTP request each, retries
+// not counted; a cached answer counts what it cost when it was asked, so a rerun reports the
+// same figure) over labelled items.
 #pragma once
 
 #include <cstdint>
@@ -33,7 +39,9 @@ struct AccuracyStats {
   uint64_t answered_equal = 0;   // label -1
   uint64_t labelled = 0;
   uint64_t invalid = 0;
+  uint64_t inconsistent = 0;  // of `invalid`: the double check's orders disagreed
   uint64_t failed = 0;
+  uint64_t vlm_requests = 0;  // model turns answered, both orders of a double check
   uint64_t cached = 0;
   uint64_t latency_ms_total = 0;
   uint64_t timed = 0;  // answered, not from the cache: what latency_ms_total covers
@@ -45,6 +53,9 @@ struct AccuracyStats {
   std::optional<double> accuracy() const;
   std::optional<double> label_1_accuracy() const;
   std::optional<double> label_0_accuracy() const;
+  std::optional<double> accepted_accuracy() const;  // correct / labelled
+  std::optional<double> acceptance_rate() const;    // labelled / n
+  std::optional<double> requests_per_accepted_label() const;
 };
 
 struct EvalReport {
@@ -64,6 +75,7 @@ struct EvalContext {
   std::string backend;
   std::string model;
   std::string prompt_style;
+  bool double_check = false;
   std::string stop_reason;  // empty when the run finished
   double wall_time_s = 0;   // of this run
   uint64_t finished_this_run = 0;
@@ -71,15 +83,16 @@ struct EvalContext {
 
 // The results JSON, pretty-printed:
 //   {"protocol", "prediction", "invalid_counts_as_wrong": true, "failed_counts_as_wrong": true,
-//    "job", "dataset", "backend", "model", "prompt_style",
+//    "job", "dataset", "backend", "model", "prompt_style", "double_check",
 //    "items", "not_run", "complete", "stop_reason" (null when finished),
 //    "wall_time_s", "finished_this_run", "pairs_per_s" (this run),
 //    "overall": {STATS, "mean_task_accuracy"}, "tasks": {"<task>": {STATS}, ...}}
 // STATS: n (labelled + invalid + failed), correct, accuracy, n_label_1, label_1_accuracy,
 // n_label_0, label_0_accuracy, confusion {tp, fp, tn, fn} (answered items; positive = class
 // 1), answers {second_better, first_better, equal}, labelled, invalid, invalid_rate, failed,
-// failed_rate, cached, latency_ms_total, latency_ms_mean (answered items not from the cache),
-// input_tokens, output_tokens. Ratios with a zero denominator are null.
+// failed_rate, inconsistent, accepted_accuracy, acceptance_rate, vlm_requests,
+// requests_per_accepted_label, cached, latency_ms_total, latency_ms_mean (answered items not from
+// the cache), input_tokens, output_tokens. Ratios with a zero denominator are null.
 std::string EvalReportJson(const EvalReport& report, const EvalContext& context);
 // One row per task plus the overall row.
 std::string EvalReportMarkdown(const EvalReport& report, const EvalContext& context);
