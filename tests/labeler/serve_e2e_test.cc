@@ -1,16 +1,20 @@
 // `ar3l-labeler serve` end to end: a real reward server, a real labeler process (scripted
 // teacher, or the fake VLM through the gemini and openai backends) and a trainer-like client
 // stepping RingWorld envs. Labels flow into the session and its model version advances; a
-// labeler killed mid-lease loses nothing; LabelerService answers LabelPair and stats.
-#include <gtest/gtest.h>
-
+// labeler killed mid-lease loses nothing; LabelerService answers LabelPair and stats; with
+// --double-check, inconsistent answers go back (FailQueries) and are never labelled.
 #include <grpcpp/grpcpp.h>
+#include <gtest/gtest.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
+#include <unistd.h>
 
 #include <thread>
 
 #include "ar3l/v1/labeler_service.grpc.pb.h"
 #include "clients/cpp/reward_client.h"
 #include "clients/cpp/reward_stream.h"
+#include "storage/database.h"
 #include "tests/client/server_process.h"
 #include "tests/client/test_frames.h"
 #include "tests/labeler/fake_vlm.h"
@@ -43,6 +47,22 @@ class LabelerStub {
  private:
   std::unique_ptr<v1::LabelerService::Stub> stub_;
 };
+
+// A loopback port free right now (for --metrics-listen, which writes no port file).
+int FreePort() {
+  const int fd = socket(AF_INET, SOCK_STREAM, 0);
+  sockaddr_in address = {};
+  address.sin_family = AF_INET;
+  address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  socklen_t length = sizeof(address);
+  if (fd < 0 || bind(fd, reinterpret_cast<sockaddr*>(&address), sizeof(address)) != 0 ||
+      getsockname(fd, reinterpret_cast<sockaddr*>(&address), &length) != 0) {
+    if (fd >= 0) close(fd);
+    return 0;
+  }
+  close(fd);
+  return ntohs(address.sin_port);
+}
 
 ServerProcessOptions LabelerOptions(std::vector<std::string> args) {
   ServerProcessOptions options;
@@ -211,6 +231,81 @@ TEST_F(ServeTest, FakeVlmThroughGeminiAndOpenAiBackends) {
     EXPECT_EQ(labeler.Stop(), 0);
     EXPECT_EQ(labeler.ReadLog().find(kKey), std::string::npos) << "the API key leaked into logs";
   }
+}
+
+// --double-check against a VLM that always answers "Image 2" (a pure position bias): every
+// pair is inconsistent and none is labelled. Each goes back with FailQueries, reason
+// "inconsistent: ...", as a failed attempt, so the server's attempt cap ends it (FAILED); the
+// repeat leases are answered from the cache, both orders, and cost nothing.
+TEST_F(ServeTest, DoubleCheckGivesInconsistentAnswersBackAndNeverLabelsThem) {
+  FakeVlm fake({"--api-key", kKey});
+  ASSERT_TRUE(fake.Start());
+  fake.Configure({{"mode", "always_second"}});
+  CreateSession("biased");
+  const int metrics_port = FreePort();
+  ASSERT_GT(metrics_port, 0);
+  ServerProcess labeler(
+      LabelerOptions({"--reward-server", reward_.address(), "--session", "biased", "--backend",
+                      "gemini", "--model", "gemini-2.0-flash", "--base-url", fake.base_url(),
+                      "--api-key-env", "AR3L_TEST_VLM_KEY", "--double-check", "--lease-wait-ms",
+                      "200", "--metrics-listen", "127.0.0.1:" + std::to_string(metrics_port)}));
+  ASSERT_TRUE(labeler.Start());
+  Run("biased", 4, 200, 7);  // ~40 queries
+  auto all_failed = [&] {
+    const v1::Counters c = Counters("biased");
+    return c.queries_sampled() >= 35 && c.queries_failed() == c.queries_sampled();
+  };
+  ASSERT_TRUE(WaitFor(all_failed)) << Counters("biased").DebugString() << labeler.ReadLog();
+  // The sampler may run behind the steps on a busy machine: once more after a pause, so the
+  // figures below are final.
+  std::this_thread::sleep_for(std::chrono::milliseconds(1500));
+  ASSERT_TRUE(WaitFor(all_failed)) << Counters("biased").DebugString() << labeler.ReadLog();
+  const v1::Counters counters = Counters("biased");
+  const uint64_t sampled = counters.queries_sampled();
+  EXPECT_EQ(counters.labels(), 0u);
+  EXPECT_EQ(counters.queries_labelled(), 0u);
+
+  LabelerStub stub(labeler.address());
+  const v1::LabelerStats stats = stub.Stats();
+  EXPECT_TRUE(stats.double_check());
+  EXPECT_EQ(stats.labels_accepted(), 0u);
+  // Three attempts per query (the server's cap), each one inconsistent.
+  EXPECT_EQ(stats.inconsistent_answers(), 3 * sampled);
+  EXPECT_EQ(stats.queries_failed(), stats.inconsistent_answers());
+  // Two lookups per attempt; only the first attempt of a distinct pair asks the VLM, in both
+  // orders.
+  EXPECT_EQ(stats.cache_hits() + stats.cache_misses(), 2 * 3 * sampled);
+  EXPECT_LE(stats.cache_misses(), 2 * sampled);
+  EXPECT_EQ(fake.total_requests(), int64_t(stats.cache_misses()));
+
+  labeler::HttpClient http({});
+  auto metrics = http.Get("http://127.0.0.1:" + std::to_string(metrics_port) + "/metrics");
+  ASSERT_TRUE(metrics.ok()) << metrics.status().ToString();
+  EXPECT_NE(
+      metrics->body.find("ar3l_labeler_inconsistent_answers_total " + std::to_string(3 * sampled)),
+      std::string::npos)
+      << metrics->body;
+
+  // The reason is the query's last error on the server.
+  EXPECT_EQ(labeler.Stop(), 0);
+  EXPECT_EQ(reward_.Stop(), 0);
+  auto db = storage::Database::Open(reward_.db_path());
+  ASSERT_TRUE(db.ok()) << db.status().ToString();
+  int checked = 0;
+  for (int64_t id = 1; checked < static_cast<int>(sampled) && id < 1000; ++id) {
+    auto query = (*db)->queries().Get(id);
+    if (!query.ok() || query->session_id != "biased") continue;
+    ++checked;
+    EXPECT_EQ(query->status, storage::QueryStatus::kFailed) << id;
+    EXPECT_EQ(query->attempts, 3) << id;
+    EXPECT_EQ(query->last_error.rfind("inconsistent: as asked Image 2 better (label 1); swapped "
+                                      "Image 2 better (label 1)",
+                                      0),
+              0u)
+        << query->last_error;
+  }
+  EXPECT_EQ(checked, static_cast<int>(sampled));
+  EXPECT_EQ(labeler.ReadLog().find(kKey), std::string::npos) << "the API key leaked into logs";
 }
 
 TEST_F(ServeTest, AKilledLabelerLosesNothing) {
