@@ -23,7 +23,10 @@ class FakeVlm {
   ::testing::AssertionResult Start();
   std::string base_url() const { return "http://127.0.0.1:" + std::to_string(process_.port()); }
 
-  // Replaces the behaviour config (see tests/fake_vlm/README.md). Fails the test on error.
+  // Replaces the behaviour config (see tests/fake_vlm/README.md), e.g. {{"mode", "garbage"}}
+  // or a position bias under the oracle: {{"position_bias", 0.3}, {"position_bias_seed", 1}}
+  // ("Image 2" for 30 % of the ordered image pairs, whatever they show). Fails the test on
+  // error.
   void Configure(const nlohmann::json& config);
   // Clears counters and the request log.
   void Reset();
