@@ -527,7 +527,10 @@ def test_train_export_import(client: ar3l.RewardClient, make_session: Any) -> No
 
     trained = session.train(20)
     assert trained.model_version == 1 and trained.metrics.updates == 20
-    assert trained.metrics.labels_used == 40 and trained.metrics.absolute_loss > 0
+    # The default audit set (10%) is held out of training and measures the version Train made.
+    assert trained.metrics.audit_pairs > 0
+    assert trained.metrics.labels_used + trained.metrics.audit_pairs == 40
+    assert trained.metrics.absolute_loss > 0
     assert session.model_info().model_version == 1
 
     checkpoint = session.export_checkpoint()

@@ -18,6 +18,9 @@ namespace ar3l::reward {
 namespace {
 
 constexpr int kSampleAttempts = 8;
+// Active queries scored per encoder pass: at most 2 * 16 * query_candidates frames (320 at the
+// default 10; 27 MB of floats at 84 x 84), however many queries a round owes.
+constexpr uint64_t kActiveQueriesPerPass = 16;
 
 class ReplayQuerySampler : public QuerySampler {
  public:
@@ -45,8 +48,10 @@ class ReplayQuerySampler : public QuerySampler {
     std::vector<ReplayFrame> frames;
     std::vector<CandidatePair> pairs;  // rows of `frames`
   };
-  // Up to `pairs` uniform queries; the active ones are chosen by SampleActive.
+  // Up to `pairs` uniform queries.
   Status SampleUniform(uint64_t pairs);
+  // Up to `pairs` queries, the best-scoring of pairs * query_candidates candidates scored in
+  // one encoder pass.
   Status SampleActive(uint64_t pairs);
   // One uniform pair of distinct, not byte-identical frames; false when 8 attempts found none
   // (too few distinct frames held).
@@ -126,7 +131,11 @@ Status ReplayQuerySampler::SampleQueries(uint64_t pairs) {
     }
   }
   AR3L_RETURN_IF_ERROR(SampleUniform(pairs - active));
-  return SampleActive(active);
+  if (models_ == nullptr) return SampleUniform(active);  // no models to score with
+  for (uint64_t done = 0; done < active; done += kActiveQueriesPerPass) {
+    AR3L_RETURN_IF_ERROR(SampleActive(std::min(kActiveQueriesPerPass, active - done)));
+  }
+  return Status::Ok();
 }
 
 bool ReplayQuerySampler::DrawPair(ReplayFrame* first, ReplayFrame* second) {

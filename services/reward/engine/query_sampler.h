@@ -48,7 +48,8 @@ class QuerySampler {
 // by the current snapshot of `models` in one pass (on `pool` at background priority, so live
 // inference goes first), scored (candidate_scoring.h), and the highest-scoring distinct pairs
 // written, each with its strategy and score. Draws are seeded by settings.model.seed.
-// `models` is read only under an active strategy (it may be null under uniform).
+// At most 16 active queries are scored per encoder pass. `models` is read only under an active
+// strategy (null: active queries are drawn uniformly).
 std::unique_ptr<QuerySampler> NewReplayQuerySampler(std::string session_id,
                                                     const SessionSettings& settings,
                                                     storage::Database* db, DecodeLimits decode,
