@@ -74,6 +74,9 @@ def main() -> int:
                     "final_progress": r["per_seed"][i],
                     "labels_total": r["labels_used_per_seed"][i],
                     "queries_sampled": r["queries_sampled_per_seed"][i],
+                    "queries_sampled_active": r["queries_sampled_active_per_seed"][i],
+                    "query_scoring_seconds": r["query_scoring_seconds_per_seed"][i],
+                    "reward_server_cpu_s": results["cpu_s"]["reward_server"],
                 })  # fmt: skip
             log(table(rows[-len(r["seeds"]):]))
     out = Path(args.out)

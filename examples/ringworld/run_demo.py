@@ -573,6 +573,9 @@ def collect_counters(run: Run, client: Any) -> None:
         "queries_failed": c.queries_failed,
         "labels": c.labels,
         "train_updates": c.train_updates,
+        "queries_sampled_active": c.queries_sampled_active,
+        "query_candidates_scored": c.query_candidates_scored,
+        "query_scoring_seconds": round(c.query_scoring_seconds, 3),
     }
     run.labels_used = int(stats.training.labels_used)
     run.model_version = int(stats.model_version)
@@ -646,6 +649,10 @@ def summarize(runs: List[Run], config: DemoConfig, lab: Optional[Any], wall_s: f
             "vlm_queries_per_seed": [vlm_queries(r) for r in group],
             "queries_sampled_per_seed": [r.counters["queries_sampled"] for r in group],
             "train_updates_per_seed": [r.counters["train_updates"] for r in group],
+            "query_scoring_seconds_per_seed": [r.counters["query_scoring_seconds"] for r in group],
+            "queries_sampled_active_per_seed": [
+                r.counters["queries_sampled_active"] for r in group
+            ],
             "model_version_per_seed": [r.model_version for r in group],
             "greedy_policy_per_seed": [r.policy for r in group],
             "reward_model_per_seed": [r.reward_model for r in group],

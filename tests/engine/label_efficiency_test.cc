@@ -4,8 +4,10 @@
 // publishes it).
 #include <gtest/gtest.h>
 
+#include <chrono>
 #include <filesystem>
 #include <string>
+#include <thread>
 #include <tuple>
 #include <vector>
 
@@ -140,7 +142,7 @@ TEST_F(LabelEfficiencyTest, ActiveStrategiesAreDeterministicPerSeedAndRecordThei
     models.Publish(std::shared_ptr<const RewardModels>(std::move(*fresh)));
     auto sampler = NewReplayQuerySampler("s1", settings, db, DecodeLimits{},
                                          [] { return int64_t{1000}; }, &models, nullptr);
-    for (int t = 0; t < ar3l::testing::kRingPositions; ++t) sampler->Admit(Obs(t, t), {});
+    for (int t = 0; t < ar3l::testing::kRingPositions; ++t) sampler->Admit(Obs(t, t), {}, nullptr);
     EXPECT_TRUE(sampler->SampleQueries(4).ok());
     SessionCounters c;
     sampler->AddCounters(&c);
@@ -180,6 +182,38 @@ TEST_F(LabelEfficiencyTest, ActiveStrategiesAreDeterministicPerSeedAndRecordThei
   for (const auto& q : uniform) {
     EXPECT_EQ(std::get<2>(q), "uniform");
     EXPECT_FALSE(std::get<3>(q).has_value());
+  }
+}
+
+// Through a session, the sampler scores candidates from the model-size frames the encoders
+// saw when rewarding them (no decoding of the stored PNGs).
+TEST_F(LabelEfficiencyTest, ASessionSamplesActivelyFromTheFramesItRewarded) {
+  SessionSettings settings = Settings();
+  settings.query_strategy = QueryStrategy::kDisagreement;
+  settings.query_uniform_share = 0;
+  settings.pairs_per_1000_steps = 200;
+  storage::Database* db = NewDb("session");
+  auto session = Open(db, "s1", settings);
+  ASSERT_NE(session, nullptr);
+  for (int t = 0; t < 60; ++t) {
+    for (const auto& r : session->ComputeRewards({Obs(t, t % ar3l::testing::kRingPositions)})) {
+      ASSERT_TRUE(r.ok()) << r.status().ToString();
+    }
+  }
+  SessionCounters c;
+  for (int i = 0; i < 400; ++i) {  // the worker samples every 50 ms
+    c = session->counters();
+    if (c.queries_sampled >= 12) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  EXPECT_EQ(c.queries_sampled, 12u);  // 60 steps at 200 per 1000
+  EXPECT_EQ(c.queries_sampled_active, 12u);
+  EXPECT_GE(c.query_candidates_scored, 100u);
+  auto leased = db->queries().Lease({std::string("s1"), 100, 60000, "test"}, 2);
+  ASSERT_TRUE(leased.ok());
+  for (const auto& q : *leased) {
+    EXPECT_EQ(q.query.selection.strategy, "disagreement");
+    EXPECT_NE(q.first.frame.data, q.second.frame.data);
   }
 }
 

@@ -71,7 +71,7 @@ TEST_F(QuerySamplerTest, KeepsTheKeepFractionAndSamplesDistinctShrunkPairs) {
   sampler->AddCounters(&empty);
   EXPECT_EQ(empty.queries_sampled, 0u);
 
-  for (int t = 0; t < 6; ++t) sampler->Admit(Obs(t, t % 3), RewardValues{});
+  for (int t = 0; t < 6; ++t) sampler->Admit(Obs(t, t % 3), RewardValues{}, nullptr);
   SessionCounters held;
   sampler->AddCounters(&held);
   EXPECT_EQ(held.replay_frames, 6u);
@@ -96,7 +96,7 @@ TEST_F(QuerySamplerTest, KeepsTheKeepFractionAndSamplesDistinctShrunkPairs) {
 TEST_F(QuerySamplerTest, AKeepFractionOfZeroKeepsNothing) {
   settings_.replay_keep_fraction = 0.0;
   auto sampler = Sampler();
-  for (int t = 0; t < 20; ++t) sampler->Admit(Obs(t, t % 3), RewardValues{});
+  for (int t = 0; t < 20; ++t) sampler->Admit(Obs(t, t % 3), RewardValues{}, nullptr);
   SessionCounters c;
   sampler->AddCounters(&c);
   EXPECT_EQ(c.replay_frames, 0u);

@@ -11,6 +11,7 @@
 
 #include "common/mutex.h"
 #include "services/reward/engine/candidate_scoring.h"
+#include "services/reward/engine/frame_intake.h"
 #include "services/reward/engine/replay_buffer.h"
 #include "services/reward/engine/stored_frames.h"
 
@@ -38,7 +39,8 @@ class ReplayQuerySampler : public QuerySampler {
         keep_rng_(settings.model.seed * 31 + 1),
         pair_rng_(settings.model.seed * 31 + 2) {}
 
-  void Admit(const ObservationView& obs, const RewardValues& rewards) override;
+  void Admit(const ObservationView& obs, const RewardValues& rewards,
+             const uint8_t* model_rgb) override;
   Status SampleQueries(uint64_t pairs) override;
   void AddCounters(SessionCounters* counters) const override;
 
@@ -85,7 +87,8 @@ class ReplayQuerySampler : public QuerySampler {
   std::mt19937_64 pair_rng_ AR3L_GUARDED_BY(mu_);  // SampleQueries' draws
 };
 
-void ReplayQuerySampler::Admit(const ObservationView& obs, const RewardValues&) {
+void ReplayQuerySampler::Admit(const ObservationView& obs, const RewardValues&,
+                               const uint8_t* model_rgb) {
   {
     MutexLock lock(&mu_);
     if (std::uniform_real_distribution<double>(0, 1)(keep_rng_) >= settings_.replay_keep_fraction) {
@@ -117,6 +120,12 @@ void ReplayQuerySampler::Admit(const ObservationView& obs, const RewardValues&) 
   if (!size.ok()) return;
   frame.width = size->width;
   frame.height = size->height;
+  if (model_rgb != nullptr && settings_.query_strategy != QueryStrategy::kUniform) {
+    // 6.9 KB at 48 x 48, 21 KB at 84 x 84: decoding the compressed frame again for every
+    // candidate draw cost the worker more than the encoders did (RingWorld, 256 x 256 PNGs).
+    frame.model_rgb.assign(reinterpret_cast<const char*>(model_rgb),
+                           3ull * settings_.model.input_width * settings_.model.input_height);
+  }
   MutexLock lock(&mu_);
   replay_.Add(std::move(frame));
 }
@@ -192,13 +201,24 @@ StatusOr<std::vector<double>> ReplayQuerySampler::Score(const Candidates& candid
   const std::shared_ptr<const RewardModels> snapshot = models_->Load();
   const ModelConfig& mc = snapshot->config();
   const size_t floats = size_t(snapshot->frame_floats());
-  std::vector<float> pixels(candidates.frames.size() * floats);
-  for (size_t i = 0; i < candidates.frames.size(); ++i) {
-    const ReplayFrame& f = candidates.frames[i];
-    const ImageView view{f.encoding, reinterpret_cast<const uint8_t*>(f.data.data()), f.data.size(),
-                         f.width, f.height};
-    AR3L_RETURN_IF_ERROR(
-        PrepareFrame(view, decode_, mc.input_width, mc.input_height, pixels.data() + i * floats));
+  const size_t rgb_bytes = 3ull * mc.input_width * mc.input_height;
+  std::vector<const uint8_t*> kept;
+  for (const ReplayFrame& f : candidates.frames) {
+    if (f.model_rgb.size() != rgb_bytes) break;
+    kept.push_back(reinterpret_cast<const uint8_t*>(f.model_rgb.data()));
+  }
+  std::vector<float> pixels;
+  if (kept.size() == candidates.frames.size()) {
+    pixels = EncoderInput(kept.data(), kept.size(), mc, pool_, ComputePool::Priority::kBackground);
+  } else {  // frames admitted without their model-size copy: decoded here
+    pixels.resize(candidates.frames.size() * floats);
+    for (size_t i = 0; i < candidates.frames.size(); ++i) {
+      const ReplayFrame& f = candidates.frames[i];
+      const ImageView view{f.encoding, reinterpret_cast<const uint8_t*>(f.data.data()),
+                           f.data.size(), f.width, f.height};
+      AR3L_RETURN_IF_ERROR(
+          PrepareFrame(view, decode_, mc.input_width, mc.input_height, pixels.data() + i * floats));
+    }
   }
   AR3L_ASSIGN_OR_RETURN(
       std::unique_ptr<EncoderPass> pass,

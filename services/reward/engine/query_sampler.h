@@ -28,8 +28,10 @@ class QuerySampler {
   virtual ~QuerySampler() = default;
 
   // `obs` has just been rewarded with `rewards` (what the models said of it, for strategies
-  // that pick by it). The frame bytes are only read during the call.
-  virtual void Admit(const ObservationView& obs, const RewardValues& rewards) = 0;
+  // that pick by it); `model_rgb` is its frame as the encoders saw it (HWC RGB8 at the model
+  // input size; null when not at hand). The bytes are only read during the call.
+  virtual void Admit(const ObservationView& obs, const RewardValues& rewards,
+                     const uint8_t* model_rgb) = 0;
   // Writes up to `pairs` new queries (fewer when too few distinct frames are held). Returns a
   // storage error, which ends the round.
   virtual Status SampleQueries(uint64_t pairs) = 0;
@@ -44,8 +46,9 @@ class QuerySampler {
 // byte-identical pair is drawn again, 8 attempts per pair) and shrunk to query_image_max_side.
 // Under settings.query_strategy DISAGREEMENT or ENTROPY, each query is still uniform with
 // probability query_uniform_share; the others are chosen together: query_candidates uniform
-// candidate pairs per query, their distinct frames decoded at the model input size and encoded
-// by the current snapshot of `models` in one pass (on `pool` at background priority, so live
+// candidate pairs per query, their distinct frames (kept at the model input size beside their
+// compressed bytes since admission, so scoring decodes nothing) encoded by the current
+// snapshot of `models` in one pass (on `pool` at background priority, so live
 // inference goes first), scored (candidate_scoring.h), and the highest-scoring distinct pairs
 // written, each with its strategy and score. Draws are seeded by settings.model.seed.
 // At most 16 active queries are scored per encoder pass. `models` is read only under an active

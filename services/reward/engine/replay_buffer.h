@@ -23,6 +23,9 @@ struct ReplayFrame {
   uint32_t height = 0;
   std::string data;
   std::optional<double> ground_truth;
+  // The frame as the encoders see it (HWC RGB8 at the model input size), kept only for the
+  // active query strategies, which score candidates with it; empty otherwise.
+  std::string model_rgb;
 };
 
 class ReplayBuffer {
@@ -51,7 +54,9 @@ class ReplayBuffer {
     size_t first_held = 0;  // frames before this were dropped to fit the byte budget
   };
 
-  static size_t Cost(const ReplayFrame& frame) { return frame.data.size() + kFrameOverheadBytes; }
+  static size_t Cost(const ReplayFrame& frame) {
+    return frame.data.size() + frame.model_rgb.size() + kFrameOverheadBytes;
+  }
   void EvictWhileOver(Episode* keep);
 
   size_t max_episodes_;

@@ -68,7 +68,12 @@ std::unique_ptr<InferenceBatcher::Pass> Session::StartPass(
 void Session::RecordOutcomes(const DecodedRequest& request) {
   double env_reward_sum = 0;
   uint64_t env_reward_frames = 0, rewarded = 0;
+  size_t encoded = 0;  // request.positions is in request order
   for (size_t i = 0; i < request.results.size(); ++i) {
+    const uint8_t* model_rgb = nullptr;
+    if (encoded < request.positions.size() && request.positions[encoded] == i) {
+      model_rgb = request.frames[encoded++];
+    }
     if (!request.results[i].ok()) continue;
     ++rewarded;
     const ObservationView& obs = (*request.request)[i];
@@ -77,7 +82,7 @@ void Session::RecordOutcomes(const DecodedRequest& request) {
       ++env_reward_frames;
     }
     // Compression, off the inference thread.
-    if (!settings_.frozen) sampler_->Admit(obs, *request.results[i]);
+    if (!settings_.frozen) sampler_->Admit(obs, *request.results[i], model_rgb);
   }
   frame_counters_.CountRequest(rewarded, request.results.size() - rewarded, env_reward_sum,
                                env_reward_frames);
