@@ -24,3 +24,10 @@ target_link_libraries(restore_bench PRIVATE ar3l_client ar3l_storage ar3l_opencv
 target_compile_definitions(restore_bench PRIVATE
   AR3L_REWARD_SERVER_PATH="$<TARGET_FILE:ar3l-reward-server>")
 add_dependencies(restore_bench ar3l-reward-server)
+
+# Relative reward calibration (the paper's Figure 1): held-out pair accuracy and the rank
+# correlation of the cumulative relative reward with time along the demos, per training
+# variant. Reads ../shared/datasets; not part of `make bench` (minutes per task).
+add_executable(calibration_bench calibration_bench.cc)
+target_link_libraries(calibration_bench PRIVATE ar3l_reward_models ar3l_opencv)
+target_compile_definitions(calibration_bench PRIVATE AR3L_SHARED_DIR="${AR3L_SHARED_DIR}")

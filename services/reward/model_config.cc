@@ -95,6 +95,12 @@ Status ModelConfig::Validate() const {
     return outside("learning_rate", learning_rate, "(0, 1)");
   }
   if (batch_size < 1 || batch_size > 4096) return outside("batch_size", batch_size, "1..4096");
+  if (relative_shift_pixels < 0 || relative_shift_pixels > 16) {
+    return outside("relative_shift_pixels", relative_shift_pixels, "0..16");
+  }
+  if (!(relative_equal_fraction >= 0.0 && relative_equal_fraction <= 1.0)) {
+    return outside("relative_equal_fraction", relative_equal_fraction, "[0, 1]");
+  }
   return Status::Ok();
 }
 
@@ -108,6 +114,16 @@ std::string ModelConfig::ToText() const {
   fields["learning_rate"] = lr.str();
   fields["batch_size"] = std::to_string(batch_size);
   fields["seed"] = std::to_string(seed);
+  if (relative_swap_orders) fields["relative_swap_orders"] = "1";
+  if (relative_shift_pixels != 0) {
+    fields["relative_shift_pixels"] = std::to_string(relative_shift_pixels);
+  }
+  if (relative_equal_fraction != 0) {
+    std::ostringstream fraction;
+    fraction.precision(17);
+    fraction << relative_equal_fraction;
+    fields["relative_equal_fraction"] = fraction.str();
+  }
   return Join(fields);
 }
 
@@ -139,6 +155,16 @@ StatusOr<ModelConfig> ModelConfig::FromText(const std::string& text) {
       AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.head_hidden));
     } else if (key == "batch_size") {
       AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.batch_size));
+    } else if (key == "relative_swap_orders") {
+      if (value != "0" && value != "1") {
+        return InvalidArgumentError("model config: relative_swap_orders '" + value +
+                                    "' is not 0 or 1");
+      }
+      config.relative_swap_orders = value == "1";
+    } else if (key == "relative_shift_pixels") {
+      AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.relative_shift_pixels));
+    } else if (key == "relative_equal_fraction") {
+      AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.relative_equal_fraction));
     } else if (key == "seed") {  // uint64, as in the proto: ToText writes all 64 bits
       AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.seed));
     } else {

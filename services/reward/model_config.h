@@ -26,6 +26,12 @@ struct ModelConfig {
   double learning_rate = 3e-4;
   int batch_size = 32;  // pairs per gradient update, per ensemble member
   uint64_t seed = 0;
+  // Relative-model minibatch augmentation (training_frames.h PairAugmentation), all off by
+  // default; measured on the paper's pairs and demos in docs/benchmarks.md ("Relative reward
+  // calibration"). Written to ToText only when set, so default configs keep their text.
+  bool relative_swap_orders = false;   // each pair in a random order, label flipped
+  int relative_shift_pixels = 0;       // random shift of each image, 0..16 pixels
+  double relative_equal_fraction = 0;  // extra near-identical pairs labelled equal, 0..1
 
   Status Validate() const;
   // Canonical "key=value;..." text of the architecture fields, used to check checkpoints.

@@ -185,6 +185,11 @@ StatusOr<TrainingMetrics> PreferenceTrainer::Train(int updates, ComputePool* poo
     int64_t pairs = 0;
   };
   std::vector<Minibatch> minibatches(2 * members);
+  PairAugmentation augmentation;
+  augmentation.swap_orders = c.relative_swap_orders;
+  augmentation.shift_pixels = c.relative_shift_pixels;
+  augmentation.equal_fraction = c.relative_equal_fraction;
+  std::vector<uint8_t> pixels;  // one augmented relative batch before it becomes a tensor
   // Draws every task's minibatch and copies its pixels in, on this thread: stored frames
   // come through the loader (a SQLite read and a decode) one at a time anyway. A frame that
   // cannot be loaded drops its pairs, and the update is drawn again without them.
@@ -206,6 +211,22 @@ StatusOr<TrainingMetrics> PreferenceTrainer::Train(int updates, ComputePool* poo
           labels[i] = labels_[index[i]];
         }
         Minibatch& batch = minibatches[task];
+        if (task >= members && augmentation.active()) {
+          // The relative member's batch through AugmentPairBatch, with that member's own
+          // generator, so the result does not depend on which thread runs the update.
+          pixels.resize(2 * b * frames_->frame_bytes());
+          failure = frames_->Gather(handles, pixels.data(), &failed);
+          if (!failure.ok()) break;
+          AugmentPairBatch(augmentation, 3, c.input_height, c.input_width, shuffle.rng, &pixels,
+                           &labels);
+          batch.pairs = static_cast<int64_t>(labels.size());
+          batch.pixels =
+              torch::from_blob(pixels.data(), {2 * batch.pairs, 3, c.input_height, c.input_width},
+                               torch::kUInt8)
+                  .clone();
+          batch.labels = torch::tensor(labels, torch::kLong);
+          continue;
+        }
         batch.pairs = b;
         batch.pixels = torch::empty({2 * b, 3, c.input_height, c.input_width}, torch::kUInt8);
         batch.labels = torch::tensor(labels, torch::kLong);

@@ -13,6 +13,7 @@
 #include <cstdint>
 #include <functional>
 #include <list>
+#include <random>
 #include <unordered_map>
 #include <vector>
 
@@ -73,5 +74,34 @@ class TrainingFrames {
   uint64_t loads_ = 0;
   uint64_t cache_hits_ = 0;
 };
+
+// How the relative model's minibatches are changed before each update (ModelConfig's
+// relative_* options; all off by default, which leaves the batch untouched).
+struct PairAugmentation {
+  // Each pair is presented in a random order, its label flipped when swapped (1 <-> 0, -1
+  // stays), so the head sees every comparison both ways.
+  bool swap_orders = false;
+  // Each image is shifted by up to +-shift_pixels in x and y (edges replicated), both images
+  // of a pair independently (DrQ/SURF-style spatial jitter).
+  int shift_pixels = 0;
+  // round(equal_fraction * b) extra pairs per minibatch of b: an image of the batch against a
+  // copy of itself shifted by up to +-equal_shift_pixels, labelled -1 (equal), which the
+  // relative loss trains as class 0 in whichever order: "neither is better".
+  double equal_fraction = 0;
+  int equal_shift_pixels = 2;
+  bool active() const { return swap_orders || shift_pixels > 0 || equal_fraction > 0; }
+};
+
+// Rewrites one minibatch in place. pixels: [2b, channels, height, width] uint8, the b first
+// images then the b second images; labels: [b] in {-1, 0, 1}. After it, b grows by the equal
+// pairs and the layout is the same. Deterministic for a given rng state.
+void AugmentPairBatch(const PairAugmentation& augmentation, int channels, int height, int width,
+                      std::mt19937_64& rng, std::vector<uint8_t>* pixels,
+                      std::vector<int64_t>* labels);
+
+// `image` ([channels, height, width] uint8) moved by (dx, dy) pixels into `out`, the edges
+// replicated: out(y, x) = image(clamp(y - dy), clamp(x - dx)).
+void ShiftImage(const uint8_t* image, int channels, int height, int width, int dx, int dy,
+                uint8_t* out);
 
 }  // namespace ar3l::reward
