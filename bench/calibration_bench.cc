@@ -66,8 +66,11 @@ const std::vector<Variant> kVariants = {
     {"baseline"},
     {"swap", true},
     {"shift4", false, 4},
+    {"equal10", false, 0, 0.1},
     {"equal25", false, 0, 0.25},
+    {"equal50", false, 0, 0.5},
     {"swap+equal25", true, 0, 0.25},
+    {"shift4+equal25", false, 4, 0.25},
     {"swap+shift4+equal25", true, 4, 0.25},
 };
 

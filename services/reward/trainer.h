@@ -50,8 +50,10 @@ class PreferenceTrainer {
 
   // Runs `updates` gradient steps. In each, every member of both ensembles takes its own
   // minibatch of batch_size pairs from its own shuffle of the pairs (on the pool's threads at
-  // once when one is given; the result is the same). FAILED_PRECONDITION when there are no
-  // pairs yet.
+  // once when one is given; the result is the same). With ModelConfig's relative_* options set,
+  // each relative member's minibatch first goes through AugmentPairBatch (training_frames.h)
+  // with that member's generator; the relative metrics then count the augmented pairs too.
+  // FAILED_PRECONDITION when there are no pairs yet.
   // `should_stop`, when given, is asked before each update; true ends training there (at a
   // shutdown, a client giving up). The metrics then cover the updates run: metrics().updates
   // counts them, and with none run nothing changed.
