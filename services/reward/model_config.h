@@ -29,9 +29,14 @@ struct ModelConfig {
   // Relative-model minibatch augmentation (training_frames.h PairAugmentation), all off by
   // default; measured on the paper's pairs and demos in docs/benchmarks.md ("Relative reward
   // calibration"). Written to ToText only when set, so default configs keep their text.
-  bool relative_swap_orders = false;   // each pair in a random order, label flipped
-  int relative_shift_pixels = 0;       // random shift of each image, 0..16 pixels
-  double relative_equal_fraction = 0;  // extra near-identical pairs labelled equal, 0..1
+  // Extra near-identical pairs labelled equal, 0..1 of each minibatch. 0.25 is the measured
+  // choice: Spearman of the cumulative relative reward along 3 demos, k 16, from 0.37 to 0.83
+  // (worst seed -0.94 -> 0.71), held-out accuracy 0.853 -> 0.835.
+  double relative_equal_fraction = 0;
+  // Measured and not recommended (kept so the benchmark's rows reproduce): both orders made
+  // the symmetric check fire on noise (milk_cow accuracy 0.73 -> 0.62), shifts hid the rope.
+  bool relative_swap_orders = false;  // each pair in a random order, label flipped
+  int relative_shift_pixels = 0;      // random shift of each image, 0..16 pixels
 
   Status Validate() const;
   // Canonical "key=value;..." text of the architecture fields, used to check checkpoints.
