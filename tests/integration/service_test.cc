@@ -672,6 +672,7 @@ TEST_F(ServiceTest, EverySessionConfigErrorNamesItsField) {
       {"audit_fraction", [](auto& c) { c.set_audit_fraction(0.6); }},
       {"audit_fraction", [](auto& c) { c.set_audit_fraction(-0.1); }},
       {"promotion_margin", [](auto& c) { c.set_promotion_margin(-1); }},
+      {"relative_equal_fraction", [](auto& c) { c.set_relative_equal_fraction(1.5); }},
       {"promotion_gate",
        [](auto& c) {
          c.set_promotion_gate(true);

@@ -108,6 +108,8 @@ StatusOr<SessionSettings> SettingsFromProto(const v1::SessionConfig& c) {
   if (c.has_audit_fraction()) s.audit_fraction = c.audit_fraction();
   s.promotion_gate = c.promotion_gate();
   if (c.has_promotion_margin()) s.promotion_margin = c.promotion_margin();
+  if (c.has_relative_equal_fraction())
+    s.model.relative_equal_fraction = c.relative_equal_fraction();
   AR3L_RETURN_IF_ERROR(s.Validate());
   return s;
 }
@@ -148,6 +150,7 @@ v1::SessionConfig SettingsToProto(const SessionSettings& s) {
   c.set_audit_fraction(s.audit_fraction);
   c.set_promotion_gate(s.promotion_gate);
   c.set_promotion_margin(s.promotion_margin);
+  c.set_relative_equal_fraction(s.model.relative_equal_fraction);
   return c;
 }
 
