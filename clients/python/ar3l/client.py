@@ -13,6 +13,7 @@ import threading
 from typing import (
     Any,
     Callable,
+    Dict,
     Iterable,
     Iterator,
     List,
@@ -69,6 +70,30 @@ _ENCODINGS = {
 }
 _ABSOLUTE_TERMS = ("level", "potential", "unspecified")  # SessionConfig.AbsoluteTerm names
 _QUERY_STRATEGIES = ("uniform", "disagreement", "entropy", "unspecified")  # QueryStrategy names
+
+
+def _named_enums() -> Dict[str, Tuple[Tuple[str, ...], Any]]:
+    """SessionConfig enum fields that also take a short lower-case name: the names a user may
+    write (the first ones listed in messages) and the enum they map into."""
+    return {
+        "absolute_term": (_ABSOLUTE_TERMS, pb.SessionConfig.AbsoluteTerm),
+        "query_strategy": (_QUERY_STRATEGIES, common_pb2.QueryStrategy),
+    }
+
+
+_NAMED_ENUMS = ("absolute_term", "query_strategy")
+
+
+def _enum_number(field: str, value: str) -> int:
+    """"potential", "ABSOLUTE_TERM_POTENTIAL" or "absolute_term_potential" -> its number."""
+    names, enum = _named_enums()[field]
+    key = value.lower()
+    if key.startswith(field + "_"):
+        key = key[len(field) + 1 :]
+    if key not in names:
+        shown = ", ".join(n for n in names if n != "unspecified")
+        raise invalid_argument(f"config.{field}: {value!r} is not one of {shown}")
+    return enum.Value(f"{field.upper()}_{key.upper()}")
 
 
 def _read_pem(value: Union[bytes, str, "os.PathLike[str]", None], what: str) -> Optional[bytes]:
@@ -132,25 +157,8 @@ def session_config(goal: Optional[str] = None, base: Any = None, **fields: Any) 
                     f"config.query_image_encoding: {value!r} is not one of png, jpeg"
                 )
             value = _ENCODINGS[key]
-        if name == "absolute_term" and isinstance(value, str):
-            key = value.lower()
-            if key.startswith("absolute_term_"):
-                key = key[len("absolute_term_") :]
-            if key not in _ABSOLUTE_TERMS:
-                raise invalid_argument(
-                    f"config.absolute_term: {value!r} is not one of level, potential"
-                )
-            value = pb.SessionConfig.AbsoluteTerm.Value(f"ABSOLUTE_TERM_{key.upper()}")
-        if name == "query_strategy" and isinstance(value, str):
-            key = value.lower()
-            if key.startswith("query_strategy_"):
-                key = key[len("query_strategy_") :]
-            if key not in _QUERY_STRATEGIES:
-                raise invalid_argument(
-                    f"config.query_strategy: {value!r} is not one of uniform, disagreement, "
-                    "entropy"
-                )
-            value = common_pb2.QueryStrategy.Value(f"QUERY_STRATEGY_{key.upper()}")
+        if name in _NAMED_ENUMS and isinstance(value, str):
+            value = _enum_number(name, value)
         try:
             setattr(config, name, value)
         except (TypeError, ValueError) as error:
