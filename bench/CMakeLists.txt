@@ -24,3 +24,8 @@ target_link_libraries(restore_bench PRIVATE ar3l_client ar3l_storage ar3l_opencv
 target_compile_definitions(restore_bench PRIVATE
   AR3L_REWARD_SERVER_PATH="$<TARGET_FILE:ar3l-reward-server>")
 add_dependencies(restore_bench ar3l-reward-server)
+
+# Accuracy under label noise: held-out accuracy with 20% of the training labels flipped, the
+# label-noise filter off and on (docs/benchmarks.md "Label noise"). Not run by `make bench`.
+add_executable(noise_bench noise_bench.cc)
+target_link_libraries(noise_bench PRIVATE ar3l_reward_models ar3l_test_support)

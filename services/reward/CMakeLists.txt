@@ -16,6 +16,7 @@ add_library(ar3l_reward_models
   checkpoint_archive.cc
   comparison_heads.cc
   compute_pool.cc
+  label_noise_filter.cc
   nn/encoders.cc
   nn/reward_nets.cc
   reward_models.cc

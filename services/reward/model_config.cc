@@ -95,6 +95,12 @@ Status ModelConfig::Validate() const {
     return outside("learning_rate", learning_rate, "(0, 1)");
   }
   if (batch_size < 1 || batch_size > 4096) return outside("batch_size", batch_size, "1..4096");
+  if (!(noise_filter_quantile >= 0.0 && noise_filter_quantile <= 0.5)) {
+    return outside("noise_filter_quantile", noise_filter_quantile, "[0, 0.5]");
+  }
+  if (noise_filter_warmup_updates < 0 || noise_filter_warmup_updates > 100000000) {
+    return outside("noise_filter_warmup_updates", noise_filter_warmup_updates, "0..100000000");
+  }
   return Status::Ok();
 }
 
@@ -108,6 +114,15 @@ std::string ModelConfig::ToText() const {
   fields["learning_rate"] = lr.str();
   fields["batch_size"] = std::to_string(batch_size);
   fields["seed"] = std::to_string(seed);
+  // Written only when on, so the text (and checkpoints, which carry it) of a config without
+  // the filter is what it was before the option existed.
+  if (noise_filter_quantile != 0) {
+    std::ostringstream quantile;
+    quantile.precision(17);
+    quantile << noise_filter_quantile;
+    fields["noise_filter_quantile"] = quantile.str();
+    fields["noise_filter_warmup_updates"] = std::to_string(noise_filter_warmup_updates);
+  }
   return Join(fields);
 }
 
@@ -139,6 +154,10 @@ StatusOr<ModelConfig> ModelConfig::FromText(const std::string& text) {
       AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.head_hidden));
     } else if (key == "batch_size") {
       AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.batch_size));
+    } else if (key == "noise_filter_quantile") {
+      AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.noise_filter_quantile));
+    } else if (key == "noise_filter_warmup_updates") {
+      AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.noise_filter_warmup_updates));
     } else if (key == "seed") {  // uint64, as in the proto: ToText writes all 64 bits
       AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.seed));
     } else {

@@ -26,6 +26,11 @@ struct ModelConfig {
   double learning_rate = 3e-4;
   int batch_size = 32;  // pairs per gradient update, per ensemble member
   uint64_t seed = 0;
+  // Label-noise handling (label_noise_filter.h): after noise_filter_warmup_updates updates,
+  // the share noise_filter_quantile of pairs with the highest loss under each ensemble gets
+  // weight 0 in that model's loss, re-chosen after every update. 0 = off (the default).
+  double noise_filter_quantile = 0;       // [0, 0.5]
+  int noise_filter_warmup_updates = 200;  // 0..100000000
 
   Status Validate() const;
   // Canonical "key=value;..." text of the architecture fields, used to check checkpoints.

@@ -184,6 +184,10 @@ std::string TrainingMetrics::ToJson() const {
         << ",\"audit_absolute_accuracy\":" << audit_absolute_accuracy
         << ",\"audit_relative_accuracy\":" << audit_relative_accuracy;
   }
+  if (noise_flagged_absolute != 0 || noise_flagged_relative != 0) {
+    out << ",\"noise_flagged_absolute\":" << noise_flagged_absolute
+        << ",\"noise_flagged_relative\":" << noise_flagged_relative;
+  }
   out << "}";
   return out.str();
 }

@@ -32,6 +32,9 @@ struct TrainingMetrics {
   // checkpoint bytes (their format is unchanged), so a restored version is measured again.
   uint64_t audit_pairs = 0;
   double audit_absolute_accuracy = 0, audit_relative_accuracy = 0;
+  // Pairs the label-noise filter (ModelConfig::noise_filter_quantile) currently gives weight
+  // 0 in each model's loss; 0 with the filter off or still warming up. Not in checkpoints.
+  uint64_t noise_flagged_absolute = 0, noise_flagged_relative = 0;
   std::string ToJson() const;
 };
 

@@ -8,6 +8,7 @@
 #include <random>
 
 #include "services/reward/compute_pool.h"
+#include "services/reward/label_noise_filter.h"
 #include "services/reward/nn/model_set.h"
 #include "services/reward/torch_errors.h"
 
@@ -41,13 +42,16 @@ struct PreferenceTrainer::State {
   torch::optim::Adam absolute_optimizer;
   torch::optim::Adam relative_optimizer;
   std::vector<MemberShuffle> absolute_shuffles, relative_shuffles;
+  LabelNoiseFilter noise;  // off unless config.noise_filter_quantile > 0
 
   explicit State(const ModelConfig& config)
       : nets(config),
         absolute_optimizer(nets.absolute->parameters(),
                            torch::optim::AdamOptions(config.learning_rate)),
         relative_optimizer(nets.relative->parameters(),
-                           torch::optim::AdamOptions(config.learning_rate)) {
+                           torch::optim::AdamOptions(config.learning_rate)),
+        noise(config.noise_filter_quantile,
+              static_cast<uint64_t>(config.noise_filter_warmup_updates), config.ensemble_size) {
     for (int i = 0; i < config.ensemble_size; ++i) {
       absolute_shuffles.push_back({std::mt19937_64(config.seed * 7919 + 2 * i), {}, 0});
       relative_shuffles.push_back({std::mt19937_64(config.seed * 7919 + 2 * i + 1), {}, 0});
@@ -137,6 +141,7 @@ void PreferenceTrainer::UseStoredFrames(size_t cache_bytes, TrainingFrames::Load
   first_frames_.clear();
   second_frames_.clear();
   labels_.clear();
+  state_->noise.Clear();
 }
 
 Status PreferenceTrainer::AddStoredPair(int64_t first_frame_id, int64_t second_frame_id,
@@ -157,6 +162,7 @@ Status PreferenceTrainer::AddStoredPair(int64_t first_frame_id, int64_t second_f
 }
 
 void PreferenceTrainer::DropPairsWith(TrainingFrames::Handle frame) {
+  if (state_->noise.enabled()) state_->noise.Resize(labels_.size());
   for (size_t i = 0; i < labels_.size();) {
     if (first_frames_[i] != frame && second_frames_[i] != frame) {
       ++i;
@@ -165,6 +171,7 @@ void PreferenceTrainer::DropPairsWith(TrainingFrames::Handle frame) {
     first_frames_[i] = first_frames_.back();
     second_frames_[i] = second_frames_.back();
     labels_[i] = labels_.back();
+    if (state_->noise.enabled()) state_->noise.RemoveSwappingLast(i);
     first_frames_.pop_back();
     second_frames_.pop_back();
     labels_.pop_back();
@@ -178,11 +185,16 @@ StatusOr<TrainingMetrics> PreferenceTrainer::Train(int updates, ComputePool* poo
   if (labels_.empty()) return FailedPreconditionError("train: no labelled pairs yet");
   const ModelConfig& c = config();
   const int members = c.ensemble_size;
+  LabelNoiseFilter& noise = state_->noise;
+  if (noise.enabled()) noise.Resize(labels_.size());
   // One member's minibatch: [2b, 3, H, W] uint8, first images then second; labels [b].
+  // With the noise filter: the pairs' indices and weights [b] (0 = flagged as noisy).
   struct Minibatch {
     torch::Tensor pixels;
     torch::Tensor labels;
     int64_t pairs = 0;
+    std::vector<int64_t> index;
+    torch::Tensor weights;
   };
   std::vector<Minibatch> minibatches(2 * members);
   // Draws every task's minibatch and copies its pixels in, on this thread: stored frames
@@ -209,6 +221,14 @@ StatusOr<TrainingMetrics> PreferenceTrainer::Train(int updates, ComputePool* poo
         batch.pairs = b;
         batch.pixels = torch::empty({2 * b, 3, c.input_height, c.input_width}, torch::kUInt8);
         batch.labels = torch::tensor(labels, torch::kLong);
+        if (noise.enabled()) {
+          const int model =
+              task < members ? LabelNoiseFilter::kAbsolute : LabelNoiseFilter::kRelative;
+          std::vector<float> weights(b);
+          for (int64_t i = 0; i < b; ++i) weights[i] = noise.flagged(model, index[i]) ? 0.f : 1.f;
+          batch.weights = torch::tensor(weights, torch::kFloat32);
+          batch.index = index;
+        }
         failure = frames_->Gather(handles, batch.pixels.data_ptr<uint8_t>(), &failed);
       }
       if (failure.ok()) return Status::Ok();
@@ -232,12 +252,13 @@ StatusOr<TrainingMetrics> PreferenceTrainer::Train(int updates, ComputePool* poo
     nn::LossAndAccuracy result;
     if (is_absolute) {
       const torch::Tensor scores = state_->nets.absolute->member(m)->forward(images);
-      result = nn::BradleyTerryLoss(scores.slice(0, 0, b), scores.slice(0, b), labels);
+      result =
+          nn::BradleyTerryLoss(scores.slice(0, 0, b), scores.slice(0, b), labels, batch.weights);
     } else {
       auto siamese = state_->nets.relative->member(m);
       const torch::Tensor embeddings = siamese->embed(images);
       result = nn::RelativeLoss(siamese->compare(embeddings.slice(0, 0, b), embeddings.slice(0, b)),
-                                labels);
+                                labels, batch.weights);
     }
     result.loss.backward();
     return result;
@@ -258,6 +279,14 @@ StatusOr<TrainingMetrics> PreferenceTrainer::Train(int updates, ComputePool* poo
         absolute.Add(results[m]);
         relative.Add(results[members + m]);
       }
+      if (noise.enabled()) {
+        for (int task = 0; task < 2 * members; ++task) {
+          noise.Record(task < members ? LabelNoiseFilter::kAbsolute : LabelNoiseFilter::kRelative,
+                       task % members, minibatches[task].index,
+                       results[task].per_pair.data_ptr<float>());
+        }
+        noise.Refresh(metrics_.updates + done + 1);
+      }
     }
   } catch (const std::exception& e) {
     return InternalError(std::string("train: ") + e.what());
@@ -270,7 +299,15 @@ StatusOr<TrainingMetrics> PreferenceTrainer::Train(int updates, ComputePool* poo
   metrics_.absolute_accuracy = absolute.counted ? double(absolute.correct) / absolute.counted : 0;
   metrics_.relative_loss = relative.loss / member_steps;
   metrics_.relative_accuracy = relative.counted ? double(relative.correct) / relative.counted : 0;
+  metrics_.noise_flagged_absolute = noise.flagged_count(LabelNoiseFilter::kAbsolute);
+  metrics_.noise_flagged_relative = noise.flagged_count(LabelNoiseFilter::kRelative);
   return metrics_;
+}
+
+bool PreferenceTrainer::noise_flagged(size_t pair, bool absolute) const {
+  const LabelNoiseFilter& noise = state_->noise;
+  if (!noise.enabled() || pair >= noise.pairs()) return false;
+  return noise.flagged(absolute ? LabelNoiseFilter::kAbsolute : LabelNoiseFilter::kRelative, pair);
 }
 
 std::unique_ptr<RewardModels> PreferenceTrainer::Snapshot() {

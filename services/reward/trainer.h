@@ -58,6 +58,10 @@ class PreferenceTrainer {
   StatusOr<TrainingMetrics> Train(int updates, ComputePool* pool = nullptr,
                                   const std::function<bool()>& should_stop = nullptr);
   const TrainingMetrics& metrics() const { return metrics_; }
+  // Whether the label-noise filter (ModelConfig::noise_filter_quantile) currently gives pair
+  // `pair` (in the order added, while no pair was dropped) weight 0 in the absolute
+  // (`absolute` true) or the relative model's loss. False with the filter off.
+  bool noise_flagged(size_t pair, bool absolute) const;
 
   // An immutable copy of the current weights with the next version number.
   std::unique_ptr<RewardModels> Snapshot();

@@ -121,26 +121,55 @@ void CopyState(const torch::nn::Module& from, torch::nn::Module& to) {
   for (auto& item : to.named_buffers()) item.value().copy_(source_buffers[item.key()]);
 }
 
+namespace {
+
+// The weighted mean of per-pair losses `losses` [K] with weights [K]; exactly 0 (graph kept)
+// when the weights sum to 0.
+torch::Tensor WeightedMean(const torch::Tensor& losses, const torch::Tensor& weights) {
+  return (losses * weights).sum() / weights.sum().clamp_min(1e-12);
+}
+
+}  // namespace
+
 LossAndAccuracy BradleyTerryLoss(const torch::Tensor& first_scores,
-                                 const torch::Tensor& second_scores, const torch::Tensor& labels) {
+                                 const torch::Tensor& second_scores, const torch::Tensor& labels,
+                                 const torch::Tensor& weights) {
   LossAndAccuracy out;
   const torch::Tensor keep = labels >= 0;
   out.counted = keep.sum().item<int64_t>();
+  if (weights.defined()) {
+    out.per_pair = torch::full({labels.size(0)}, std::nanf(""), torch::kFloat32);
+  }
   if (out.counted == 0) {
     out.loss = (first_scores.sum() + second_scores.sum()) * 0.0;  // keeps the graph connected
     return out;
   }
   const torch::Tensor logits = torch::stack({first_scores, second_scores}, 1).index({keep});
   const torch::Tensor targets = labels.index({keep});
-  out.loss = F::cross_entropy(logits, targets);
+  if (weights.defined()) {
+    const torch::Tensor losses =
+        F::cross_entropy(logits, targets, F::CrossEntropyFuncOptions().reduction(torch::kNone));
+    out.loss = WeightedMean(losses, weights.index({keep}));
+    out.per_pair.index_put_({keep}, losses.detach());
+  } else {
+    out.loss = F::cross_entropy(logits, targets);
+  }
   out.correct = (logits.argmax(1) == targets).sum().item<int64_t>();
   return out;
 }
 
-LossAndAccuracy RelativeLoss(const torch::Tensor& logits, const torch::Tensor& labels) {
+LossAndAccuracy RelativeLoss(const torch::Tensor& logits, const torch::Tensor& labels,
+                             const torch::Tensor& weights) {
   LossAndAccuracy out;
   const torch::Tensor targets = labels.clamp_min(0);  // -1 (equal/unsure) -> class 0
-  out.loss = F::cross_entropy(logits, targets);
+  if (weights.defined()) {
+    const torch::Tensor losses =
+        F::cross_entropy(logits, targets, F::CrossEntropyFuncOptions().reduction(torch::kNone));
+    out.loss = WeightedMean(losses, weights);
+    out.per_pair = losses.detach().to(torch::kFloat32).contiguous();
+  } else {
+    out.loss = F::cross_entropy(logits, targets);
+  }
   out.correct = (logits.argmax(1) == targets).sum().item<int64_t>();
   out.counted = labels.size(0);
   return out;

@@ -86,14 +86,23 @@ struct LossAndAccuracy {
   torch::Tensor loss;  // scalar, differentiable; 0 when no pair counts
   int64_t correct = 0;
   int64_t counted = 0;
+  // Only when the loss was given weights: each pair's own loss, [B] float, detached; NaN for
+  // pairs that do not count (the absolute loss's y = -1).
+  torch::Tensor per_pair;
 };
 
 // Bradley-Terry cross-entropy on [r(first), r(second)] with labels y in {-1, 0, 1}
 // (1 = second better); pairs with y = -1 are masked out. Scores: [B]; labels: [B] int64.
+// `weights` ([B] float, >= 0), when given, makes the loss the weighted mean of the pairs'
+// losses (0 when the counted pairs' weights sum to 0) and fills `per_pair`; accuracy still
+// counts every pair. Without weights the loss is the plain mean, computed as before.
 LossAndAccuracy BradleyTerryLoss(const torch::Tensor& first_scores,
-                                 const torch::Tensor& second_scores, const torch::Tensor& labels);
+                                 const torch::Tensor& second_scores, const torch::Tensor& labels,
+                                 const torch::Tensor& weights = torch::Tensor());
 
 // Two-class cross-entropy on [B,2] logits; y = -1 counts as class 0 ("not better").
-LossAndAccuracy RelativeLoss(const torch::Tensor& logits, const torch::Tensor& labels);
+// `weights` as for BradleyTerryLoss.
+LossAndAccuracy RelativeLoss(const torch::Tensor& logits, const torch::Tensor& labels,
+                             const torch::Tensor& weights = torch::Tensor());
 
 }  // namespace ar3l::reward::nn
