@@ -30,7 +30,7 @@ struct ModelConfig {
   // the share noise_filter_quantile of pairs with the highest loss under each ensemble gets
   // weight 0 in that model's loss, re-chosen after every update. 0 = off (the default).
   double noise_filter_quantile = 0;       // [0, 0.5]
-  int noise_filter_warmup_updates = 200;  // 0..100000000
+  int noise_filter_warmup_updates = 100;  // 0..100000000
 
   Status Validate() const;
   // Canonical "key=value;..." text of the architecture fields, used to check checkpoints.
