@@ -101,6 +101,12 @@ Status ModelConfig::Validate() const {
   if (noise_filter_warmup_updates < 0 || noise_filter_warmup_updates > 100000000) {
     return outside("noise_filter_warmup_updates", noise_filter_warmup_updates, "0..100000000");
   }
+  if (relative_shift_pixels < 0 || relative_shift_pixels > 16) {
+    return outside("relative_shift_pixels", relative_shift_pixels, "0..16");
+  }
+  if (!(relative_equal_fraction >= 0.0 && relative_equal_fraction <= 1.0)) {
+    return outside("relative_equal_fraction", relative_equal_fraction, "[0, 1]");
+  }
   return Status::Ok();
 }
 
@@ -122,6 +128,16 @@ std::string ModelConfig::ToText() const {
     quantile << noise_filter_quantile;
     fields["noise_filter_quantile"] = quantile.str();
     fields["noise_filter_warmup_updates"] = std::to_string(noise_filter_warmup_updates);
+  }
+  if (relative_swap_orders) fields["relative_swap_orders"] = "1";
+  if (relative_shift_pixels != 0) {
+    fields["relative_shift_pixels"] = std::to_string(relative_shift_pixels);
+  }
+  if (relative_equal_fraction != 0) {
+    std::ostringstream fraction;
+    fraction.precision(17);
+    fraction << relative_equal_fraction;
+    fields["relative_equal_fraction"] = fraction.str();
   }
   return Join(fields);
 }
@@ -158,6 +174,16 @@ StatusOr<ModelConfig> ModelConfig::FromText(const std::string& text) {
       AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.noise_filter_quantile));
     } else if (key == "noise_filter_warmup_updates") {
       AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.noise_filter_warmup_updates));
+    } else if (key == "relative_swap_orders") {
+      if (value != "0" && value != "1") {
+        return InvalidArgumentError("model config: relative_swap_orders '" + value +
+                                    "' is not 0 or 1");
+      }
+      config.relative_swap_orders = value == "1";
+    } else if (key == "relative_shift_pixels") {
+      AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.relative_shift_pixels));
+    } else if (key == "relative_equal_fraction") {
+      AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.relative_equal_fraction));
     } else if (key == "seed") {  // uint64, as in the proto: ToText writes all 64 bits
       AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.seed));
     } else {

@@ -197,6 +197,23 @@ StatusOr<TrainingMetrics> PreferenceTrainer::Train(int updates, ComputePool* poo
     torch::Tensor weights;
   };
   std::vector<Minibatch> minibatches(2 * members);
+  PairAugmentation augmentation;
+  augmentation.swap_orders = c.relative_swap_orders;
+  augmentation.shift_pixels = c.relative_shift_pixels;
+  augmentation.equal_fraction = c.relative_equal_fraction;
+  std::vector<uint8_t> pixels;  // one augmented relative batch before it becomes a tensor
+  // The noise filter's weights for a task's batch of batch.pairs pairs whose first
+  // index.size() are the drawn pairs (an augmented batch keeps their places, swapped or
+  // shifted, and appends its equal pairs, which get weight 1).
+  auto set_noise_weights = [&](int task, const std::vector<int64_t>& index, Minibatch& batch) {
+    const int model = task < members ? LabelNoiseFilter::kAbsolute : LabelNoiseFilter::kRelative;
+    std::vector<float> weights(batch.pairs, 1.f);
+    for (size_t i = 0; i < index.size(); ++i) {
+      if (noise.flagged(model, index[i])) weights[i] = 0.f;
+    }
+    batch.weights = torch::tensor(weights, torch::kFloat32);
+    batch.index = index;
+  };
   // Draws every task's minibatch and copies its pixels in, on this thread: stored frames
   // come through the loader (a SQLite read and a decode) one at a time anyway. A frame that
   // cannot be loaded drops its pairs, and the update is drawn again without them.
@@ -218,17 +235,27 @@ StatusOr<TrainingMetrics> PreferenceTrainer::Train(int updates, ComputePool* poo
           labels[i] = labels_[index[i]];
         }
         Minibatch& batch = minibatches[task];
+        if (task >= members && augmentation.active()) {
+          // The relative member's batch through AugmentPairBatch, with that member's own
+          // generator, so the result does not depend on which thread runs the update.
+          pixels.resize(2 * b * frames_->frame_bytes());
+          failure = frames_->Gather(handles, pixels.data(), &failed);
+          if (!failure.ok()) break;
+          AugmentPairBatch(augmentation, 3, c.input_height, c.input_width, shuffle.rng, &pixels,
+                           &labels);
+          batch.pairs = static_cast<int64_t>(labels.size());
+          batch.pixels =
+              torch::from_blob(pixels.data(), {2 * batch.pairs, 3, c.input_height, c.input_width},
+                               torch::kUInt8)
+                  .clone();
+          batch.labels = torch::tensor(labels, torch::kLong);
+          if (noise.enabled()) set_noise_weights(task, index, batch);
+          continue;
+        }
         batch.pairs = b;
         batch.pixels = torch::empty({2 * b, 3, c.input_height, c.input_width}, torch::kUInt8);
         batch.labels = torch::tensor(labels, torch::kLong);
-        if (noise.enabled()) {
-          const int model =
-              task < members ? LabelNoiseFilter::kAbsolute : LabelNoiseFilter::kRelative;
-          std::vector<float> weights(b);
-          for (int64_t i = 0; i < b; ++i) weights[i] = noise.flagged(model, index[i]) ? 0.f : 1.f;
-          batch.weights = torch::tensor(weights, torch::kFloat32);
-          batch.index = index;
-        }
+        if (noise.enabled()) set_noise_weights(task, index, batch);
         failure = frames_->Gather(handles, batch.pixels.data_ptr<uint8_t>(), &failed);
       }
       if (failure.ok()) return Status::Ok();

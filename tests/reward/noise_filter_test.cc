@@ -211,5 +211,23 @@ TEST(NoiseFilterTrainingTest, FilteringIsDeterministicPerSeed) {
   EXPECT_GT(std::count(flags[0].begin(), flags[0].end(), true), 0);
 }
 
+// With the relative batch augmentation on (equal pairs appended, orders swapped), the drawn
+// pairs keep their places in the batch and are filtered; the appended equal pairs are not.
+TEST(NoiseFilterTrainingTest, WorksWithTheRelativeBatchAugmentation) {
+  ModelConfig config = SmallConfig(13);
+  config.noise_filter_quantile = 0.25;
+  config.noise_filter_warmup_updates = 2;
+  config.relative_equal_fraction = 0.25;
+  config.relative_swap_orders = true;
+  auto trainer = PreferenceTrainer::Create(config);
+  ASSERT_TRUE(trainer.ok());
+  AddBarPairs(**trainer, 40, 0.2, 7);
+  auto metrics = (*trainer)->Train(5);
+  ASSERT_TRUE(metrics.ok()) << metrics.status().ToString();
+  EXPECT_GT(metrics->noise_flagged_relative, 0u);
+  EXPECT_LE(metrics->noise_flagged_relative, 10u);  // floor(0.25 * measured pairs <= 40)
+  EXPECT_TRUE(std::isfinite(metrics->relative_loss));
+}
+
 }  // namespace
 }  // namespace ar3l::reward
