@@ -25,6 +25,11 @@ target_compile_definitions(restore_bench PRIVATE
   AR3L_REWARD_SERVER_PATH="$<TARGET_FILE:ar3l-reward-server>")
 add_dependencies(restore_bench ar3l-reward-server)
 
+# Accuracy under label noise: held-out accuracy with 20% of the training labels flipped, the
+# label-noise filter off and on (docs/benchmarks.md "Label noise"). Not run by `make bench`.
+add_executable(noise_bench noise_bench.cc)
+target_link_libraries(noise_bench PRIVATE ar3l_reward_models ar3l_test_support)
+
 # Relative reward calibration (the paper's Figure 1): held-out pair accuracy and the rank
 # correlation of the cumulative relative reward with time along the demos, per training
 # variant. Reads ../shared/datasets; not part of `make bench` (minutes per task).

@@ -26,6 +26,11 @@ struct ModelConfig {
   double learning_rate = 3e-4;
   int batch_size = 32;  // pairs per gradient update, per ensemble member
   uint64_t seed = 0;
+  // Label-noise handling (label_noise_filter.h): after noise_filter_warmup_updates updates,
+  // the share noise_filter_quantile of pairs with the highest loss under each ensemble gets
+  // weight 0 in that model's loss, re-chosen after every update. 0 = off (the default).
+  double noise_filter_quantile = 0;       // [0, 0.5]
+  int noise_filter_warmup_updates = 100;  // 0..100000000
   // Relative-model minibatch augmentation (training_frames.h PairAugmentation), all off by
   // default; measured on the paper's pairs and demos in docs/benchmarks.md ("Relative reward
   // calibration"). Written to ToText only when set, so default configs keep their text.
