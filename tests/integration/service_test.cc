@@ -673,6 +673,12 @@ TEST_F(ServiceTest, EverySessionConfigErrorNamesItsField) {
       {"audit_fraction", [](auto& c) { c.set_audit_fraction(-0.1); }},
       {"promotion_margin", [](auto& c) { c.set_promotion_margin(-1); }},
       {"relative_equal_fraction", [](auto& c) { c.set_relative_equal_fraction(1.5); }},
+      {"noise_filter_quantile", [](auto& c) { c.set_noise_filter_quantile(0.6); }},
+      {"noise_filter_warmup_updates",
+       [](auto& c) {
+         c.set_noise_filter_quantile(0.2);
+         c.set_noise_filter_warmup_updates(200000000);
+       }},
       {"promotion_gate",
        [](auto& c) {
          c.set_promotion_gate(true);

@@ -110,6 +110,12 @@ StatusOr<SessionSettings> SettingsFromProto(const v1::SessionConfig& c) {
   if (c.has_promotion_margin()) s.promotion_margin = c.promotion_margin();
   if (c.has_relative_equal_fraction())
     s.model.relative_equal_fraction = c.relative_equal_fraction();
+  if (c.has_noise_filter_quantile()) s.model.noise_filter_quantile = c.noise_filter_quantile();
+  // Clamped: a value past int's range must not wrap to a negative one (Validate names it).
+  if (c.has_noise_filter_warmup_updates()) {
+    s.model.noise_filter_warmup_updates =
+        static_cast<int>(std::min<uint32_t>(c.noise_filter_warmup_updates(), 1u << 30));
+  }
   AR3L_RETURN_IF_ERROR(s.Validate());
   return s;
 }
@@ -151,6 +157,8 @@ v1::SessionConfig SettingsToProto(const SessionSettings& s) {
   c.set_promotion_gate(s.promotion_gate);
   c.set_promotion_margin(s.promotion_margin);
   c.set_relative_equal_fraction(s.model.relative_equal_fraction);
+  c.set_noise_filter_quantile(s.model.noise_filter_quantile);
+  c.set_noise_filter_warmup_updates(static_cast<uint32_t>(s.model.noise_filter_warmup_updates));
   return c;
 }
 
@@ -199,6 +207,8 @@ void MetricsToProto(const TrainingMetrics& m, v1::TrainingMetrics* out) {
   out->set_audit_pairs(m.audit_pairs);
   out->set_audit_absolute_accuracy(m.audit_absolute_accuracy);
   out->set_audit_relative_accuracy(m.audit_relative_accuracy);
+  out->set_noise_flagged_absolute(m.noise_flagged_absolute);
+  out->set_noise_flagged_relative(m.noise_flagged_relative);
 }
 
 StatusOr<storage::LabelSubmission> SubmissionFromProto(const v1::LabelRecord& record) {
