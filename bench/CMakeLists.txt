@@ -33,6 +33,8 @@ target_link_libraries(noise_bench PRIVATE ar3l_reward_models ar3l_test_support)
 # Relative reward calibration (the paper's Figure 1): held-out pair accuracy and the rank
 # correlation of the cumulative relative reward with time along the demos, per training
 # variant. Reads ../shared/datasets; not part of `make bench` (minutes per task).
+# The demos are GIFs, which OpenCV 4.6 does not read: Debian's giflib decodes them.
+find_package(GIF REQUIRED)
 add_executable(calibration_bench calibration_bench.cc)
-target_link_libraries(calibration_bench PRIVATE ar3l_reward_models ar3l_opencv)
+target_link_libraries(calibration_bench PRIVATE ar3l_reward_models ar3l_opencv GIF::GIF)
 target_compile_definitions(calibration_bench PRIVATE AR3L_SHARED_DIR="${AR3L_SHARED_DIR}")
