@@ -168,7 +168,9 @@ TEST(FaultTest, ARestartWithThousandsOfLabelsKeepsTheirFramesOnDisk) {
   EXPECT_EQ(info->labels_total(), 3000u);
   auto trained = client->Train("many", 2);
   ASSERT_TRUE(trained.ok()) << trained.error().ToString();
-  EXPECT_EQ(trained->metrics().labels_used(), 3000u);
+  // The session's audit set (10% by default) is held out of training and measures the version.
+  EXPECT_GT(trained->metrics().audit_pairs(), 0u);
+  EXPECT_EQ(trained->metrics().labels_used() + trained->metrics().audit_pairs(), 3000u);
   EXPECT_EQ(server.Stop(), 0) << server.ReadLog();
 }
 
