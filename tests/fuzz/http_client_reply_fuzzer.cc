@@ -133,7 +133,15 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   post.body = "{}";
   if (size > 0 && data[0] == 0xFD) {
     server->SetResponse("HTTP/1.1 200 OK\r\nContent-Length: 2\r\nX-Before: 1\r\n\r\n{}");
-    FUZZ_CHECK(client->Post(post).ok());
+    // The previous input's reply may have left bytes after a complete response on the
+    // connection libcurl kept alive (a second response, garbage): reusing it costs one
+    // UNAVAILABLE ("Received HTTP/0.9"), libcurl drops it, and the next call must work.
+    StatusOr<HttpReply> canned = client->Post(post);
+    if (!canned.ok()) {
+      FUZZ_CHECK(canned.status().code() == StatusCode::kUnavailable);
+      canned = client->Post(post);
+    }
+    FUZZ_CHECK(canned.ok());
     ++data, --size;
   }
   server->SetResponse(fuzz::Expand(fuzz::AsText(data, size), size_t(1) << 20));
