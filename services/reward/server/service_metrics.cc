@@ -1,6 +1,7 @@
 #include "services/reward/server/service_metrics.h"
 
 #include <cmath>
+#include <utility>
 #include <vector>
 
 namespace ar3l::reward::server {
@@ -100,34 +101,38 @@ void ServiceMetrics::RegisterSessionFamilies(MetricsRegistry* registry, SessionM
                    ? std::nan("")
                    : double(c.labels_agreeing_ground_truth) / c.labels_with_ground_truth;
       });
-  (void)registry->AddCallbackFamily(
-      MetricType::kCounter, "ar3l_queries_sampled_total",
+  // One counter per session split two ways by `label`: the two values from a session's counters.
+  using Split = std::pair<double, double> (*)(const SessionCounters&);
+  auto per_session_split = [registry, manager](const char* name, const char* help,
+                                               const char* label, const char* first,
+                                               const char* second, Split values) {
+    (void)registry->AddCallbackFamily(MetricType::kCounter, name, help, {"session", label},
+                                      [manager, first, second, values] {
+                                        std::vector<LabeledValue> out;
+                                        for (const auto& s : manager->List()) {
+                                          const auto [a, b] = values(s->counters());
+                                          out.push_back({{s->id(), first}, a});
+                                          out.push_back({{s->id(), second}, b});
+                                        }
+                                        return out;
+                                      });
+  };
+  per_session_split(
+      "ar3l_queries_sampled_total",
       "Queries sampled, by how they were chosen: the active strategy's score, or a uniform draw.",
-      {"session", "selected_by"}, [manager] {
-        std::vector<LabeledValue> out;
-        for (const auto& s : manager->List()) {
-          const SessionCounters c = s->counters();
-          out.push_back({{s->id(), "active"}, double(c.queries_sampled_active)});
-          out.push_back(
-              {{s->id(), "uniform"}, double(c.queries_sampled - c.queries_sampled_active)});
-        }
-        return out;
+      "selected_by", "active", "uniform", [](const SessionCounters& c) {
+        return std::make_pair(double(c.queries_sampled_active),
+                              double(c.queries_sampled - c.queries_sampled_active));
       });
   per_session(MetricType::kCounter, "ar3l_query_scoring_seconds_total",
               "Time the session's worker spent scoring candidate query pairs.",
               [](const Session& s) { return s.counters().query_scoring_seconds; });
-  (void)registry->AddCallbackFamily(
-      MetricType::kCounter, "ar3l_promotion_decisions_total",
-      "Snapshots the promotion gate checked on the audit set, by decision.",
-      {"session", "decision"}, [manager] {
-        std::vector<LabeledValue> out;
-        for (const auto& s : manager->List()) {
-          const SessionCounters c = s->counters();
-          out.push_back({{s->id(), "promoted"}, double(c.snapshots_promoted)});
-          out.push_back({{s->id(), "refused"}, double(c.snapshots_refused)});
-        }
-        return out;
-      });
+  per_session_split("ar3l_promotion_decisions_total",
+                    "Snapshots the promotion gate checked on the audit set, by decision.",
+                    "decision", "promoted", "refused", [](const SessionCounters& c) {
+                      return std::make_pair(double(c.snapshots_promoted),
+                                            double(c.snapshots_refused));
+                    });
 }
 
 void ServiceMetrics::CountCall(const char* rpc, const char* code,
