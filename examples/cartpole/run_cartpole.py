@@ -117,6 +117,10 @@ class CartPoleConfig:
     updates_per_1000_steps: int = 50
     reward_batch_size: int = 32
     reward_learning_rate: float = 3e-4
+    # Query selection and the audit set (docs/configuration.md); None: the server's default.
+    query_strategy: str = "uniform"
+    query_uniform_share: Optional[float] = None
+    audit_fraction: Optional[float] = None
     input_side: int = 50  # 200 / 4: the model-size copy is an exact 4 x 4 area average
     # SAC (sac.py): the paper's networks and learning rates; batch 128 instead of 512, see
     # README.md ("Deviations"): 512 costs 58 ms per update here, 128 costs 12 ms.
@@ -212,6 +216,13 @@ def absolute_term_fields(variant: Variant, gamma: float) -> Dict[str, Any]:
 def create_session(client: Any, run: Run, config: CartPoleConfig) -> Any:
     variant = VARIANTS[run.variant]
     term = absolute_term_fields(variant, config.gamma)
+    selection: Dict[str, Any] = {}
+    if config.query_strategy != "uniform":
+        selection["query_strategy"] = config.query_strategy
+    if config.query_uniform_share is not None:
+        selection["query_uniform_share"] = config.query_uniform_share
+    if config.audit_fraction is not None:
+        selection["audit_fraction"] = config.audit_fraction
     session = client.create_session(
         GOAL,
         session_id=f"cartpole-{run.variant}-s{run.seed}",
@@ -228,6 +239,7 @@ def create_session(client: Any, run: Run, config: CartPoleConfig) -> Any:
         query_image_max_side=0,  # the VLM sees the 200 x 200 frame, as in the paper
         seed=run.seed,
         **term,
+        **selection,
     )
     if term and session.config.absolute_term != term["absolute_term"]:
         raise DemoError(f"session {session.id} ignored absolute_term: rebuild with `make build`")
@@ -529,6 +541,8 @@ def train_ar3l(
     run.counters = {
         "env_steps": int(c.env_steps),
         "queries_sampled": int(c.queries_sampled),
+        "queries_sampled_active": int(c.queries_sampled_active),
+        "query_scoring_seconds": round(float(c.query_scoring_seconds), 2),
         "labels": int(c.labels),
         "train_updates": int(c.train_updates),
         "relabel_frames": int(c.relabel_frames),
@@ -903,6 +917,10 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     p.add_argument("--steps", type=int, default=d.env_steps, help="env steps per run")
     p.add_argument("--envs", type=int, default=d.n_envs, help="envs per run")
     p.add_argument("--k", type=int, default=d.k, help="relative offset k")
+    p.add_argument("--pairs-per-1000-steps", type=int, default=d.pairs_per_1000_steps,
+                   help="label rate: queries sampled per 1000 env steps")
+    p.add_argument("--query-strategy", default=d.query_strategy,
+                   choices=["uniform", "disagreement", "entropy"])
     p.add_argument("--teacher-mistake", type=float, default=d.teacher_mistake,
                    help="share of the scripted teacher's labels flipped")
     p.add_argument("--sac-batch", type=int, default=d.sac_batch_size)
@@ -922,6 +940,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         env_steps=args.steps,
         n_envs=args.envs,
         k=args.k,
+        pairs_per_1000_steps=args.pairs_per_1000_steps,
+        query_strategy=args.query_strategy,
         teacher_mistake=args.teacher_mistake,
         sac_batch_size=args.sac_batch,
         relabel_every_versions=args.relabel_every_versions,
