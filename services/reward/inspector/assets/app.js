@@ -618,10 +618,11 @@
   function trainingSeries(points) {
     const metric = (p, name) => {
       const m = field(p, 'metrics') || {};
-      const trained = numField(m, 'updates') > 0;
+      const updates = field(m, 'updates');
       const value = field(m, name);
-      if (value === undefined && !trained) return null;
-      return num(value, 0);
+      // a version without updates (the initial models, an import) has no training figures
+      if (updates !== undefined && updates !== null) return num(updates) > 0 ? num(value, 0) : null;
+      return value === undefined || value === null ? null : num(value, NaN);
     };
     const audit = (p, name) => {
       const m = field(p, 'metrics') || {};
@@ -729,8 +730,8 @@
       );
       const timed = points.filter((p) => numField(p, 'unix_ms') > 0);
       flowCharts.replaceChildren(
-        lineChart({ id: 'chart-labels', title: 'label throughput (labels stored)', series: [{ name: 'labels', label: 'labels', points: timed.map((p) => [numField(p, 'unix_ms'), numField(p, 'labels')]) }], xFormat: fmtClock, yMin: 0, xLabel: 'time' }).node,
-        lineChart({ id: 'chart-queue', title: 'queue depth (pending queries)', series: [{ name: 'pending', label: 'pending', points: timed.map((p) => [numField(p, 'unix_ms'), numField(p, 'queries_pending')]) }], xFormat: fmtClock, yMin: 0, xLabel: 'time' }).node,
+        lineChart({ id: 'chart-labels', title: 'label throughput (labels stored)', series: [{ name: 'labels', label: 'labels', points: timed.map((p) => [numField(p, 'unix_ms'), num(field(p, 'labels'), null)]) }], xFormat: fmtClock, yMin: 0, xLabel: 'time' }).node,
+        lineChart({ id: 'chart-queue', title: 'queue depth (pending queries)', series: [{ name: 'pending', label: 'pending', points: timed.map((p) => [numField(p, 'unix_ms'), num(field(p, 'queries_pending'), null)]) }], xFormat: fmtClock, yMin: 0, xLabel: 'time' }).node,
       );
     });
   }
@@ -1149,7 +1150,9 @@
     if (!ctx.alive()) return;
     const envs = arr(field(data, 'envs'));
     if (!envs.length) {
-      note.textContent = 'This session has rewarded no frames yet.';
+      note.textContent = field(data, 'enabled') === false
+        ? 'Reward traces are off on this server (--ui-trace-steps 0).'
+        : 'This session has rewarded no frames yet.';
       note.hidden = false;
       return;
     }
