@@ -49,13 +49,14 @@ bool IsItemProblem(const Status& status) {
 }
 
 StatusOr<int64_t> InsertLabelRow(Connection& conn, const LabelTarget& target,
-                                 const LabelRecord& record, int64_t now_ms) {
+                                 const LabelRecord& record, int64_t now_ms,
+                                 std::optional<int64_t> overrules_label_id = std::nullopt) {
   AR3L_ASSIGN_OR_RETURN(
       Statement stmt,
       conn.Prepare("INSERT INTO labels (query_id, session_id, first_frame_id, second_frame_id, "
                    "label, source_backend, model, prompt_style, raw_answer, latency_ms, "
-                   "input_tokens, output_tokens, created_unix_ms) "
-                   "VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13)"));
+                   "input_tokens, output_tokens, created_unix_ms, overrules_label_id) "
+                   "VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14)"));
   stmt.BindOptionalInt64(1, target.query_id)
       .BindText(2, target.session_id)
       .BindInt64(3, target.first_frame_id)
@@ -68,7 +69,8 @@ StatusOr<int64_t> InsertLabelRow(Connection& conn, const LabelTarget& target,
       .BindInt64(10, record.latency_ms)
       .BindInt64(11, record.input_tokens)
       .BindInt64(12, record.output_tokens)
-      .BindInt64(13, now_ms);
+      .BindInt64(13, now_ms)
+      .BindOptionalInt64(14, overrules_label_id);
   AR3L_RETURN_IF_ERROR(stmt.Run());
   return conn.last_insert_rowid();
 }
@@ -296,10 +298,12 @@ StatusOr<std::vector<TrainingLabelRef>> LabelRepository::ListTrainingRefs(
   AR3L_RETURN_IF_ERROR(internal::RequireSession(*conn, session_id));
   AR3L_ASSIGN_OR_RETURN(
       Statement stmt,
-      conn->Prepare("SELECT l.id, l.first_frame_id, l.second_frame_id, l.label, l.query_id, "
-                    "f1.ground_truth, f2.ground_truth FROM labels l "
+      conn->Prepare("SELECT l.id, l.first_frame_id, l.second_frame_id, l.label, "
+                    "COALESCE(l.query_id, o.query_id), f1.ground_truth, f2.ground_truth, "
+                    "l.overrules_label_id FROM labels l "
                     "JOIN frames f1 ON f1.id = l.first_frame_id "
                     "JOIN frames f2 ON f2.id = l.second_frame_id "
+                    "LEFT JOIN labels o ON o.id = l.overrules_label_id "
                     "WHERE l.session_id = ?1 AND l.id > ?2 ORDER BY l.id LIMIT ?3"));
   stmt.BindText(1, session_id).BindInt64(2, after_label_id).BindInt64(3, limit);
   std::vector<TrainingLabelRef> refs;
@@ -314,6 +318,7 @@ StatusOr<std::vector<TrainingLabelRef>> LabelRepository::ListTrainingRefs(
     ref.query_id = stmt.ColumnOptionalInt64(4);
     ref.first_ground_truth = stmt.ColumnOptionalDouble(5);
     ref.second_ground_truth = stmt.ColumnOptionalDouble(6);
+    ref.overrules_label_id = stmt.ColumnOptionalInt64(7);
     refs.push_back(ref);
   }
 }
@@ -326,6 +331,93 @@ StatusOr<int64_t> LabelRepository::CountForSession(const std::string& session_id
   stmt.BindText(1, session_id);
   AR3L_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
   return has_row ? stmt.ColumnInt64(0) : 0;
+}
+
+namespace {
+
+StatusOr<StoredLabel> LoadLabel(Connection& conn, int64_t label_id) {
+  AR3L_ASSIGN_OR_RETURN(
+      Statement stmt,
+      conn.Prepare("SELECT " AR3L_STORAGE_LABEL_COLUMNS("l") " FROM labels l WHERE l.id = ?1"));
+  stmt.BindInt64(1, label_id);
+  AR3L_ASSIGN_OR_RETURN(bool found, stmt.Step());
+  if (!found) return NotFoundError("label " + std::to_string(label_id) + " not found");
+  return internal::ReadLabelColumns(stmt, 0);
+}
+
+StatusOr<Query> LoadQueryRow(Connection& conn, int64_t query_id) {
+  AR3L_ASSIGN_OR_RETURN(
+      Statement stmt,
+      conn.Prepare("SELECT " AR3L_STORAGE_QUERY_COLUMNS("q") " FROM queries q WHERE q.id = ?1"));
+  stmt.BindInt64(1, query_id);
+  AR3L_ASSIGN_OR_RETURN(bool found, stmt.Step());
+  if (!found) return NotFoundError("unknown query id " + std::to_string(query_id));
+  return internal::ReadQueryColumns(stmt, 0);
+}
+
+}  // namespace
+
+StatusOr<StoredLabel> LabelRepository::InsertHuman(int64_t query_id, const LabelRecord& record,
+                                                   const std::string& holder, int64_t now_ms) {
+  internal::LockedConnection conn = shared_.Lock();
+  AR3L_RETURN_IF_ERROR(internal::ValidateLabelRecord(record, shared_.options().limits));
+  internal::Transaction transaction(*conn);
+  AR3L_RETURN_IF_ERROR(transaction.Begin());
+  AR3L_ASSIGN_OR_RETURN(Query query, LoadQueryRow(*conn, query_id));
+  AR3L_ASSIGN_OR_RETURN(std::optional<int64_t> existing, ExistingLabelId(*conn, query_id));
+  if (existing.has_value()) {
+    return FailedPreconditionError("query " + std::to_string(query_id) +
+                                   " is labelled already (label " + std::to_string(*existing) +
+                                   "): overrule it instead");
+  }
+  if (query.status == QueryStatus::kLeased && query.labeler_id != holder &&
+      query.lease_deadline_unix_ms.value_or(0) > now_ms) {
+    return FailedPreconditionError(
+        "query " + std::to_string(query_id) + " is leased by labeler '" + query.labeler_id +
+        "' for another " + std::to_string((*query.lease_deadline_unix_ms - now_ms + 999) / 1000) +
+        " s");
+  }
+  AR3L_ASSIGN_OR_RETURN(LabelTarget target, LoadQueryTarget(*conn, query_id));
+  AR3L_ASSIGN_OR_RETURN(int64_t label_id, InsertLabelRow(*conn, target, record, now_ms));
+  AR3L_RETURN_IF_ERROR(MarkLabelled(*conn, query_id, now_ms));
+  AR3L_ASSIGN_OR_RETURN(StoredLabel stored, LoadLabel(*conn, label_id));
+  AR3L_RETURN_IF_ERROR(transaction.Commit());
+  return stored;
+}
+
+StatusOr<StoredLabel> LabelRepository::InsertOverrule(int64_t query_id, const LabelRecord& record,
+                                                      int64_t now_ms) {
+  internal::LockedConnection conn = shared_.Lock();
+  AR3L_RETURN_IF_ERROR(internal::ValidateLabelRecord(record, shared_.options().limits));
+  internal::Transaction transaction(*conn);
+  AR3L_RETURN_IF_ERROR(transaction.Begin());
+  AR3L_ASSIGN_OR_RETURN(LabelTarget target, LoadQueryTarget(*conn, query_id));
+  AR3L_ASSIGN_OR_RETURN(std::optional<int64_t> existing, ExistingLabelId(*conn, query_id));
+  if (!existing.has_value()) {
+    return FailedPreconditionError("query " + std::to_string(query_id) +
+                                   " has no label to overrule yet: label it instead");
+  }
+  target.query_id.reset();  // the query's own label stays its only one
+  AR3L_ASSIGN_OR_RETURN(int64_t label_id, InsertLabelRow(*conn, target, record, now_ms, *existing));
+  AR3L_ASSIGN_OR_RETURN(StoredLabel stored, LoadLabel(*conn, label_id));
+  AR3L_RETURN_IF_ERROR(transaction.Commit());
+  return stored;
+}
+
+StatusOr<std::vector<StoredLabel>> LabelRepository::ListForQuery(int64_t query_id) {
+  internal::LockedConnection conn = shared_.Lock();
+  AR3L_ASSIGN_OR_RETURN(Statement stmt,
+                        conn->Prepare("SELECT " AR3L_STORAGE_LABEL_COLUMNS(
+                            "l") " FROM labels l "
+                                 "WHERE l.query_id = ?1 OR l.overrules_label_id = "
+                                 "(SELECT id FROM labels WHERE query_id = ?1) ORDER BY l.id"));
+  stmt.BindInt64(1, query_id);
+  std::vector<StoredLabel> labels;
+  while (true) {
+    AR3L_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
+    if (!has_row) return labels;
+    labels.push_back(internal::ReadLabelColumns(stmt, 0));
+  }
 }
 
 }  // namespace ar3l::storage

@@ -46,8 +46,23 @@ class LabelRepository {
   StatusOr<std::vector<LabelOutcome>> Ingest(const std::vector<LabelSubmission>& submissions,
                                              int64_t now_ms);
 
+  // A person's label (record.source_backend kHumanSource) of a query that has none yet, in
+  // one transaction with its checks: FAILED_PRECONDITION when the query is labelled already
+  // (overrule it instead) or while another labeler's lease on it runs (`holder` is the
+  // person's labeler id: their own lease does not count); NOT_FOUND for an unknown query;
+  // INVALID_ARGUMENT for a bad record. Returns the stored label.
+  StatusOr<StoredLabel> InsertHuman(int64_t query_id, const LabelRecord& record,
+                                    const std::string& holder, int64_t now_ms);
+  // A person's label that overrules the query's own label: a new row with the same frames,
+  // no query id and overrules_label_id = the query's label, which stays stored unchanged. In
+  // training the newest overrule of a pair replaces its label (see ListTrainingRefs).
+  // FAILED_PRECONDITION when the query has no label yet; NOT_FOUND; INVALID_ARGUMENT.
+  StatusOr<StoredLabel> InsertOverrule(int64_t query_id, const LabelRecord& record, int64_t now_ms);
+
   // NOT_FOUND for an unknown id.
   StatusOr<StoredLabel> Get(int64_t label_id);
+  // A query's label and the overrules of it, oldest first; empty when it has none.
+  StatusOr<std::vector<StoredLabel>> ListForQuery(int64_t query_id);
 
   // The session's labels with id > after_label_id, in id order, at most `limit` (1 ..
   // kMaxListLimit), each with both frames. Pass the last id seen to continue.
@@ -56,6 +71,8 @@ class LabelRepository {
                                                      int64_t after_label_id, int limit);
   // The same labels without their frames (ids and label only): 20k of them read in
   // milliseconds, where ListForSession reads every frame's bytes. NOT_FOUND as above.
+  // An overrule comes after the label it overrules (ids grow), with overrules_label_id set
+  // and the pair's query id: the reader replaces that label's value with the overrule's.
   StatusOr<std::vector<TrainingLabelRef>> ListTrainingRefs(const std::string& session_id,
                                                            int64_t after_label_id, int limit);
   // NOT_FOUND when the session does not exist.

@@ -267,3 +267,51 @@ StatusOr<QueryStatusCounts> QueryRepository::CountAllByStatus() {
 }
 
 }  // namespace ar3l::storage
+
+namespace ar3l::storage {
+
+StatusOr<std::vector<Query>> QueryRepository::ListForSession(const std::string& session_id,
+                                                             const QueryListFilter& filter) {
+  if (filter.limit < 1 || filter.limit > kMaxListLimit) {
+    return InvalidArgumentError("limit must be in [1, " + std::to_string(kMaxListLimit) +
+                                "], got " + std::to_string(filter.limit));
+  }
+  internal::LockedConnection conn = shared_.Lock();
+  AR3L_RETURN_IF_ERROR(internal::RequireSession(*conn, session_id));
+  // A label filter matches the query's own label or an overrule of it.
+  AR3L_ASSIGN_OR_RETURN(
+      Statement stmt,
+      conn->Prepare("SELECT " AR3L_STORAGE_QUERY_COLUMNS(
+          "q") " FROM queries q "
+               "WHERE q.session_id = ?1 AND (?2 IS NULL OR q.status = ?2) "
+               "AND (?3 IS NULL OR q.id < ?3) "
+               "AND ((?4 IS NULL AND ?5 IS NULL) OR EXISTS ("
+               "  SELECT 1 FROM labels l LEFT JOIN labels o ON o.id = l.overrules_label_id "
+               "  WHERE (l.query_id = q.id OR o.query_id = q.id) "
+               "  AND (?4 IS NULL OR l.label = ?4) AND (?5 IS NULL OR l.source_backend = ?5))) "
+               "ORDER BY q.id DESC LIMIT ?6"));
+  stmt.BindText(1, session_id);
+  if (filter.status) {
+    stmt.BindText(2, QueryStatusName(*filter.status));
+  } else {
+    stmt.BindNull(2);
+  }
+  stmt.BindOptionalInt64(3, filter.before_id);
+  stmt.BindOptionalInt64(
+      4, filter.label ? std::optional<int64_t>(*filter.label) : std::optional<int64_t>());
+  if (filter.source) {
+    stmt.BindText(5, *filter.source);
+  } else {
+    stmt.BindNull(5);
+  }
+  stmt.BindInt64(6, filter.limit);
+  std::vector<Query> queries;
+  while (true) {
+    AR3L_ASSIGN_OR_RETURN(bool has_row, stmt.Step());
+    if (!has_row) return queries;
+    AR3L_ASSIGN_OR_RETURN(Query query, internal::ReadQueryColumns(stmt, 0));
+    queries.push_back(std::move(query));
+  }
+}
+
+}  // namespace ar3l::storage

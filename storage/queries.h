@@ -51,6 +51,14 @@ class QueryRepository {
   // NOT_FOUND for an unknown id.
   StatusOr<Query> Get(int64_t query_id);
 
+  // A page of a session's queries, newest first (id < filter.before_id when set), at most
+  // filter.limit (1..kMaxListLimit). filter.label / filter.source keep the queries with a
+  // label (their own or an overrule) of that value / source_backend. NOT_FOUND when the
+  // session does not exist, INVALID_ARGUMENT for a limit out of range.
+  static constexpr int kMaxListLimit = 1000;
+  StatusOr<std::vector<Query>> ListForSession(const std::string& session_id,
+                                              const QueryListFilter& filter);
+
   // NOT_FOUND when the session does not exist.
   StatusOr<QueryStatusCounts> CountByStatus(const std::string& session_id);
   // Over all sessions (e.g. to scale labelers on the pending count).

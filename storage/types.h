@@ -88,6 +88,15 @@ struct LeaseRequest {
   std::string labeler_id;                 // recorded for diagnostics, may be empty
 };
 
+// Which queries QueryRepository::ListForSession returns (every field optional but limit).
+struct QueryListFilter {
+  std::optional<QueryStatus> status;
+  std::optional<int> label;           // -1, 0 or 1, as LabelRecord::label
+  std::optional<std::string> source;  // a label's source_backend, e.g. "human"
+  std::optional<int64_t> before_id;   // the previous page's last id
+  int limit = 20;
+};
+
 struct QueryStatusCounts {
   int64_t pending = 0;
   int64_t leased = 0;
@@ -115,7 +124,14 @@ struct StoredLabel {
   int64_t second_frame_id = 0;
   LabelRecord record;
   int64_t created_unix_ms = 0;
+  // Set on a human overrule (LabelRepository::InsertOverrule): the label it replaces in
+  // training. An overrule has no query_id of its own.
+  std::optional<int64_t> overrules_label_id;
 };
+
+// The source_backend of labels a person gave (the inspector), which take precedence over a
+// VLM's label of the same pair.
+inline constexpr char kHumanSource[] = "human";
 
 // A label with both of its frames: one training example.
 struct LabelledPair {
@@ -131,7 +147,9 @@ struct TrainingLabelRef {
   int64_t first_frame_id = 0;
   int64_t second_frame_id = 0;
   int label = 0;                    // as LabelRecord::label
-  std::optional<int64_t> query_id;  // nullopt for inline pairs
+  std::optional<int64_t> query_id;  // nullopt for inline pairs; an overrule's: its pair's query
+  // An overrule: the label (read earlier, its id is lower) whose label this one replaces.
+  std::optional<int64_t> overrules_label_id;
   // The frames' ground truth, when the trainer sent one (accuracy reports only).
   std::optional<double> first_ground_truth, second_ground_truth;
 };

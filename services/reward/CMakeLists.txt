@@ -29,3 +29,4 @@ target_link_libraries(ar3l_reward_models
   PRIVATE ar3l_torch ZLIB::ZLIB ${CMAKE_DL_LIBS})
 add_subdirectory(engine)
 add_subdirectory(server)
+add_subdirectory(inspector)

@@ -161,6 +161,24 @@ Status PreferenceTrainer::AddStoredPair(int64_t first_frame_id, int64_t second_f
   return Status::Ok();
 }
 
+StatusOr<size_t> PreferenceTrainer::RelabelStoredPair(int64_t first_frame_id,
+                                                      int64_t second_frame_id, int label) {
+  if (label < -1 || label > 1) {
+    return InvalidArgumentError("pair: label " + std::to_string(label) + " is not -1, 0 or 1");
+  }
+  const TrainingFrames::Handle first = TrainingFrames::Stored(first_frame_id);
+  const TrainingFrames::Handle second = TrainingFrames::Stored(second_frame_id);
+  size_t changed = 0;
+  // A scan: overrules are a person's clicks, a few per minute at most.
+  for (size_t i = 0; i < labels_.size(); ++i) {
+    if (first_frames_[i] == first && second_frames_[i] == second) {
+      labels_[i] = label;
+      ++changed;
+    }
+  }
+  return changed;
+}
+
 void PreferenceTrainer::DropPairsWith(TrainingFrames::Handle frame) {
   if (state_->noise.enabled()) state_->noise.Resize(labels_.size());
   for (size_t i = 0; i < labels_.size();) {

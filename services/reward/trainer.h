@@ -46,6 +46,9 @@ class PreferenceTrainer {
   // (dropped_pairs counts them); the update that met it is drawn again without them.
   Status AddStoredPair(int64_t first_frame_id, int64_t second_frame_id, int label);
   uint64_t dropped_pairs() const { return dropped_pairs_; }
+  // Gives every pair of these two stored frames (in this order) the label `label` (a human
+  // overrule); returns how many pairs changed. INVALID_ARGUMENT for a bad label.
+  StatusOr<size_t> RelabelStoredPair(int64_t first_frame_id, int64_t second_frame_id, int label);
   const TrainingFrames& frames() const { return *frames_; }
 
   // Runs `updates` gradient steps. In each, every member of both ensembles takes its own

@@ -201,6 +201,7 @@ StoredLabel ReadLabelColumns(const Statement& stmt, int first_column) {
   label.record.input_tokens = stmt.ColumnInt64(c + 11);
   label.record.output_tokens = stmt.ColumnInt64(c + 12);
   label.created_unix_ms = stmt.ColumnInt64(c + 13);
+  label.overrules_label_id = stmt.ColumnOptionalInt64(c + 14);
   return label;
 }
 

@@ -27,14 +27,15 @@
   alias ".id, " alias ".query_id, " alias ".session_id, " alias ".first_frame_id, "   \
   alias ".second_frame_id, " alias ".label, " alias ".source_backend, "               \
   alias ".model, " alias ".prompt_style, " alias ".raw_answer, " alias ".latency_ms, " \
-  alias ".input_tokens, " alias ".output_tokens, " alias ".created_unix_ms"
+  alias ".input_tokens, " alias ".output_tokens, " alias ".created_unix_ms, "       \
+  alias ".overrules_label_id"
 // clang-format on
 
 namespace ar3l::storage::internal {
 
 inline constexpr int kFrameColumnCount = 12;
 inline constexpr int kQueryColumnCount = 13;
-inline constexpr int kLabelColumnCount = 14;
+inline constexpr int kLabelColumnCount = 15;
 
 // Non-empty and at most limits.max_id_bytes.
 Status ValidateId(std::string_view what, const std::string& value, const StorageLimits& limits);

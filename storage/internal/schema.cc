@@ -155,6 +155,15 @@ ALTER TABLE queries ADD COLUMN selected_by TEXT NOT NULL DEFAULT ''
 ALTER TABLE queries ADD COLUMN selection_score REAL;
 )sql";
 
+// Version 4: human labels that overrule a stored label (issue 17's inspector). An overrule is
+// a label row of its own, with no query id (a query keeps exactly one label of its own) and the
+// id of the label it overrules; the overruled label stays as it was, for the audit trail.
+constexpr char kLabelOverrules[] = R"sql(
+ALTER TABLE labels ADD COLUMN overrules_label_id INTEGER REFERENCES labels (id);
+CREATE INDEX labels_by_overruled ON labels (overrules_label_id)
+    WHERE overrules_label_id IS NOT NULL;
+)sql";
+
 StatusOr<int64_t> ReadUserVersion(Connection& conn) {
   return conn.QueryInt64("PRAGMA user_version");
 }
@@ -207,6 +216,7 @@ std::vector<Migration> Migrations() {
       {1, "initial schema", kInitialSchema},
       {2, "batch labelling results", kBatchLabels},
       {3, "query selection", kQuerySelection},
+      {4, "label overrules", kLabelOverrules},
   };
 }
 

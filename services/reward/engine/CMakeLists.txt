@@ -11,6 +11,7 @@ add_library(ar3l_reward_engine
   query_sampler.cc
   relabeler.cc
   replay_buffer.cc
+  reward_trace.cc
   session.cc
   session_manager.cc
   session_settings.cc

@@ -6,6 +6,7 @@
 
 #include "common/image.h"
 #include "services/reward/compute_pool.h"
+#include "services/reward/engine/reward_trace.h"
 
 namespace ar3l::reward {
 
@@ -26,6 +27,9 @@ struct EngineLimits {
   // The cores model compute may use, shared by every session (inference and training); null
   // runs each encoder pass and update on the calling thread alone. Not owned.
   ComputePool* compute_pool = nullptr;
+  // Per session: the recent rewards and frames of each env the inspector shows (off by
+  // default: the server turns it on with its inspector).
+  RewardTraceLimits reward_trace;
 };
 
 }  // namespace ar3l::reward

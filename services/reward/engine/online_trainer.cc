@@ -193,6 +193,22 @@ Status OnlineTrainer::LoadNewLabelsLocked() {
 }
 
 Status OnlineTrainer::AddLabel(const storage::TrainingLabelRef& ref) {
+  if (ref.overrules_label_id) {
+    // A human overrule: the pair keeps its place (training set or audit set, decided by its
+    // query id as for the label it overrules) and takes the overrule's label.
+    ++labels_overruled_;
+    if (AuditSet::Holds(ref, settings_.model.seed, settings_.audit_fraction)) {
+      for (AuditPair& pair : audit_) {
+        if (pair.first_frame_id == ref.first_frame_id &&
+            pair.second_frame_id == ref.second_frame_id) {
+          pair.label = ref.label;
+          ++audit_revision_;
+        }
+      }
+      return Status::Ok();
+    }
+    return trainer_->RelabelStoredPair(ref.first_frame_id, ref.second_frame_id, ref.label).status();
+  }
   if (ref.first_ground_truth && ref.second_ground_truth &&
       *ref.first_ground_truth != *ref.second_ground_truth) {
     const int truth = *ref.second_ground_truth > *ref.first_ground_truth ? 1 : 0;
@@ -208,6 +224,8 @@ Status OnlineTrainer::AddLabel(const storage::TrainingLabelRef& ref) {
   const ModelConfig& mc = settings_.model;
   AuditPair pair;
   pair.label = ref.label;
+  pair.first_frame_id = ref.first_frame_id;
+  pair.second_frame_id = ref.second_frame_id;
   pair.first.resize(3ull * mc.input_height * mc.input_width);
   pair.second.resize(pair.first.size());
   // A frame that does not load (a damaged row; LoadTrainingFrame warns) leaves the pair out.
@@ -361,6 +379,19 @@ Status OnlineTrainer::Publish(std::unique_ptr<RewardModels> models) {
   const uint64_t version = models->version();
   std::shared_ptr<const RewardModels> snapshot(std::move(models));
   models_->Publish(snapshot);  // readers switch at their next call
+  TimelinePoint point;
+  point.version = version;
+  point.unix_ms = clock_();
+  point.labels_loaded = labels_loaded_.load();
+  if (auto counts = db_->queries().CountByStatus(id_); counts.ok()) {
+    point.queries_pending = counts->pending;
+  }
+  point.metrics = snapshot->metrics();
+  {
+    MutexLock lock(&timeline_mu_);
+    timeline_.push_back(std::move(point));
+    if (timeline_.size() > kMaxTimelinePoints) timeline_.pop_front();
+  }
   AR3L_RETURN_IF_ERROR(db_->sessions().SetModelVersion(id_, static_cast<int64_t>(version)));
   if (version >= last_checkpoint_version_ + settings_.checkpoint_every_versions) {
     return Checkpoint(*snapshot);
@@ -450,6 +481,12 @@ void OnlineTrainer::AddCounters(SessionCounters* c) const {
   c->labels_agreeing_ground_truth = labels_agreeing_ground_truth_.load();
   c->snapshots_promoted = snapshots_promoted_.load();
   c->snapshots_refused = snapshots_refused_.load();
+  c->labels_overruled = labels_overruled_.load();
+}
+
+std::vector<TimelinePoint> OnlineTrainer::Timeline() const {
+  MutexLock lock(&timeline_mu_);
+  return {timeline_.begin(), timeline_.end()};
 }
 
 void OnlineTrainer::Warn(const std::string& event, const Status& status) const {

@@ -55,6 +55,15 @@ struct AuditSet {
   static bool Holds(const storage::TrainingLabelRef& label, uint64_t seed, double fraction);
 };
 
+// One published snapshot as the inspector's training curves show it.
+struct TimelinePoint {
+  uint64_t version = 0;
+  int64_t unix_ms = 0;
+  uint64_t labels_loaded = 0;    // labels in the trainer's set then (audit set excluded)
+  int64_t queries_pending = -1;  // the session's pending queries then; -1 when unread
+  TrainingMetrics metrics;
+};
+
 class OnlineTrainer {
  public:
   // What the trainer works with; all must outlive it.
@@ -94,6 +103,11 @@ class OnlineTrainer {
   // Fills labels_loaded, train_updates, train_updates_dropped, labels_audit, the teacher's
   // ground-truth agreement and the promotion gate's decisions.
   void AddCounters(SessionCounters* counters) const;
+
+  // The published snapshots since the session opened, oldest first, the newest
+  // kMaxTimelinePoints. Any thread; never waits for a training round.
+  std::vector<TimelinePoint> Timeline() const;
+  static constexpr size_t kMaxTimelinePoints = 2000;  // ~200 KB: TrainingMetrics is ~100 B
 
   static constexpr size_t kMaxAuditPairs = 1024;    // the newest; bounds memory and time
   static constexpr size_t kGateMinAuditPairs = 20;  // fewer: the gate checks nothing
@@ -158,6 +172,9 @@ class OnlineTrainer {
   const std::function<uint64_t()> env_steps_;
 
   std::atomic<uint64_t> labels_loaded_{0}, train_updates_{0}, train_updates_dropped_{0};
+  std::atomic<uint64_t> labels_overruled_{0};
+  mutable Mutex timeline_mu_;  // taken after mu_, never before it
+  std::deque<TimelinePoint> timeline_ AR3L_GUARDED_BY(timeline_mu_);
   std::atomic<uint64_t> labels_audit_{0}, labels_with_ground_truth_{0},
       labels_agreeing_ground_truth_{0}, snapshots_promoted_{0}, snapshots_refused_{0};
 
@@ -165,6 +182,7 @@ class OnlineTrainer {
   struct AuditPair {
     std::vector<uint8_t> first, second;
     int label = 0;
+    int64_t first_frame_id = 0, second_frame_id = 0;  // to apply an overrule
   };
   // The serving snapshot's audit accuracy, valid while the audit set and the version are
   // the ones it was measured at.

@@ -9,6 +9,7 @@ Session::Session(std::string id, SessionSettings settings, storage::Database* db
     : id_(std::move(id)),
       settings_(std::move(settings)),
       limits_(limits),
+      trace_(limits.reward_trace, settings_.model.input_width, settings_.model.input_height),
       sampler_(NewReplayQuerySampler(id_, settings_, db, limits.decode, clock, &models_,
                                      limits.compute_pool)),
       scorer_(settings_, limits, &models_),
@@ -83,6 +84,9 @@ void Session::RecordOutcomes(const DecodedRequest& request) {
     }
     // Compression, off the inference thread.
     if (!settings_.frozen) sampler_->Admit(obs, *request.results[i], model_rgb);
+    if (trace_.enabled()) {
+      trace_.Record(obs.env_id, obs.episode_id, obs.step, *request.results[i], model_rgb);
+    }
   }
   frame_counters_.CountRequest(rewarded, request.results.size() - rewarded, env_reward_sum,
                                env_reward_frames);

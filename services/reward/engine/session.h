@@ -101,6 +101,12 @@ class Session {
   // Counts a label just stored for this session (kAccepted): counted when acknowledged, not
   // when the worker loads it for training, which can be seconds later (or never when frozen).
   void CountStoredLabel() { frame_counters_.CountStoredLabel(); }
+  // Counts a label a person gave in the inspector (after CountStoredLabel for a new one).
+  void CountHumanLabel() { frame_counters_.CountHumanLabel(); }
+  // The published snapshots' metrics over time (see OnlineTrainer::Timeline).
+  std::vector<TimelinePoint> Timeline() const { return trainer_.Timeline(); }
+  // The recent rewards of each env (the inspector's reward trace).
+  const RewardTrace& reward_trace() const { return trace_; }
   // Counts observations a front end rejected before they reached ComputeRewards.
   void CountFrameErrors(uint64_t count) { frame_counters_.CountFrameErrors(count); }
   // Stops the worker, drains, writes a final checkpoint. Idempotent.
@@ -124,6 +130,7 @@ class Session {
 
   ModelSnapshot models_;
   FrameCounters frame_counters_;
+  RewardTrace trace_;
   const std::shared_ptr<RelabelCounters> relabel_counters_ = std::make_shared<RelabelCounters>();
   const std::unique_ptr<QuerySampler> sampler_;
   LiveScorer scorer_;

@@ -31,6 +31,8 @@ struct SessionCounters {
   uint64_t labels_audit = 0;             // loaded labels held out of training
   uint64_t labels_with_ground_truth = 0, labels_agreeing_ground_truth = 0;  // teacher accuracy
   uint64_t snapshots_promoted = 0, snapshots_refused = 0;  // promotion gate decisions
+  uint64_t labels_human = 0;      // labels a person gave in the inspector (overrules included)
+  uint64_t labels_overruled = 0;  // loaded labels whose value a human overrule replaced
 };
 
 // Thread-safe.
@@ -54,6 +56,7 @@ class FrameCounters {
     (duplicate ? labels_duplicate_ : labels_rejected_).fetch_add(1);
   }
   void CountStoredLabel() { labels_stored_.fetch_add(1); }
+  void CountHumanLabel() { labels_human_.fetch_add(1); }
   void SetStoredLabels(uint64_t count) { labels_stored_ = count; }
 
   uint64_t frames() const { return frames_.load(); }  // rewarded so far (env steps)
@@ -65,6 +68,7 @@ class FrameCounters {
     c->labels_duplicate = labels_duplicate_.load();
     c->labels_rejected = labels_rejected_.load();
     c->labels_stored = labels_stored_.load();
+    c->labels_human = labels_human_.load();
     MutexLock lock(&mu_);
     c->env_reward_sum = env_reward_sum_;
     c->env_reward_frames = env_reward_frames_;
@@ -73,6 +77,7 @@ class FrameCounters {
  private:
   std::atomic<uint64_t> frames_{0}, frame_errors_{0};
   std::atomic<uint64_t> labels_duplicate_{0}, labels_rejected_{0};
+  std::atomic<uint64_t> labels_human_{0};
   std::atomic<uint64_t> labels_stored_{0};  // from storage at Open, then CountStoredLabel
   mutable Mutex mu_;                        // the env rewards' sum and count change together
   double env_reward_sum_ AR3L_GUARDED_BY(mu_) = 0;

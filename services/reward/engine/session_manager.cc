@@ -226,6 +226,51 @@ StatusOr<std::vector<storage::LabelOutcome>> SessionManager::Ingest(
   return outcomes;
 }
 
+StatusOr<storage::StoredLabel> SessionManager::LabelByPerson(const std::string& session_id,
+                                                             int64_t query_id, int label,
+                                                             bool overrule,
+                                                             const std::string& person_labeler_id) {
+  AR3L_ASSIGN_OR_RETURN(std::shared_ptr<Session> session, Get(session_id));
+  AR3L_ASSIGN_OR_RETURN(const storage::Query query, db_->queries().Get(query_id));
+  if (query.session_id != session_id) {
+    return NotFoundError("query " + std::to_string(query_id) + " is not one of session " +
+                         session_id + "'s");
+  }
+  storage::LabelRecord record;
+  record.label = label;
+  record.source_backend = storage::kHumanSource;
+  record.model = person_labeler_id;
+  record.prompt_style = overrule ? "overrule" : "label";
+  const int64_t now = clock_();
+  auto stored = overrule ? db_->labels().InsertOverrule(query_id, record, now)
+                         : db_->labels().InsertHuman(query_id, record, person_labeler_id, now);
+  if (!stored.ok()) return stored.status();
+  session->CountStoredLabel();
+  session->CountHumanLabel();
+  session->NotifyLabels();
+  return stored;
+}
+
+StatusOr<std::vector<storage::Query>> SessionManager::ListQueries(
+    const std::string& session_id, const storage::QueryListFilter& filter) const {
+  return db_->queries().ListForSession(session_id, filter);
+}
+
+StatusOr<std::vector<storage::StoredLabel>> SessionManager::ListLabelsOfQuery(
+    int64_t query_id) const {
+  return db_->labels().ListForQuery(query_id);
+}
+
+StatusOr<storage::StoredFrame> SessionManager::GetFrame(const std::string& session_id,
+                                                        int64_t frame_id) const {
+  auto frame = db_->frames().Get(frame_id);
+  if (!frame.ok() || frame->session_id != session_id) {
+    return NotFoundError("frame " + std::to_string(frame_id) + " is not one of session " +
+                         session_id + "'s");
+  }
+  return frame;
+}
+
 StatusOr<storage::Query> SessionManager::FailQuery(int64_t query_id, const std::string& reason,
                                                    bool count_attempt) {
   return db_->queries().Fail(query_id, reason, clock_(), count_attempt);

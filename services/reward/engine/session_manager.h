@@ -57,6 +57,22 @@ class SessionManager {
   StatusOr<storage::Query> FailQuery(int64_t query_id, const std::string& reason,
                                      bool count_attempt);
 
+  // A person's label of one of `session_id`'s queries (the inspector): a new label of a query
+  // that has none (`overrule` false; refused while another labeler holds it), or an overrule
+  // of its label. Stored with source "human", counted, and the trainer woken. NOT_FOUND for
+  // an unknown session or query, or a query of another session; FAILED_PRECONDITION as in
+  // LabelRepository::InsertHuman / InsertOverrule.
+  StatusOr<storage::StoredLabel> LabelByPerson(const std::string& session_id, int64_t query_id,
+                                               int label, bool overrule,
+                                               const std::string& person_labeler_id);
+
+  // Read-only views of what storage holds, for the inspector.
+  StatusOr<std::vector<storage::Query>> ListQueries(const std::string& session_id,
+                                                    const storage::QueryListFilter& filter) const;
+  StatusOr<std::vector<storage::StoredLabel>> ListLabelsOfQuery(int64_t query_id) const;
+  // NOT_FOUND unless the frame exists and belongs to `session_id`.
+  StatusOr<storage::StoredFrame> GetFrame(const std::string& session_id, int64_t frame_id) const;
+
   // What storage holds about sessions. Queries by status: of one session, or (nullopt) of all.
   StatusOr<storage::QueryStatusCounts> CountQueries(
       const std::optional<std::string>& session_id) const;

@@ -12,4 +12,4 @@ target_include_directories(ar3l_reward_grpc PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(ar3l_reward_grpc PUBLIC ar3l_reward_engine ar3l_proto ar3l_common ar3l_grpc_support ar3l_proto_image)
 
 add_executable(ar3l-reward-server main.cc)
-target_link_libraries(ar3l-reward-server PRIVATE ar3l_reward_grpc ar3l_grpc_reflection Threads::Threads)
+target_link_libraries(ar3l-reward-server PRIVATE ar3l_reward_grpc ar3l_inspector ar3l_grpc_reflection Threads::Threads)

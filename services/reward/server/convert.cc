@@ -382,6 +382,8 @@ v1::Counters CountersToProto(const SessionCounters& c,
   out.set_labels_agreeing_ground_truth(c.labels_agreeing_ground_truth);
   out.set_snapshots_promoted(c.snapshots_promoted);
   out.set_snapshots_refused(c.snapshots_refused);
+  out.set_labels_human(c.labels_human);
+  out.set_labels_overruled(c.labels_overruled);
   if (queries) {
     out.set_queries_pending(queries->pending);
     out.set_queries_leased(queries->leased);

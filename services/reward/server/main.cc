@@ -12,12 +12,14 @@
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
+#include <optional>
 #include <sstream>
 #include <thread>
 
 #include "common/log.h"
 #include "common/metrics.h"
 #include "services/reward/engine/session_manager.h"
+#include "services/reward/inspector/inspector_server.h"
 #include "services/reward/server/reward_service.h"
 #include "services/reward/server/server_options.h"
 #include "services/server_support/grpc_support.h"
@@ -76,6 +78,18 @@ int Run(const ServerOptions& options) {
   limits.decode.max_side = options.max_side;
   limits.compute_pool = &compute_pool;
   limits.training_frame_cache_bytes = options.training_frame_cache_mib << 20;
+  std::optional<std::pair<std::string, uint16_t>> ui_address;
+  if (options.ui_listen != "off") {
+    auto parsed = inspector::ParseListenAddress(options.ui_listen);
+    if (!parsed.ok()) {
+      Log("error", "bad_options", "\"error\":" + Quoted(parsed.status().ToString()));
+      return 2;
+    }
+    ui_address = *parsed;
+    // The reward trace costs a frame copy per step: only with the inspector that shows it.
+    limits.reward_trace.steps_per_env = options.ui_trace_steps;
+    limits.reward_trace.max_bytes = options.ui_trace_mib << 20;
+  }
   auto manager = SessionManager::Open(db->get(), limits, nullptr);
   if (!manager.ok()) {
     Log("error", "restore", "\"error\":" + Quoted(manager.status().ToString()));
@@ -130,10 +144,26 @@ int Run(const ServerOptions& options) {
           &http)) {
     return exit_code;
   }
+  inspector::InspectorApi inspector_api(manager->get(), *token);
+  std::unique_ptr<inspector::InspectorServer> ui;
+  if (ui_address) {
+    inspector::InspectorServerOptions ui_options;
+    ui_options.address = ui_address->first;
+    ui_options.port = ui_address->second;
+    ui_options.tls_cert = options.tls_cert;
+    ui_options.tls_key = options.tls_key;
+    ui_options.assets_dir = options.ui_assets_dir;
+    ui = std::make_unique<inspector::InspectorServer>(ui_options, &inspector_api);
+    if (Status started = ui->Start(); !started.ok()) {
+      Log("error", "ui_listen", "\"error\":" + Quoted(started.ToString()));
+      return 1;
+    }
+  }
   if (int exit_code = WritePortFileOrLog(kComponent, options.port_file, port)) return exit_code;
   Log("info", "serving",
       "\"grpc_port\":" + std::to_string(port) +
           ",\"metrics_port\":" + std::to_string(http ? http->port() : 0) +
+          ",\"ui_port\":" + std::to_string(ui ? ui->port() : 0) +
           ",\"tls\":" + (options.tls_cert.empty() ? "false" : "true") +
           ",\"auth\":" + (token->empty() ? "false" : "true") +
           ",\"reflection\":" + (reflection ? "true" : "false"));
@@ -173,6 +203,7 @@ int Run(const ServerOptions& options) {
   server->Shutdown(answers_end);
   server->Wait();
   if (http) http->Stop();
+  if (ui) ui->Stop();
   Status checkpointed = (*manager)->Shutdown();
   Log(checkpointed.ok() ? "info" : "error", "stopped",
       checkpointed.ok() ? "" : "\"error\":" + Quoted(checkpointed.ToString()));

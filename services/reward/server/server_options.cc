@@ -72,6 +72,10 @@ StatusOr<ServerOptions> ServerOptions::Parse(const std::vector<std::string>& arg
   set.Add("max-relabel-frames", Number(&o.max_relabel_frames));
   set.Add("training-frame-cache-mib", Number(&o.training_frame_cache_mib));
   set.Add("reflection", Text(&o.reflection));
+  set.Add("ui-listen", Text(&o.ui_listen));
+  set.Add("ui-assets-dir", Text(&o.ui_assets_dir));
+  set.Add("ui-trace-steps", Number(&o.ui_trace_steps));
+  set.Add("ui-trace-mib", Number(&o.ui_trace_mib));
   // The config files first, then the flags, which override them.
   AR3L_RETURN_IF_ERROR(set.Parse(args));
   if (o.tls_cert.empty() != o.tls_key.empty()) {
@@ -91,6 +95,12 @@ StatusOr<ServerOptions> ServerOptions::Parse(const std::vector<std::string>& arg
   }
   if (o.reflection != "on" && o.reflection != "off") {
     return InvalidArgumentError("--reflection: expected on or off");
+  }
+  if (o.ui_trace_steps > 100000) {
+    return InvalidArgumentError("--ui-trace-steps: must be at most 100000");
+  }
+  if (o.ui_trace_mib < 1 || o.ui_trace_mib > 65536) {
+    return InvalidArgumentError("--ui-trace-mib: must be in 1..65536");
   }
   return o;
 }
@@ -116,6 +126,12 @@ std::string ServerOptions::Usage() {
   --shutdown-grace-seconds N    on SIGTERM/SIGINT, in-flight RPCs get this long (default 10)
   --reflection on|off           gRPC server reflection (default on; behind the bearer token
                                 when one is set)
+  --ui-listen HOST:PORT|PORT    the web inspector, /ui/ and /api/v1/ (default off; PORT alone
+                                binds 127.0.0.1); TLS and the bearer token as for gRPC
+  --ui-trace-steps N            per env, recent rewards and frames kept for the inspector's
+                                reward trace (default 200; 0 = none)
+  --ui-trace-mib N              per session, memory of the reward trace's frames (default 32)
+  --ui-assets-dir DIR           serve the inspector's page from DIR instead of the built-in
 )";
 }
 

@@ -28,6 +28,11 @@ struct ServerOptions {
   uint64_t training_frame_cache_mib = 64;          // per session: labelled frames kept decoded
   // Server reflection "on" | "off"; behind the bearer token when one is set.
   std::string reflection = "on";
+  // The web inspector (docs/inspector.md): "off", or HOST:PORT / PORT (loopback).
+  std::string ui_listen = "off";
+  std::string ui_assets_dir;      // serve the page's files from here (developing it)
+  uint64_t ui_trace_steps = 200;  // per env, the recent rewards kept for the reward trace
+  uint64_t ui_trace_mib = 32;     // per session, the reward trace's frames at most
 
   // argv minus argv[0]; --config FILE is read first wherever it appears.
   static StatusOr<ServerOptions> Parse(const std::vector<std::string>& args);

@@ -133,6 +133,12 @@ void ServiceMetrics::RegisterSessionFamilies(MetricsRegistry* registry, SessionM
                       return std::make_pair(double(c.snapshots_promoted),
                                             double(c.snapshots_refused));
                     });
+  per_session(MetricType::kCounter, "ar3l_labels_human_total",
+              "Labels a person gave in the web inspector, overrules included.",
+              [](const Session& s) { return double(s.counters().labels_human); });
+  per_session(MetricType::kCounter, "ar3l_labels_overruled_total",
+              "Loaded labels whose value a human overrule replaced in training.",
+              [](const Session& s) { return double(s.counters().labels_overruled); });
 }
 
 void ServiceMetrics::CountCall(const char* rpc, const char* code,
