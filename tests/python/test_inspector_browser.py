@@ -153,13 +153,13 @@ def trajectory(steps: int, phase: float) -> List[int]:
     return [int(round(5 + 5 * np.sin(t / 6.0 + phase))) for t in range(steps)]
 
 
-def feed(session: ar3l.Session, env_id: str, positions: Sequence[int]) -> None:
+def feed(session: ar3l.Session, env_id: str, positions: Sequence[int], episode: int = 0) -> None:
     frames = np.stack([block_frame(p) for p in positions])
     session.compute_rewards(
         frames,
         steps=range(len(positions)),
         env_ids=env_id,
-        episode_ids=f"{env_id}-0",
+        episode_ids=f"{env_id}-{episode}",
         ground_truth=[float(p) for p in positions],
         raise_on_item_error=True,
     )
@@ -198,7 +198,8 @@ def make_session_with_queries(
     client: ar3l.RewardClient, goal: str, *, labels: int, envs: Dict[str, int]
 ) -> Tuple[ar3l.Session, Dict[int, int]]:
     """A session whose sampler queued a query per step of `envs` ({env: steps}), `labels` of
-    them labelled by source "scripted" (returned as {query id: label}), trained twice."""
+    them labelled by source "scripted" (returned as {query id: label}), trained after every
+    two labels."""
     session = client.create_session(
         goal,
         **{**SMALL_MODELS, "seed": 5},
@@ -214,8 +215,9 @@ def make_session_with_queries(
         "the sampler's queries",
     )
     labelled: Dict[int, int] = {}
-    if labels:
-        queries = lease(session, labels)
+    # rounds of two labels and a short training run: a model version (timeline point) each
+    for start in range(0, labels, 2):
+        queries = lease(session, min(2, labels - start))
         records = []
         for q in queries:
             labelled[q.id] = scripted_label(q)
@@ -231,8 +233,7 @@ def make_session_with_queries(
             )
         outcomes = session.ingest_labels(records, raise_on_rejected=True)
         assert all(o.accepted for o in outcomes)
-        session.train(10)
-        session.train(10)
+        session.train(8)
     return session, labelled
 
 
@@ -318,8 +319,10 @@ class Inspector:
         self.client = client
         self.base = f"http://127.0.0.1:{find_ui_port(server)}"
         self.session, self.labelled = make_session_with_queries(
-            client, GOAL, labels=4, envs={"cam-a": 48, "cam-b": 30}
+            client, GOAL, labels=8, envs={"cam-a": 48, "cam-b": 30}
         )
+        # a second episode rewarded by the trained models (the reward trace shows both)
+        feed(self.session, "cam-a", trajectory(40, phase=2.0), episode=1)
         self.xss = client.create_session(
             XSS_GOAL, **{**SMALL_MODELS, "seed": 6}, pairs_per_1000_steps=0
         )
@@ -440,15 +443,27 @@ def test_session_page(inspector: Inspector, browser: Any, shots: Path) -> None:
 
 
 def test_pair_browser(inspector: Inspector, browser: Any, shots: Path) -> None:
+    # newest first, 20 a page; "older" loads the next page (next_before)
     go(browser, inspector.base, f"#/s/{inspector.sid}/pairs")
-    wait(browser, lambda d: len(css(d, ".pair")) >= 10, "the pairs")
+    wait(browser, lambda d: len(css(d, ".pair")) >= 20, "a page of pairs")
     first_page = len(css(browser, ".pair"))
     ids = [int(p.get_attribute("data-query-id")) for p in css(browser, ".pair")]
     assert ids == sorted(ids, reverse=True), "newest first"
-    # both images of a query, at their natural size, loaded through fetch (token-ready)
+    older = browser.find_element(By.ID, "older")
+    assert older.is_displayed()
+    older.click()
+    wait(browser, lambda d: len(css(d, ".pair")) > first_page, "an older page")
+    ids = [int(p.get_attribute("data-query-id")) for p in css(browser, ".pair")]
+    assert ids == sorted(ids, reverse=True) and len(set(ids)) == len(ids)
+
+    # the labelled ones (filters: status and source), both frames at their natural size,
+    # loaded through fetch (blob: URLs, so they can carry the token)
+    go(browser, inspector.base, f"#/s/{inspector.sid}/pairs?status=labelled&source=scripted")
     qid = max(inspector.labelled)
     pair = f'.pair[data-query-id="{qid}"]'
     wait(browser, lambda d: css(d, pair), f"query {qid} in the pair browser")
+    statuses = {p.get_attribute("data-status") for p in css(browser, ".pair")}
+    assert statuses == {"labelled"}, statuses
     widths = wait(
         browser,
         lambda d: (lambda w: w if len(w) == 2 and all(w) else None)(
@@ -463,15 +478,7 @@ def test_pair_browser(inspector: Inspector, browser: Any, shots: Path) -> None:
     entries = css(browser, f"{pair} .label-entry")
     assert [e.get_attribute("data-source") for e in entries] == ["scripted"]
     assert len(css(browser, f"{pair} .overrule")) == 3
-    # filters and "older"
-    if css(browser, "#older") and css(browser, "#older")[0].is_displayed():
-        css(browser, "#older")[0].click()
-        wait(browser, lambda d: len(css(d, ".pair")) > first_page, "an older page")
-    go(browser, inspector.base, f"#/s/{inspector.sid}/pairs?status=labelled&source=scripted")
-    wait(browser, lambda d: css(d, f'.pair[data-query-id="{qid}"]'), "the filtered list")
-    statuses = {p.get_attribute("data-status") for p in css(browser, ".pair")}
-    assert statuses == {"labelled"}, statuses
-    wait(browser, lambda d: all(images_loaded(d, ".pair img.frame")), "the filtered list's frames")
+    wait(browser, lambda d: all(images_loaded(d, ".pair img.frame")), "the list's frames")
     screenshot(browser, shots, "pairs")
     assert_no_console_errors(browser)
 

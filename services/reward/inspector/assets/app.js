@@ -19,6 +19,7 @@
   const NO_PENDING_RETRY_MS = 3000;
   const PAGE_SIZE = 20;
   const MAX_CACHED_IMAGES = 400;
+  const MAX_LIVE_SAMPLES = 3600; // an hour of the session page's 1 s refreshes
   const SVG_NS = 'http://www.w3.org/2000/svg';
   const LABEL_TEXT = { '0': 'first better', '1': 'second better', '-1': 'equal / unsure' };
   const STATUSES = ['pending', 'leased', 'labelled', 'failed'];
@@ -106,6 +107,7 @@
   function fmtValue(value) {
     if (value === undefined || value === null) return '–';
     if (typeof value === 'object') return JSON.stringify(value);
+    if (typeof value === 'number' && !Number.isInteger(value)) return String(Number(value.toPrecision(6)));
     return String(value);
   }
 
@@ -244,30 +246,43 @@
   const sessionPath = (id) => `${API}/sessions/${enc(id)}`;
 
   // ---- frame images (fetched with the token, shown through object URLs) ------------------------
-  const imageUrls = new Map(); // frame URL -> Promise of an object URL
+  // The blobs are cached per frame URL (a view's images, the trace's frames); each <img> gets
+  // an object URL of its own, revoked once the image has loaded (or was replaced), so no URL
+  // is ever revoked while an image still reads it.
+  const frameBlobs = new Map(); // frame URL -> Promise of a Blob
+  const objectUrls = new WeakMap(); // img -> the object URL it is loading
 
-  function frameObjectUrl(url) {
-    let promise = imageUrls.get(url);
+  function frameBlob(url) {
+    let promise = frameBlobs.get(url);
     if (promise) {
-      imageUrls.delete(url); // re-inserted below: most recently used last
+      frameBlobs.delete(url); // re-inserted below: most recently used last
     } else {
-      promise = request(url, { accept: 'image/png, image/jpeg, image/*' })
-        .then((response) => response.blob())
-        .then((blob) => URL.createObjectURL(blob));
-      promise.catch(() => imageUrls.delete(url));
+      promise = request(url, { accept: 'image/png, image/jpeg, image/*' }).then((response) => response.blob());
+      promise.catch(() => frameBlobs.delete(url));
     }
-    imageUrls.set(url, promise);
-    while (imageUrls.size > MAX_CACHED_IMAGES) {
-      const [oldest, old] = imageUrls.entries().next().value;
-      imageUrls.delete(oldest);
-      old.then((u) => URL.revokeObjectURL(u), () => {});
-    }
+    frameBlobs.set(url, promise);
+    while (frameBlobs.size > MAX_CACHED_IMAGES) frameBlobs.delete(frameBlobs.keys().next().value);
     return promise;
   }
 
   function forgetImages() {
-    for (const promise of imageUrls.values()) promise.then((u) => URL.revokeObjectURL(u), () => {});
-    imageUrls.clear();
+    frameBlobs.clear();
+  }
+
+  function releaseObjectUrl(img) {
+    const url = objectUrls.get(img);
+    if (url) {
+      objectUrls.delete(img);
+      URL.revokeObjectURL(url);
+    }
+  }
+
+  function showBlob(img, blob) {
+    const previous = objectUrls.get(img);
+    const url = URL.createObjectURL(blob);
+    objectUrls.set(img, url);
+    img.src = url;
+    if (previous) URL.revokeObjectURL(previous); // replaced before it loaded
   }
 
   // Loads `url` into `img` (the newest call wins when several race).
@@ -277,13 +292,18 @@
       img.alt = 'no frame';
       return Promise.resolve();
     }
+    if (!img.hasAttribute('data-frame-listeners')) {
+      img.setAttribute('data-frame-listeners', '');
+      img.addEventListener('load', () => releaseObjectUrl(img));
+      img.addEventListener('error', () => releaseObjectUrl(img));
+    }
     img.setAttribute('data-frame-url', url);
     img.classList.add('loading');
-    return frameObjectUrl(url).then(
-      (objectUrl) => {
+    return frameBlob(url).then(
+      (blob) => {
         if (img.getAttribute('data-frame-url') !== url) return;
         img.classList.remove('loading', 'broken');
-        img.src = objectUrl;
+        showBlob(img, blob);
       },
       (error) => {
         if (img.getAttribute('data-frame-url') !== url) return;
@@ -328,15 +348,30 @@
     return (f <= 1 ? 1 : f <= 2 ? 2 : f <= 2.5 ? 2.5 : f <= 5 ? 5 : 10) * power;
   }
 
-  function ticks(min, max, count) {
-    if (!(max > min)) return [min];
-    const step = niceStep(max - min, count);
+  function ticksWithStep(min, max, step) {
     const out = [];
-    for (let v = Math.ceil(min / step) * step; v <= max + step * 1e-9; v += step) {
-      out.push(Math.abs(v) < step * 1e-9 ? 0 : v);
-      if (out.length > 50) break;
+    const first = Math.ceil(min / step - 1e-9);
+    for (let i = first; i * step <= max + step * 1e-9 && out.length <= 50; i += 1) {
+      out.push(Number((i * step).toPrecision(12)));
     }
     return out;
+  }
+
+  function ticks(min, max, count, integers) {
+    if (!(max > min)) return [min];
+    let step = niceStep(max - min, count);
+    if (integers) step = Math.max(1, Math.round(step));
+    return ticksWithStep(min, max, step);
+  }
+
+  // Ticks of a time axis (Unix ms) at whole seconds, minutes or hours.
+  const TIME_STEPS = [1, 2, 5, 10, 15, 30, 60, 120, 300, 600, 900, 1800, 3600, 7200, 10800, 21600, 43200, 86400].map((s) => s * 1000);
+
+  function timeTicks(min, max, count) {
+    const span = max - min;
+    const step = TIME_STEPS.find((s) => span / s <= count) || niceStep(span, count);
+    const out = ticksWithStep(min, max, step);
+    return out.length ? out : [min];
   }
 
   // A line chart: opts.series = [{name, label, points: [[x, y | null], ...]}]; a null y breaks
@@ -391,9 +426,7 @@
         svgEl('text', { class: 'tick tick-y', x: plot.left - 6, y: y(t) + 4 }, (opts.yFormat || fmtTick)(t)),
       );
     }
-    const xTicks = opts.xIntegers
-      ? ticks(xMin, xMax, 6).filter((t) => Number.isInteger(t))
-      : ticks(xMin, xMax, 5);
+    const xTicks = opts.xTime ? timeTicks(xMin, xMax, 5) : ticks(xMin, xMax, opts.xIntegers ? 6 : 5, opts.xIntegers);
     for (const t of xTicks) {
       axes.appendChild(svgEl('line', { class: 'tick-mark', x1: x(t), x2: x(t), y1: plot.bottom, y2: plot.bottom + 4 }));
       axes.appendChild(
@@ -699,6 +732,7 @@
       ),
     );
     let lastTimeline = '';
+    const live = [];
     await autoRefresh(ctx, async () => {
       const [info, timeline] = await Promise.all([
         api(sessionPath(id)),
@@ -719,7 +753,33 @@
       kvRows(modelInfo.tbody, flatten(field(info, 'model_info') || {}));
       kvRows(config.tbody, flatten(field(info, 'config') || {}));
 
+      // live samples of this page (browser clock), with the server's per-version points
+      live.push({ t: Date.now(), labels: numField(c, 'labels'), pending: num(field(q, 'pending'), numField(c, 'queries_pending')) });
+      if (live.length > MAX_LIVE_SAMPLES) live.shift();
       const points = arr(field(timeline, 'points'));
+      const timed = points.filter((p) => numField(p, 'unix_ms') > 0);
+      const byTime = (a, b) => a[0] - b[0];
+      const pending = timed
+        .map((p) => [numField(p, 'unix_ms'), num(field(p, 'queries_pending'), null)])
+        .filter((p) => p[1] !== null)
+        .concat(live.map((l) => [l.t, l.pending]))
+        .sort(byTime);
+      flowCharts.replaceChildren(
+        lineChart({
+          id: 'chart-labels',
+          title: 'label throughput',
+          series: [
+            { name: 'labels', label: 'stored', points: live.map((l) => [l.t, l.labels]) },
+            { name: 'loaded', label: 'trained on (per version)', points: timed.map((p) => [numField(p, 'unix_ms'), num(field(p, 'labels'), null)]) },
+          ],
+          xTime: true,
+          xFormat: fmtClock,
+          yMin: 0,
+          xLabel: 'time',
+        }).node,
+        lineChart({ id: 'chart-queue', title: 'queue depth (pending queries)', series: [{ name: 'pending', label: 'pending', points: pending }], xTime: true, xFormat: fmtClock, yMin: 0, xLabel: 'time' }).node,
+      );
+
       const key = JSON.stringify(points);
       if (key === lastTimeline) return;
       lastTimeline = key;
@@ -727,11 +787,6 @@
       trainingCharts.replaceChildren(
         lineChart({ id: 'chart-loss', title: 'loss per model version', series: training.loss, xLabel: 'model version', xIntegers: true, yMin: 0, empty: 'not trained yet' }).node,
         lineChart({ id: 'chart-accuracy', title: 'accuracy per model version', series: training.accuracy, xLabel: 'model version', xIntegers: true, yMin: 0, yMax: 1, yFormat: (v) => `${Math.round(v * 100)}%`, empty: 'not trained yet' }).node,
-      );
-      const timed = points.filter((p) => numField(p, 'unix_ms') > 0);
-      flowCharts.replaceChildren(
-        lineChart({ id: 'chart-labels', title: 'label throughput (labels stored)', series: [{ name: 'labels', label: 'labels', points: timed.map((p) => [numField(p, 'unix_ms'), num(field(p, 'labels'), null)]) }], xFormat: fmtClock, yMin: 0, xLabel: 'time' }).node,
-        lineChart({ id: 'chart-queue', title: 'queue depth (pending queries)', series: [{ name: 'pending', label: 'pending', points: timed.map((p) => [numField(p, 'unix_ms'), num(field(p, 'queries_pending'), null)]) }], xFormat: fmtClock, yMin: 0, xLabel: 'time' }).node,
       );
     });
   }
@@ -1244,6 +1299,13 @@
         dotsUpTo: 1,
         empty: 'no steps',
       });
+      // episode boundaries
+      for (let i = 1; i < steps.length; i += 1) {
+        if (String(field(steps[i], 'episode_id')) !== String(field(steps[i - 1], 'episode_id'))) {
+          const bx = (chart.x(numField(steps[i - 1], 'index', i - 1)) + chart.x(numField(steps[i], 'index', i))) / 2;
+          chart.node.appendChild(svgEl('line', { class: 'episode-boundary', x1: bx, x2: bx, y1: chart.plot.top, y2: chart.plot.bottom }));
+        }
+      }
       cursor = svgEl('line', { class: 'cursor', x1: 0, x2: 0, y1: chart.plot.top, y2: chart.plot.bottom, visibility: 'hidden' });
       chart.node.appendChild(cursor);
       chart.node.appendChild(svgEl('rect', { class: 'hit-area', x: chart.plot.left, y: chart.plot.top, width: chart.plot.right - chart.plot.left, height: chart.plot.bottom - chart.plot.top }));
