@@ -409,7 +409,7 @@ def test_session_page(inspector: Inspector, browser: Any, shots: Path) -> None:
     go(browser, inspector.base, "#/")
     row = f'tr.session-row[data-id="{inspector.sid}"]'
     wait(browser, lambda d: css(d, row), "the session's row")
-    css(browser, f"{row} td.goal")[0].click()  # a click on the row (not the id link) opens it
+    css(browser, f"{row} td.goal-cell")[0].click()  # a click on the row (not the id link) opens it
     wait(browser, lambda d: d.current_url.endswith(f"#/s/{inspector.sid}"), "the session page's URL")
     labels = inspector.client.get_session(inspector.sid).info.counters.labels
     assert labels == len(inspector.labelled)

@@ -621,7 +621,7 @@
         if (!row) {
           const cells = headers.map(() => el('td'));
           cells[0].appendChild(el('a', { href: sessionHash(id), class: 'session-link' }, id));
-          cells[1].className = 'goal';
+          cells[1].className = 'goal-cell';
           row = el('tr', { class: 'session-row', 'data-id': id, tabindex: 0 }, cells);
           row.addEventListener('keydown', (event) => {
             if (event.key === 'Enter') location.hash = sessionHash(id);
@@ -697,6 +697,8 @@
       { class: 'stats', id: 'session-summary' },
       summaryItem('model_version', 'model version', { id: 'model-version' }),
       summaryItem('labels', 'labels', { id: 'label-count' }),
+      summaryItem('labels_human', 'human labels', { id: 'human-label-count' }),
+      summaryItem('labels_overruled', 'overruled', { id: 'overruled-count' }),
       summaryItem('env_steps', 'env steps', { id: 'env-steps' }),
       summaryItem('frames', 'frames', { id: 'frame-count' }),
       summaryItem('train_updates', 'train updates', { id: 'train-updates' }),
@@ -744,6 +746,8 @@
       setText(goal, field(info, 'goal') || field(field(info, 'config'), 'goal') || '');
       setText(summary.model_version, fmtNum(field(info, 'model_version') ?? 0));
       setText(summary.labels, fmtNum(numField(c, 'labels')));
+      setText(summary.labels_human, fmtNum(numField(c, 'labels_human')));
+      setText(summary.labels_overruled, fmtNum(numField(c, 'labels_overruled')));
       setText(summary.env_steps, fmtNum(numField(c, 'env_steps')));
       setText(summary.frames, fmtNum(numField(c, 'frames')));
       setText(summary.train_updates, fmtNum(numField(c, 'train_updates')));
