@@ -274,3 +274,44 @@ TEST_F(SessionManagerTest, AnUnreadableStoredConfigLeavesTheOtherSessionsServing
 
 }  // namespace
 }  // namespace ar3l::reward
+
+namespace ar3l::reward {
+namespace {
+
+class PersonLabelsTest : public SessionManagerTest {};
+
+TEST_F(PersonLabelsTest, OverruleReplacesTheLabelInTrainingAndIsCounted) {
+  SessionSettings settings = Settings();
+  settings.audit_fraction = 0;  // every label trains
+  ASSERT_TRUE(manager_->Create("s", settings).ok());
+  ASSERT_TRUE(manager_->Create("other", Settings()).ok());
+  auto q = db_->queries().CreateWithFrames("s", PngFrame(0), PngFrame(3), SystemNowMs());
+  ASSERT_TRUE(q.ok());
+  storage::LabelRecord vlm;
+  vlm.label = 1;
+  vlm.source_backend = "scripted";
+  auto ingested = manager_->Ingest({storage::QueryLabel{*q, vlm}});
+  ASSERT_TRUE(ingested.ok());
+  // Not the other session's query, and not a label for a labelled one.
+  EXPECT_EQ(manager_->LabelByPerson("other", *q, 0, true, "inspector").status().code(),
+            StatusCode::kNotFound);
+  EXPECT_EQ(manager_->LabelByPerson("s", *q, 0, false, "inspector").status().code(),
+            StatusCode::kFailedPrecondition);
+  auto overrule = manager_->LabelByPerson("s", *q, 0, true, "inspector");
+  ASSERT_TRUE(overrule.ok()) << overrule.status().ToString();
+  EXPECT_EQ(overrule->record.source_backend, "human");
+
+  auto session = manager_->Get("s");
+  ASSERT_TRUE(session.ok());
+  ASSERT_TRUE((*session)->TrainNow(1, nullptr).ok());
+  const SessionCounters c = (*session)->counters();
+  EXPECT_EQ(c.labels_stored, 2u);  // the VLM's label and the overrule
+  EXPECT_EQ(c.labels_human, 1u);
+  EXPECT_EQ(c.labels_loaded, 1u);  // one pair: the overrule replaced its label
+  EXPECT_EQ(c.labels_overruled, 1u);
+  EXPECT_EQ((*session)->Timeline().size(), 1u);
+  EXPECT_EQ((*session)->Timeline().back().labels_loaded, 1u);
+}
+
+}  // namespace
+}  // namespace ar3l::reward

@@ -266,3 +266,22 @@ TEST(TrainingFramesTest, TheCacheKeepsTheMostRecentlyUsedFramesWithinItsBudget) 
 
 }  // namespace
 }  // namespace ar3l::reward
+
+namespace ar3l::reward {
+namespace {
+
+TEST(TrainerTest, RelabelStoredPairChangesOnlyThatPair) {
+  auto trainer = PreferenceTrainer::Create(ModelConfig{});
+  ASSERT_TRUE(trainer.ok());
+  (*trainer)->UseStoredFrames(1 << 20, [](int64_t, uint8_t*) { return Status::Ok(); });
+  ASSERT_TRUE((*trainer)->AddStoredPair(1, 2, 1).ok());
+  ASSERT_TRUE((*trainer)->AddStoredPair(2, 1, 1).ok());
+  auto changed = (*trainer)->RelabelStoredPair(1, 2, 0);
+  ASSERT_TRUE(changed.ok());
+  EXPECT_EQ(*changed, 1u);  // (2, 1) is another pair
+  EXPECT_EQ(*(*trainer)->RelabelStoredPair(7, 8, 0), 0u);
+  EXPECT_EQ((*trainer)->RelabelStoredPair(1, 2, 3).status().code(), StatusCode::kInvalidArgument);
+}
+
+}  // namespace
+}  // namespace ar3l::reward

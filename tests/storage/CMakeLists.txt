@@ -9,6 +9,7 @@ ar3l_add_test(storage_test
     checkpoints_test.cc
     database_test.cc
     frames_test.cc
+    human_labels_test.cc
     labels_test.cc
     queries_test.cc
     schema_test.cc
