@@ -5,7 +5,8 @@
 // step latency (p50/p99); the server's RSS after a 100k-step run; RelabelRewards of 100k
 // frames and the single-env latency while relabels run.
 // Writes a flat JSON object (name -> number) with --flat_json=FILE; --only=SUBSTRING runs just
-// the figures whose names contain it (e.g. --only=4x16_raw84).
+// the figures whose names contain it (e.g. --only=4x16_raw84); --server-arg=FLAG (repeated)
+// passes more flags to the server (bench/inspector_load.py turns the inspector on with it).
 #include <malloc.h>
 #include <signal.h>
 #include <sys/wait.h>
@@ -39,11 +40,30 @@ using Clock = std::chrono::steady_clock;
 // The server binary on a free port with a fresh database; SIGTERM on destruction.
 class Server : public ar3l::bench::Subprocess {
  public:
-  Server(const std::string& binary, int compute_threads)
-      : Subprocess("service", {binary, "--listen", "127.0.0.1:0", "--port-file", "{port_file}",
-                               "--db", "{dir}/bench.db", "--metrics-listen", "off",
-                               "--compute-threads", std::to_string(compute_threads)}) {}
+  Server(const std::string& binary, int compute_threads,
+         const std::vector<std::string>& extra_args = {})
+      : Subprocess("service", Args(binary, compute_threads, extra_args)) {}
   double RssMiB(const char* field) const { return StatusMiB(field); }
+
+ private:
+  static std::vector<std::string> Args(const std::string& binary, int compute_threads,
+                                       const std::vector<std::string>& extra_args) {
+    std::vector<std::string> args = {binary,
+                                     "--listen",
+                                     "127.0.0.1:0",
+                                     "--port-file",
+                                     "{port_file}",
+                                     "--db",
+                                     "{dir}/bench.db",
+                                     "--metrics-listen",
+                                     "off",
+                                     "--compute-threads",
+                                     std::to_string(compute_threads)};
+    args.insert(args.end(), extra_args.begin(), extra_args.end());
+    return args;
+  }
+
+ public:
 };
 
 // 12 RingWorld positions as raw RGB8 at `side` or as PNG files.
@@ -151,6 +171,7 @@ int main(int argc, char** argv) {
   int depth = 2;              // requests in flight per stream in the *_pipelined figures
   int compute_threads = 0;    // the server's --compute-threads (0: every core)
   size_t per_message = 1024;  // observations per RelabelRewards message
+  std::vector<std::string> server_args;  // --server-arg=X (repeated): more server flags
   for (int i = 1; i < argc; ++i) {
     const std::string arg = argv[i];
     if (arg.rfind("--flat_json=", 0) == 0) flat_json = arg.substr(12);
@@ -160,6 +181,7 @@ int main(int argc, char** argv) {
     if (arg.rfind("--only=", 0) == 0) only = arg.substr(7);
     if (arg.rfind("--compute-threads=", 0) == 0) compute_threads = std::stoi(arg.substr(18));
     if (arg.rfind("--relabel-per-message=", 0) == 0) per_message = std::stoul(arg.substr(22));
+    if (arg.rfind("--server-arg=", 0) == 0) server_args.push_back(arg.substr(13));
   }
   auto wanted = [&](const std::string& name) { return name.find(only) != std::string::npos; };
   // A trainer sending ~340 KB messages at kHz rates should keep them in the heap: with glibc's
@@ -167,7 +189,7 @@ int main(int argc, char** argv) {
   // the machine's cycles, half the client's). The server does the same at start-up.
   mallopt(M_MMAP_THRESHOLD, 64 << 20);
   mallopt(M_TRIM_THRESHOLD, 256 << 20);
-  Server server(server_binary, compute_threads);
+  Server server(server_binary, compute_threads, server_args);
   if (!server.ok()) {
     std::fprintf(stderr, "the server did not start\n");
     return 1;
