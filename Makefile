@@ -24,7 +24,7 @@ FUZZ_TARGETS ?=
 TSA_BUILD ?= build-tsa
 
 .PHONY: all deps configure build build-job test test-cpp test-python test-fuzz bench soak demo cartpole \
-        format clean sanitize fuzz fuzz-deps fuzz-build fuzz-seeds thread-safety
+        format clean sanitize fuzz fuzz-deps fuzz-build fuzz-seeds thread-safety browser-deps
 
 all: build
 
@@ -53,7 +53,7 @@ test-cpp:
 
 # The Python client and wrappers against real servers of this build, and the fake VLM's own
 # self-test.
-test-python:
+test-python: browser-deps
 	AR3L_BUILD_DIR=$(abspath $(BUILD)) $(PYTHON) -m pytest -q tests/python tests/fake_vlm
 
 # Every fuzz target for FUZZ_SMOKE_SECONDS from its seeds (tests/fuzz/corpus/), which hold the
@@ -73,6 +73,9 @@ thread-safety: fuzz-deps $(TSA_BUILD)/build.ninja
 
 fuzz-deps:
 	@scripts/install-deps --fuzz
+
+browser-deps:
+	@scripts/install-deps --browser
 
 $(FUZZ_BUILD)/build.ninja: CMakeLists.txt | fuzz-deps
 	cmake -S . -B $(FUZZ_BUILD) -G Ninja -DCMAKE_BUILD_TYPE=Fuzz -DAR3L_FUZZ=ON \

@@ -269,3 +269,21 @@ def test_tls_when_the_server_has_tls(tmp_path: Path) -> None:
         assert api.json("GET", "/api/v1/sessions") == {"sessions": []}
         with pytest.raises(Exception):  # plain HTTP gets no answer from a TLS port
             urllib.request.urlopen(f"http://127.0.0.1:{port}/api/v1/sessions", timeout=5).read()
+    # Mutual TLS: with --tls-client-ca only clients with a certificate of that CA get in.
+    for command in [
+        "openssl req -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes "
+        "-keyout client.key -out client.csr -subj /CN=client",
+        "openssl x509 -req -in client.csr -CA ca.pem -CAkey ca.key -CAcreateserial "
+        "-out client.pem -days 2",
+    ]:
+        subprocess.run(command, shell=True, cwd=tmp_path, check=True, capture_output=True)
+    args += ["--tls-client-ca", str(tmp_path / "ca.pem")]
+    with running_server(tmp_path / "mtls-server", args) as server:
+        port = ui_port(server)
+        anonymous = ssl.create_default_context(cafile=str(tmp_path / "ca.pem"))
+        with pytest.raises(Exception):
+            Api(f"https://127.0.0.1:{port}", context=anonymous).call("GET", "/api/v1/sessions")
+        known = ssl.create_default_context(cafile=str(tmp_path / "ca.pem"))
+        known.load_cert_chain(str(tmp_path / "client.pem"), str(tmp_path / "client.key"))
+        api = Api(f"https://127.0.0.1:{port}", context=known)
+        assert api.json("GET", "/api/v1/sessions") == {"sessions": []}

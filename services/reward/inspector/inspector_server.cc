@@ -46,8 +46,9 @@ class InspectorServer::Impl {
 
   Status Start(uint16_t* port) {
     if (!options_.tls_cert.empty()) {
-      auto tls =
-          std::make_unique<httplib::SSLServer>(options_.tls_cert.c_str(), options_.tls_key.c_str());
+      auto tls = std::make_unique<httplib::SSLServer>(
+          options_.tls_cert.c_str(), options_.tls_key.c_str(),
+          options_.tls_client_ca.empty() ? nullptr : options_.tls_client_ca.c_str());
       if (!tls->is_valid()) {
         return InvalidArgumentError("inspector: the TLS certificate or key (" + options_.tls_cert +
                                     ", " + options_.tls_key + ") does not load");

@@ -27,6 +27,8 @@ struct InspectorServerOptions {
   uint16_t port = 0;  // 0: a free port (see InspectorServer::port)
   // TLS when both are set (PEM files, as the gRPC server's --tls-cert / --tls-key).
   std::string tls_cert, tls_key;
+  // With TLS: require client certificates signed by this CA (as --tls-client-ca for gRPC).
+  std::string tls_client_ca;
   // "" serves the assets built into the binary; a folder serves index.html, app.js and
   // style.css from it, read at each request (for working on the page without rebuilding).
   std::string assets_dir;

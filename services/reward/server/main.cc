@@ -152,6 +152,7 @@ int Run(const ServerOptions& options) {
     ui_options.port = ui_address->second;
     ui_options.tls_cert = options.tls_cert;
     ui_options.tls_key = options.tls_key;
+    ui_options.tls_client_ca = options.tls_client_ca;
     ui_options.assets_dir = options.ui_assets_dir;
     ui = std::make_unique<inspector::InspectorServer>(ui_options, &inspector_api);
     if (Status started = ui->Start(); !started.ok()) {
