@@ -52,7 +52,7 @@ TEST(RewardTraceTest, KeepsTheNewestStepsOfEachEnvWithTheirFrames) {
   EXPECT_EQ(trace.Envs().size(), 2u);
 }
 
-TEST(RewardTraceTest, TheMemoryBoundLimitsTheEnvsAndDropsTheLeastRecent) {
+TEST(RewardTraceTest, TheMemoryBoundLimitsTheEnvsAndKeepsTheActiveOnes) {
   RewardTraceLimits limits;
   limits.steps_per_env = 10;
   limits.max_bytes = 2 * 10 * (48 + 64);  // two envs' worth
@@ -61,11 +61,28 @@ TEST(RewardTraceTest, TheMemoryBoundLimitsTheEnvsAndDropsTheLeastRecent) {
   std::vector<uint8_t> rgb(48, 1);
   trace.Record("a", "ep", 0, Rewards(0), rgb.data());
   trace.Record("b", "ep", 0, Rewards(0), rgb.data());
-  trace.Record("a", "ep", 1, Rewards(0), rgb.data());  // b is now the least recent
+  trace.Record("a", "ep", 1, Rewards(0), rgb.data());
+  // b is the least recent but not idle: c is not traced, a and b keep their traces.
   trace.Record("c", "ep", 0, Rewards(0), rgb.data());
   EXPECT_TRUE(trace.Steps("a").has_value());
-  EXPECT_FALSE(trace.Steps("b").has_value());
-  EXPECT_TRUE(trace.Steps("c").has_value());
+  EXPECT_TRUE(trace.Steps("b").has_value());
+  EXPECT_FALSE(trace.Steps("c").has_value());
+  EXPECT_EQ(trace.untraced_steps(), 1u);
+  EXPECT_EQ(trace.Envs().size(), 2u);
+}
+
+TEST(RewardTraceTest, AnIdleEnvGivesItsPlaceToANewOne) {
+  RewardTraceLimits limits;
+  limits.steps_per_env = 10;
+  limits.max_bytes = 10 * (48 + 64);  // one env's worth
+  limits.idle_before_replace = std::chrono::milliseconds(0);
+  RewardTrace trace(limits, 4, 4);
+  std::vector<uint8_t> rgb(48, 1);
+  trace.Record("a", "ep", 0, Rewards(0), rgb.data());
+  trace.Record("b", "ep", 0, Rewards(0), rgb.data());
+  EXPECT_FALSE(trace.Steps("a").has_value());
+  EXPECT_TRUE(trace.Steps("b").has_value());
+  EXPECT_EQ(trace.untraced_steps(), 0u);
 }
 
 }  // namespace

@@ -20,6 +20,7 @@ RewardTrace::RewardTrace(RewardTraceLimits limits, int frame_width, int frame_he
 void RewardTrace::Record(std::string_view env_id, std::string_view episode_id, uint64_t step,
                          const RewardValues& rewards, const uint8_t* rgb) {
   if (!enabled()) return;
+  const auto now = std::chrono::steady_clock::now();
   MutexLock lock(&mu_);
   auto it = envs_.find(env_id);
   if (it == envs_.end()) {
@@ -27,12 +28,16 @@ void RewardTrace::Record(std::string_view env_id, std::string_view episode_id, u
       auto oldest = std::min_element(envs_.begin(), envs_.end(), [](const auto& a, const auto& b) {
         return a.second.last_touch < b.second.last_touch;
       });
+      if (now - oldest->second.last_touch < limits_.idle_before_replace) {
+        ++untraced_steps_;
+        return;
+      }
       envs_.erase(oldest);
     }
     it = envs_.emplace(std::string(env_id), EnvTrace{}).first;
   }
   EnvTrace& env = it->second;
-  env.last_touch = ++touches_;
+  env.last_touch = now;
   Kept kept;
   if (env.steps.size() >= limits_.steps_per_env) {
     kept = std::move(env.steps.front());  // reuses the frame's buffer
@@ -49,6 +54,11 @@ void RewardTrace::Record(std::string_view env_id, std::string_view episode_id, u
     kept.rgb.clear();
   }
   env.steps.push_back(std::move(kept));
+}
+
+uint64_t RewardTrace::untraced_steps() const {
+  MutexLock lock(&mu_);
+  return untraced_steps_;
 }
 
 std::vector<RewardTrace::EnvSummary> RewardTrace::Envs() const {

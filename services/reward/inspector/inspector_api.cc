@@ -518,7 +518,11 @@ class Handler {
                       {"last_step", env.last_step},
                       {"last_index", env.last_index}});
     }
-    return Json({{"enabled", session_->reward_trace().enabled()}, {"envs", std::move(list)}});
+    const RewardTrace& trace = session_->reward_trace();
+    return Json({{"enabled", trace.enabled()},
+                 {"max_envs", trace.max_envs()},
+                 {"untraced_steps", trace.untraced_steps()},
+                 {"envs", std::move(list)}});
   }
 
   ApiReply Trace() {
