@@ -1,9 +1,10 @@
 #!/usr/bin/python3
 """What the web inspector costs the service: `make bench`'s 4 x 16 figure
 (service_frames_per_s_4x16_raw84, bench/service_bench) with the inspector off, on (listening,
-keeping the reward trace) and polled (on, and a client fetching every second what an open
-session page and reward trace fetch: the sessions list, the session, its timeline, its envs,
-one env's trace and that trace's newest frame). The variants are interleaved, their order
+keeping the reward trace), polled (on, and a client fetching every second what an open session
+page fetches at each refresh: the session and its timeline) and polled_heavy (every second the
+sessions list, the session, its timeline, its envs, one env's trace and that trace's newest
+frame: more than any one view of the page asks for). The variants are interleaved, their order
 alternating per round, on one machine in one sitting; the script prints every run and the
 median ratios against "off".
 
@@ -41,8 +42,10 @@ def free_port() -> int:
 class Poller(threading.Thread):
     """Fetches an open session page's resources every `period_s` until stopped."""
 
-    def __init__(self, port: int, period_s: float) -> None:
+    def __init__(self, port: int, period_s: float, heavy: bool) -> None:
         super().__init__(daemon=True)
+        self.heavy = heavy
+        self.session_id = ""
         self.base = f"http://127.0.0.1:{port}"
         self.period_s = period_s
         self.stop = threading.Event()
@@ -62,12 +65,15 @@ class Poller(threading.Thread):
         while not self.stop.is_set():
             started = time.monotonic()
             try:
-                sessions = json.loads(self.get("/api/v1/sessions"))["sessions"]
-                if sessions:
-                    sid = max(sessions, key=lambda s: s["env_steps"])["id"]
-                    base = f"/api/v1/sessions/{sid}"
+                if self.heavy or not self.session_id:
+                    sessions = json.loads(self.get("/api/v1/sessions"))["sessions"]
+                    if sessions and len(sessions) > 1:  # the bench's second session: 4 x 16
+                        self.session_id = max(sessions, key=lambda s: s["env_steps"])["id"]
+                if self.session_id:
+                    base = f"/api/v1/sessions/{self.session_id}"
                     self.get(base)
                     self.get(base + "/timeline")
+                if self.heavy and self.session_id:
                     envs = json.loads(self.get(base + "/envs"))["envs"]
                     if envs:
                         env = urllib.parse.quote(envs[0]["env_id"])
@@ -88,8 +94,8 @@ def run_bench(bench: Path, server: Path, seconds: float, variant: str) -> Dict[s
         if variant != "off":
             port = free_port()
             args += ["--server-arg=--ui-listen", f"--server-arg=127.0.0.1:{port}"]
-            if variant == "polled":
-                poller = Poller(port, 1.0)
+            if variant.startswith("polled"):
+                poller = Poller(port, 1.0, heavy=variant == "polled_heavy")
                 poller.start()
         subprocess.run(args, check=True, stdout=subprocess.DEVNULL)
         if poller is not None:
@@ -109,12 +115,16 @@ def main() -> int:
     p.add_argument("--build", default=os.environ.get("AR3L_BUILD_DIR", str(REPO / "build")))
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--seconds", type=float, default=8)
+    p.add_argument("--variants", nargs="+", default=["off", "on", "polled", "polled_heavy"],
+                   choices=["off", "on", "polled", "polled_heavy"])
     p.add_argument("--out", default="", help="write the runs as JSON here")
     args = p.parse_args()
     build = Path(args.build)
     bench = build / "bench" / "service_bench"
     server = build / "services" / "reward" / "server" / "ar3l-reward-server"
-    variants = ["off", "on", "polled"]
+    variants = args.variants
+    if "off" not in variants:
+        variants = ["off"] + variants
     runs: Dict[str, List[Dict[str, float]]] = {v: [] for v in variants}
     for round_index in range(args.rounds):
         order = variants if round_index % 2 == 0 else list(reversed(variants))

@@ -38,7 +38,7 @@ struct Flags {
   int envs = 4;
   int episode_length = 100;
   int report_every = 200;
-  std::string session_id;  // empty: the server picks one
+  std::string session_id;  // empty: the client picks one (RewardClient::CreateSession)
   unsigned seed = 1;
 };
 
@@ -182,7 +182,7 @@ int TeachBatch(const RewardClient& client, const std::string& session_id, int* a
     if (label < 0) {
       failures.push_back({query.id, "scripted teacher: no ground truth"});
     } else {
-      labels.push_back({query.id, label, {}});
+      labels.push_back({query.id, label, {}, query.session_id});
     }
   }
   if (!failures.empty()) (void)client.FailQueries(failures, kLabelerId);

@@ -4,6 +4,7 @@
 #include <grpcpp/security/credentials.h>
 #include <grpcpp/support/channel_arguments.h>
 
+#include <random>
 #include <thread>
 #include <utility>
 
@@ -156,13 +157,30 @@ Result<ServingStatus> RewardClient::HealthCheck(const std::string& service) cons
   return response->status();
 }
 
+namespace {
+
+// "s-" and 16 random hex digits, the form of the server's own ids.
+std::string RandomSessionId() {
+  static constexpr char kHex[] = "0123456789abcdef";
+  std::random_device device;
+  std::mt19937_64 rng((uint64_t{device()} << 32) ^ device());
+  std::string id = "s-";
+  for (int i = 0; i < 16; ++i) id += kHex[rng() % 16];
+  return id;
+}
+
+}  // namespace
+
 Result<v1::Session> RewardClient::CreateSession(const std::string& session_id,
                                                 const v1::SessionConfig& config) const {
+  // An empty id is chosen here, so that the call carries the ar3l-session-id metadata a
+  // session-routing proxy hashes on (docs/scaling.md).
+  const std::string id = session_id.empty() ? RandomSessionId() : session_id;
   v1::CreateSessionRequest request;
-  request.set_session_id(session_id);
+  request.set_session_id(id);
   *request.mutable_config() = config;
   return Unary(stub_.get(), &v1::RewardService::Stub::CreateSession, request, options_,
-               options_.default_deadline, session_id);
+               options_.default_deadline, id);
 }
 
 Result<v1::Session> RewardClient::GetSession(const std::string& session_id) const {
@@ -305,13 +323,15 @@ Result<std::vector<LeasedQuery>> RewardClient::LeaseQueries(const std::string& s
 Result<std::vector<LabelOutcome>> RewardClient::IngestLabels(
     const std::vector<QueryLabel>& labels) const {
   v1::IngestLabelsRequest request;
+  std::string common = labels.empty() ? "" : labels.front().session_id;
   for (const QueryLabel& label : labels) {
     v1::LabelRecord* record = request.add_labels();
     record->set_query_id(label.query_id);
     record->set_label(label.label);
     FillProvenance(label.provenance, record);
+    if (label.session_id != common) common.clear();
   }
-  return IngestLabels(request);
+  return IngestLabels(request, common);
 }
 
 Result<std::vector<LabelOutcome>> RewardClient::IngestLabels(
@@ -332,9 +352,11 @@ Result<std::vector<LabelOutcome>> RewardClient::IngestLabels(
 }
 
 Result<std::vector<LabelOutcome>> RewardClient::IngestLabels(
-    const v1::IngestLabelsRequest& request) const {
+    const v1::IngestLabelsRequest& request, const std::string& routing_session_id) const {
+  const std::string session_id =
+      routing_session_id.empty() ? CommonSessionId(request) : routing_session_id;
   auto response = Unary(stub_.get(), &v1::RewardService::Stub::IngestLabels, request, options_,
-                        options_.default_deadline, CommonSessionId(request));
+                        options_.default_deadline, session_id);
   if (!response.ok()) return response.error();
   if (auto error =
           internal::CheckItemCount(response->items_size(), request.labels_size(), "labels")) {

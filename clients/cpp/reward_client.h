@@ -74,7 +74,8 @@ class RewardClient {
   Result<ServingStatus> HealthCheck(const std::string& service = "") const;
 
   // ---- sessions ------------------------------------------------------------------------------
-  // `session_id` empty: the server picks one (Session::id()).
+  // `session_id` empty: a random "s-" + 16 hex digits chosen here (the server's form), so the
+  // call carries the ar3l-session-id metadata a session-routing proxy needs (docs/scaling.md).
   Result<v1::Session> CreateSession(const std::string& session_id,
                                     const v1::SessionConfig& config) const;
   Result<v1::Session> GetSession(const std::string& session_id) const;
@@ -119,7 +120,10 @@ class RewardClient {
   // One outcome per label, in order (accepted, duplicate, or rejected with the reason).
   Result<std::vector<LabelOutcome>> IngestLabels(const std::vector<QueryLabel>& labels) const;
   Result<std::vector<LabelOutcome>> IngestLabels(const std::vector<PairLabel>& labels) const;
-  Result<std::vector<LabelOutcome>> IngestLabels(const v1::IngestLabelsRequest& request) const;
+  // `routing_session_id`: the ar3l-session-id the call carries ("" = the inline pairs' common
+  // session, if any).
+  Result<std::vector<LabelOutcome>> IngestLabels(const v1::IngestLabelsRequest& request,
+                                                 const std::string& routing_session_id = "") const;
   // Gives leased queries back unlabelled; one outcome per query, in order.
   // `release`: given back untried (e.g. shutting down): no attempt is counted.
   Result<std::vector<FailOutcome>> FailQueries(const std::vector<QueryFailure>& failures,

@@ -83,6 +83,10 @@ struct QueryLabel {
   int64_t query_id = 0;
   int32_t label = kUnsure;
   LabelProvenance provenance;
+  // Routing only (not sent in the message): the leased query's session. When every label of a
+  // call names the same one, the call carries it as ar3l-session-id, so a session-routing proxy
+  // sends it to the replica that leased the query (docs/scaling.md).
+  std::string session_id;
 };
 
 // A label for a frame pair labelled elsewhere (e.g. offline); every one adds a pair.

@@ -94,7 +94,11 @@ TEST_F(ClientTest, SessionCreateGetListDeleteRoundTrip) {
 
   auto chosen = client().CreateSession("", RingConfig());
   ASSERT_TRUE(chosen.ok()) << chosen.error().ToString();
-  EXPECT_FALSE(chosen->id().empty());
+  // Named by the client (so a session-routing proxy can hash the call): "s-" + 16 hex digits.
+  EXPECT_EQ(chosen->id().size(), 18u) << chosen->id();
+  EXPECT_EQ(chosen->id().rfind("s-", 0), 0u) << chosen->id();
+  EXPECT_EQ(chosen->id().find_first_not_of("0123456789abcdef", 2), std::string::npos)
+      << chosen->id();
 
   auto got = client().GetSession("round-trip");
   ASSERT_TRUE(got.ok()) << got.error().ToString();

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import pickle
+import re
 import shutil
 import subprocess
 import threading
@@ -69,9 +70,11 @@ def test_session_crud(client: ar3l.RewardClient, make_session: Any) -> None:
     assert "crud-1" not in [s.id for s in client.list_sessions()]
 
 
-def test_server_chosen_ids_and_pages(client: ar3l.RewardClient, make_session: Any) -> None:
+def test_client_chosen_ids_and_pages(client: ar3l.RewardClient, make_session: Any) -> None:
     created = {make_session(frozen=True).id for _ in range(3)}
     assert all(created) and len(created) == 3
+    # Named by the client, so that a session-routing proxy can hash even the CreateSession call.
+    assert all(re.fullmatch(r"s-[0-9a-f]{16}", i) for i in created), created
     page, token = client.list_sessions_page(page_size=1)
     assert len(page) == 1 and token
     paged = client.list_sessions(page_size=2)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import secrets
 import threading
 from typing import (
     Any,
@@ -396,7 +397,9 @@ class RewardClient:
 
         Args:
             goal: The natural-language goal, e.g. "Keep moving clockwise around the ring.".
-            session_id: 1..128 characters of [A-Za-z0-9._-]; "" = the server picks one.
+            session_id: 1..128 characters of [A-Za-z0-9._-]; "" = a random ``s-`` and 16 hex
+                digits, chosen here (as the server would) so that the call already carries the
+                ``ar3l-session-id`` a session-routing proxy needs (docs/scaling.md).
             config: An optional ``ar3l.v1.SessionConfig`` to start from.
             **fields: ``SessionConfig`` fields (see :func:`session_config`), e.g.
                 ``alpha=0.5, tau=0.52, k=16, ensemble_size=3, input_width=84, seed=1,
@@ -405,6 +408,8 @@ class RewardClient:
         Raises:
             AR3LError: INVALID_ARGUMENT for a bad id or config value; ALREADY_EXISTS.
         """
+        if not session_id:
+            session_id = "s-" + secrets.token_hex(8)
         request = pb.CreateSessionRequest(
             session_id=session_id, config=session_config(goal, config, **fields)
         )

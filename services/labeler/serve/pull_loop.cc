@@ -201,6 +201,7 @@ void PullLoop::Handle(Work& work) {
   }
   client::QueryLabel label;
   label.query_id = query.id;
+  label.session_id = query.session_id;  // routing through a session proxy
   label.label = *result->label;
   label.provenance.source_backend = result->source_backend;
   label.provenance.model = result->model;
