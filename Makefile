@@ -24,7 +24,7 @@ FUZZ_TARGETS ?=
 TSA_BUILD ?= build-tsa
 
 .PHONY: all deps configure build build-job test test-cpp test-python test-fuzz bench soak demo cartpole \
-        format clean sanitize fuzz fuzz-deps fuzz-build fuzz-seeds thread-safety browser-deps
+        format clean sanitize fuzz fuzz-deps fuzz-build fuzz-seeds thread-safety browser-deps scale-test
 
 all: build
 
@@ -104,6 +104,16 @@ SOAK_MINUTES ?= 30
 soak: build-job
 	PYTHONPATH=$(BUILD)/python:clients/python $(PYTHON) tests/soak/run_soak.py \
 	  --build $(BUILD) --minutes $(SOAK_MINUTES) $(SOAK_ARGS)
+
+# The scaled stack (docker/scale/, docs/scaling.md): 3 reward-server replicas behind HAProxy
+# routing by ar3l-session-id, one labeler pulling from all three; 12 sessions with trainers,
+# one replica SIGKILLed and restarted, the throughput of 3 x 3 against 1 x 1. Results and the
+# failure timeline in demo-results/scale.json. SCALE_ARGS=... passes more flags.
+scale-test: build-job
+	@scripts/install-deps --scale
+	@mkdir -p demo-results
+	PYTHONPATH=$(BUILD)/python:clients/python $(PYTHON) docker/scale/scale_test.py \
+	  --build $(BUILD) --out demo-results/scale.json $(SCALE_ARGS)
 
 # The main job: RL on RingWorld with rewards from the AR3L service (the paper's Figure 2). A
 # reward server and a labeler run on free loopback ports with a temporary database (scripted
