@@ -105,15 +105,14 @@ soak: build-job
 	PYTHONPATH=$(BUILD)/python:clients/python $(PYTHON) tests/soak/run_soak.py \
 	  --build $(BUILD) --minutes $(SOAK_MINUTES) $(SOAK_ARGS)
 
-# The scaled stack (docker/scale/, docs/scaling.md): 3 reward-server replicas behind HAProxy
+# The scaled stack (docker/scale/, docs/scaling.md): 3 reward-server replicas behind nginx
 # routing by ar3l-session-id, one labeler pulling from all three; 12 sessions with trainers,
-# one replica SIGKILLed and restarted, the throughput of 3 x 3 against 1 x 1. Results and the
-# failure timeline in demo-results/scale.json. SCALE_ARGS=... passes more flags.
+# one replica SIGKILLed and restarted; as host processes (with the throughput of 3 x 3 against
+# 1 x 1) and as the containers of docker/compose.scale.yaml (AR3L_SCALE_CONTAINERS=0 skips
+# those). Timelines and figures in demo-results/scale-host.json, scale-containers.json.
 scale-test: build-job
-	@scripts/install-deps --scale
-	@mkdir -p demo-results
-	PYTHONPATH=$(BUILD)/python:clients/python $(PYTHON) docker/scale/scale_test.py \
-	  --build $(BUILD) --out demo-results/scale.json $(SCALE_ARGS)
+	cmake --build $(BUILD) -j $(JOBS) --target ar3l-cpp-trainer
+	scripts/scale-test $(BUILD)
 
 # The main job: RL on RingWorld with rewards from the AR3L service (the paper's Figure 2). A
 # reward server and a labeler run on free loopback ports with a temporary database (scripted

@@ -1,8 +1,9 @@
-# AR3L images: one build stage, three slim runtime targets.
+# AR3L images: one build stage, three slim runtime targets, and the scaled stack's proxy.
 #
 #   podman build -f docker/Dockerfile --target reward-server -t ar3l-reward-server .
 #   podman build -f docker/Dockerfile --target labeler       -t ar3l-labeler .
 #   podman build -f docker/Dockerfile --target cpp-trainer   -t ar3l-cpp-trainer .
+#   podman build -f docker/Dockerfile --target proxy         -t ar3l-proxy .
 #   (docker build ... the same; with podman add --format docker, or HEALTHCHECK is dropped)
 #
 # The context is the repository root. Build with the host's ccache mounted and the host's source
@@ -107,3 +108,20 @@ RUN ! ldd /usr/local/bin/ar3l-cpp-trainer | grep 'not found'
 USER ar3l
 ENTRYPOINT ["ar3l-cpp-trainer"]
 CMD ["127.0.0.1:50051"]
+
+# ---- proxy: nginx routing gRPC calls to reward-server replicas by session (docs/scaling.md) -----
+# Not built on the build stage: Debian's nginx-light and the config of docker/scale/. The
+# config names the replicas (reward-0:50051 ... for docker/compose.scale.yaml); another list is
+# a mount over /etc/ar3l/nginx.conf.in (docker/k8s/ does that with a ConfigMap).
+FROM ${BASE_IMAGE} AS proxy
+ENV DEBIAN_FRONTEND=noninteractive LANG=C.UTF-8
+RUN echo force-unsafe-io >/etc/dpkg/dpkg.cfg.d/docker-apt-speedup
+COPY scripts/runtime-packages.txt scripts/install-runtime-deps /opt/ar3l-deps/
+RUN /opt/ar3l-deps/install-runtime-deps proxy && apt-get clean && rm -rf /var/lib/apt/lists/* \
+ && groupadd --gid 10001 ar3l \
+ && useradd --uid 10001 --gid ar3l --no-create-home --shell /usr/sbin/nologin ar3l
+COPY docker/scale/nginx-compose.conf /etc/ar3l/nginx.conf.in
+COPY docker/scale/proxy-entrypoint.sh /usr/local/bin/ar3l-proxy-entrypoint
+USER ar3l
+EXPOSE 50051
+ENTRYPOINT ["ar3l-proxy-entrypoint"]

@@ -241,6 +241,104 @@ class HostStack:
             print(f"---- {path.name}\n" + "\n".join(lines), file=sys.stderr)
 
 
+class PodmanStack:
+    """The stack of docker/compose.scale.yaml in containers (podman-compose, project
+    ar3l-scale), its ports published on loopback. The images must exist: ar3l-reward-server
+    and ar3l-labeler (scripts/container-test builds them), ar3l-proxy (scripts/scale-test)."""
+
+    PROJECT = "ar3l-scale"
+
+    def __init__(self, build: Path, work: Path, port_base: int) -> None:
+        self.build = build
+        self.work = work
+        self.proxy_port = port_base + 51
+        self.grpc_ports = [port_base + 52 + i for i in range(REPLICAS)]
+        self.metrics_ports = [port_base + 470 + i for i in range(REPLICAS)]
+        self.env = dict(os.environ, AR3L_BIND="127.0.0.1", AR3L_SCALE_PORT=str(self.proxy_port),
+                        AR3L_SCRIPTED_CYCLIC_PERIOD=str(POSITIONS))  # fmt: skip
+        for i in range(REPLICAS):
+            self.env[f"AR3L_SCALE_PORT_{i}"] = str(self.grpc_ports[i])
+            self.env[f"AR3L_SCALE_METRICS_PORT_{i}"] = str(self.metrics_ports[i])
+        self.env.pop("AR3L_AUTH_TOKEN", None)
+        self.compose_log = open(work / "compose.log", "ab")
+
+    @property
+    def proxy(self) -> str:
+        return f"127.0.0.1:{self.proxy_port}"
+
+    def replica(self, i: int) -> str:
+        return f"127.0.0.1:{self.grpc_ports[i]}"
+
+    def compose(self, *argv: str) -> None:
+        subprocess.run(["podman-compose", "-p", self.PROJECT, "-f",
+                        str(REPO / "docker/compose.scale.yaml"), *argv], env=self.env,
+                       stdout=self.compose_log, stderr=subprocess.STDOUT, check=True)  # fmt: skip
+
+    def container(self, service: str) -> str:
+        out = subprocess.run(
+            ["podman", "ps", "-a", "--filter", f"label=com.docker.compose.project={self.PROJECT}",
+             "--filter", f"label=com.docker.compose.service={service}", "--format", "{{.Names}}"],
+            capture_output=True, text=True, check=True).stdout.split()  # fmt: skip
+        check(len(out) == 1, f"containers of {service}: {out}")
+        return out[0]
+
+    def up(self) -> None:
+        self.down(quiet=True)  # leftovers of an interrupted run
+        self.compose("up", "-d")
+        for i in range(REPLICAS):
+            wait_for(f"replica {i} serving", lambda i=i: serving(self.replica(i)), 120)
+
+    def kill(self, i: int) -> None:
+        name = self.container(f"reward-{i}")
+        subprocess.run(["podman", "kill", "--signal", "KILL", name], check=True,
+                       stdout=subprocess.DEVNULL)  # fmt: skip
+        subprocess.run(["podman", "wait", name], check=True, stdout=subprocess.DEVNULL)
+
+    def restart(self, i: int) -> None:
+        subprocess.run(["podman", "start", self.container(f"reward-{i}")], check=True,
+                       stdout=subprocess.DEVNULL)  # fmt: skip
+
+    def cpu_seconds(self) -> List[float]:
+        ticks = os.sysconf("SC_CLK_TCK")
+        result = []
+        for i in range(REPLICAS):
+            pid = subprocess.run(["podman", "inspect", "--format", "{{.State.Pid}}",
+                                  self.container(f"reward-{i}")], capture_output=True,
+                                 text=True, check=True).stdout.strip()  # fmt: skip
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            result.append((int(fields[11]) + int(fields[12])) / ticks)
+        return result
+
+    def alive(self) -> List[str]:
+        dead = []
+        for service in [f"reward-{i}" for i in range(REPLICAS)] + ["proxy", "labeler"]:
+            state = subprocess.run(["podman", "inspect", "--format", "{{.State.Status}}",
+                                    self.container(service)], capture_output=True,
+                                   text=True).stdout.strip()  # fmt: skip
+            if state != "running":
+                dead.append(f"{service} ({state})")
+        return dead
+
+    def down(self, quiet: bool = False) -> None:
+        try:
+            self.compose("down", "-v")
+        except subprocess.CalledProcessError:
+            if not quiet:
+                log("podman-compose down failed (see compose.log)")
+        for volume in [f"reward-data-{i}" for i in range(REPLICAS)] + ["labeler-data"]:
+            subprocess.run(["podman", "volume", "rm", "-f", f"{self.PROJECT}_{volume}"],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+
+    def tail_logs(self) -> None:
+        for service in [f"reward-{i}" for i in range(REPLICAS)] + ["proxy", "labeler"]:
+            try:
+                out = subprocess.run(["podman", "logs", "--tail", "12", self.container(service)],
+                                     capture_output=True, text=True, timeout=30)  # fmt: skip
+                print(f"---- {service}\n{out.stdout}{out.stderr}", file=sys.stderr)
+            except Exception as error:  # noqa: BLE001
+                print(f"---- {service}: {error}", file=sys.stderr)
+
+
 # ---- trainers -------------------------------------------------------------------------------
 class Trainer(threading.Thread):
     """Steps `envs` RingWorld envs of one session through the proxy, one ComputeRewards call per
@@ -326,7 +424,7 @@ def session_info(address: str, session_id: str) -> Any:
         return client.get_session(session_id).info
 
 
-def run(stack: HostStack, args: argparse.Namespace, timeline: List[Dict[str, Any]],
+def run(stack: Any, args: argparse.Namespace, timeline: List[Dict[str, Any]],
         figures: Dict[str, Any]) -> None:  # fmt: skip
     t0 = time.monotonic()
 
@@ -477,7 +575,7 @@ def run(stack: HostStack, args: argparse.Namespace, timeline: List[Dict[str, Any
         figures["throughput"] = throughput(stack, args.throughput_steps, mark)
 
 
-def throughput(stack: HostStack, steps: int, mark: Callable[..., None]) -> Dict[str, Any]:
+def throughput(stack: Any, steps: int, mark: Callable[..., None]) -> Dict[str, Any]:
     """Aggregate frames/s of ar3l-cpp-trainer processes (16 RingWorld envs each, a RewardStream,
     labelling its own queries): 3 trainers on 3 replicas through the proxy against 1 trainer on
     1 replica directly, interleaved twice, with each replica's CPU seconds."""
@@ -540,6 +638,10 @@ def throughput(stack: HostStack, steps: int, mark: Callable[..., None]) -> Dict[
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--mode", choices=["host", "podman"], default="host",
+                   help="processes on this machine, or the containers of compose.scale.yaml")
+    p.add_argument("--port-base", type=int, default=56000,
+                   help="podman: the proxy on base+51, replicas base+52.., metrics base+470..")
     p.add_argument("--build", type=Path, default=REPO / "build")
     p.add_argument("--out", type=Path, default=None, help="timeline and figures as JSON")
     p.add_argument("--load-timeout", type=float, default=240.0)
@@ -556,7 +658,8 @@ def main() -> int:
     args = p.parse_args()
 
     work = Path(tempfile.mkdtemp(prefix="ar3l-scale-"))
-    stack = HostStack(args.build, work)
+    stack = (HostStack(args.build, work) if args.mode == "host"
+             else PodmanStack(args.build, work, args.port_base))  # fmt: skip
     timeline: List[Dict[str, Any]] = []
     figures: Dict[str, Any] = {}
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(130))
