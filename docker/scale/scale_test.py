@@ -552,8 +552,8 @@ def run(stack: Any, args: argparse.Namespace, timeline: List[Dict[str, Any]],
     mark("the labeler labels the restarted replica's sessions again")
     end = time.monotonic()
     for s in survivors:
-        check(len(trainers[s].errors) == errors_before[s],
-              f"session {s}: errors during the restart: {trainers[s].errors[errors_before[s]:][:2]}")
+        late = trainers[s].errors[errors_before[s]:]
+        check(not late, f"session {s}: errors during the restart: {late[:2]}")
     for trainer in trainers.values():
         trainer.finish()
     figures["load_calls_ok"] = sum(len(t.ok_calls) for t in trainers.values())
