@@ -16,10 +16,12 @@ data:
     shutdown-grace-seconds = 10
   labeler.conf: |
     # Every reward server replica, by its stable StatefulSet DNS name: the labeler leases from
-    # each and returns each label to the replica that leased it (query ids are per database).
+    # each directly, not through the proxy, and returns each label to the replica that leased
+    # it (query ids are per database).
     # Keep this list in step with the StatefulSet's replicas (docker/k8s/validate.py checks).
     reward-server = ar3l-reward-0.ar3l-reward.ar3l.svc.cluster.local:50051
     reward-server = ar3l-reward-1.ar3l-reward.ar3l.svc.cluster.local:50051
+    reward-server = ar3l-reward-2.ar3l-reward.ar3l.svc.cluster.local:50051
     reward-auth-token-file = /run/secrets/ar3l/auth-token
     listen = 0.0.0.0:50061
     metrics-listen = 0.0.0.0:9465

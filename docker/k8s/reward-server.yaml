@@ -1,9 +1,13 @@
 # Reward servers: stateful per session (models, replay buffer and the SQLite database live with
 # the replica that created the session), so a StatefulSet with one volume per replica and stable
-# names ar3l-reward-0, ar3l-reward-1, ... The headless Service gives each pod a DNS name
-# (ar3l-reward-N.ar3l-reward.ar3l.svc.cluster.local) for Envoy and the labelers.
+# names ar3l-reward-0, ar3l-reward-1, ar3l-reward-2 (the three replicas of
+# docker/compose.scale.yaml). The headless Service gives each pod a DNS name
+# (ar3l-reward-N.ar3l-reward.ar3l.svc.cluster.local) for the proxy (proxy.yaml) and the labelers;
+# it publishes ready pods only, so a replica that is down or starting resolves to NXDOMAIN and
+# the proxy answers its sessions' calls with UNAVAILABLE.
 # Changing `replicas` moves sessions between replicas under the hash: read docs/scaling.md first
-# and update envoy.yaml and configmap.yaml (labeler.conf) with it.
+# and render proxy-nginx.conf.in again and update configmap.yaml (labeler.conf) with it
+# (docker/k8s/validate.py checks both).
 apiVersion: v1
 kind: Service
 metadata:
@@ -34,7 +38,7 @@ metadata:
     app.kubernetes.io/part-of: ar3l
 spec:
   serviceName: ar3l-reward
-  replicas: 2
+  replicas: 3
   podManagementPolicy: Parallel
   selector:
     matchLabels:

@@ -1,31 +1,44 @@
 #!/usr/bin/python3
-"""Validates the Kubernetes manifests of docker/k8s/ without a cluster, as far as the tools at
-hand allow, and says what it checked:
+"""Validates the Kubernetes manifests of docker/k8s/ without a cluster and says what it checked.
+Every check runs: a missing tool is an error naming the Debian package to install (all three
+are in scripts/packages.txt), not a skip.
 
-1. yamllint (required: exit 77, "skipped", when it is not installed);
+1. yamllint --strict (package yamllint);
 2. cross-references that kubectl would only find on a live cluster, or not at all: selectors
    match pod labels, Services' target ports and probes' ports exist, every ConfigMap / Secret /
-   volume / key that is mounted exists, config-file paths in args are mounted, the reward-server
-   replica names in labeler.conf and in the Envoy config match the StatefulSet's replicas,
-   Envoy's route hashes on `ar3l-session-id` and names a defined cluster;
-3. the config files' keys are flags of the binaries (with --reward-server / --labeler);
-4. a schema check of every object against the models of the Kubernetes Python client
-   (python3-kubernetes; skipped when absent): unknown fields, wrong types, missing required
-   fields;
-5. `kubectl kustomize` renders docker/k8s (skipped without kubectl).
+   volume / key that is mounted exists (ConfigMaps of kustomization.yaml's configMapGenerator
+   included), config-file paths in args are mounted;
+3. the topology: the reward-server replica names in labeler.conf match the StatefulSet's
+   replicas; the ConfigMap ar3l-proxy's nginx.conf.in is exactly docker/scale/render-proxy-config's
+   output for those replicas in order, routes by split_clients on `ar3l-session-id`, and passes
+   `nginx -t` (when nginx is installed: scripts/scale-packages.txt; otherwise a note); the proxy
+   Deployment mounts it where docker/scale/proxy-entrypoint.sh reads it, with its run directory
+   on a writable volume;
+4. the config files' keys are flags of the binaries (with --reward-server / --labeler);
+5. a schema check of every object against the models of the Kubernetes Python client
+   (package python3-kubernetes): unknown fields, wrong types, missing required fields;
+6. `kubectl kustomize` renders docker/k8s (package kubernetes-client: Debian's kubectl 1.20,
+   kustomize v2.0.3, the oldest in use) into the same objects, the generated ConfigMap under its
+   plain name with the file's text.
 `kubectl apply --dry-run=client` is not used: it needs the API server's discovery even for a
 client-side dry run.
 """
 import argparse
+import json
 import os
 import re
 import shutil
 import subprocess
 import sys
+import tempfile
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-SKIP = 77
+SCALE = os.path.join(os.path.dirname(HERE), "scale")
+RENDERER = os.path.join(SCALE, "render-proxy-config")
+ENTRYPOINT = os.path.join(SCALE, "proxy-entrypoint.sh")
+PYTHON = "/usr/bin/python3"
 SESSION_HEADER = "ar3l-session-id"
+PROXY = "ar3l-proxy"
 
 # (apiVersion, kind) -> model class of the Kubernetes Python client. Debian's python3-kubernetes
 # 22 knows API 1.22: autoscaling/v2 (GA in 1.23) is checked against v2beta2, field-compatible for
@@ -71,7 +84,38 @@ def load_manifests(report):
                         if key not in doc:
                             report.error(where, f"no {key}")
                     docs.append((where, doc))
+    docs.extend(generated_config_maps(report))
     return docs
+
+
+def kustomization():
+    import yaml
+    with open(os.path.join(HERE, "kustomization.yaml"), encoding="utf-8") as f:
+        return yaml.safe_load(f)
+
+
+def generated_config_maps(report):
+    """The ConfigMaps of kustomization.yaml's configMapGenerator, as kustomize makes them (with
+    generatorOptions.disableNameSuffixHash, which proxy.yaml's reference by name relies on)."""
+    kust = kustomization()
+    options = kust.get("generatorOptions", {})
+    for generator in kust.get("configMapGenerator", []):
+        where = f"kustomization.yaml: configMapGenerator ConfigMap/{generator['name']}"
+        if not options.get("disableNameSuffixHash"):
+            report.error(where, "needs generatorOptions.disableNameSuffixHash: the manifests "
+                         "refer to it by its plain name")
+        data = {}
+        for entry in generator.get("files", []):
+            key, _, path = entry.rpartition("=")
+            with open(os.path.join(HERE, path), encoding="utf-8") as f:
+                data[key or os.path.basename(path)] = f.read()
+        for entry in generator.get("literals", []):
+            key, _, value = entry.partition("=")
+            data[key] = value
+        metadata = {"name": generator["name"], "namespace": kust.get("namespace", "default")}
+        if options.get("labels"):
+            metadata["labels"] = dict(options["labels"])
+        yield where, {"apiVersion": "v1", "kind": "ConfigMap", "metadata": metadata, "data": data}
 
 
 def pod_specs(docs):
@@ -180,8 +224,8 @@ def config_lines(text):
 
 
 def check_topology(by_kind, report):
-    """Replica names in labeler.conf and Envoy, and Envoy's routing."""
-    import yaml
+    """Replica names in labeler.conf and in the proxy's nginx config; the proxy's config and
+    its mount."""
     sts = by_kind["StatefulSet"]["ar3l-reward"]
     namespace = sts["metadata"]["namespace"]
     service = sts["spec"]["serviceName"]
@@ -197,37 +241,104 @@ def check_topology(by_kind, report):
         report.error("labeler.conf", f"reward-server lines {listed} != the StatefulSet's "
                      f"{replicas} replicas {expected}")
 
-    envoy = yaml.safe_load(by_kind["ConfigMap"]["ar3l-envoy"]["data"]["envoy.yaml"])
-    clusters = {c["name"]: c for c in envoy["static_resources"]["clusters"]}
-    for listener in envoy["static_resources"]["listeners"]:
-        for chain in listener["filter_chains"]:
-            for filt in chain["filters"]:
-                hcm = filt["typed_config"]
-                for host in hcm["route_config"]["virtual_hosts"]:
-                    for route in host["routes"]:
-                        action = route["route"]
-                        if action["cluster"] not in clusters:
-                            report.error("envoy.yaml", f"route to unknown cluster {action['cluster']}")
-                        headers = [h["header"]["header_name"] for h in action.get("hash_policy", [])
-                                   if "header" in h]
-                        if headers != [SESSION_HEADER]:
-                            report.error("envoy.yaml", f"route must hash on {SESSION_HEADER}, "
-                                         f"hashes on {headers}")
-                        if action.get("timeout") != "0s":
-                            report.error("envoy.yaml", "route timeout must be 0s (long streams)")
-    cluster = clusters.get("ar3l_reward", {})
-    if cluster.get("lb_policy") not in ("RING_HASH", "MAGLEV"):
-        report.error("envoy.yaml", "ar3l_reward needs a consistent-hash lb_policy")
-    endpoints = [e["endpoint"] for group in cluster["load_assignment"]["endpoints"]
-                 for e in group["lb_endpoints"]]
-    addresses = [f"{e['address']['socket_address']['address']}:"
-                 f"{e['address']['socket_address']['port_value']}" for e in endpoints]
-    if addresses != expected:
-        report.error("envoy.yaml", f"endpoints {addresses} != the StatefulSet's replicas {expected}")
-    if [e.get("hostname") for e in endpoints] != [a.split(".")[0] for a in expected]:
-        report.error("envoy.yaml", "endpoint hostnames must be the pod names (stable hashing)")
+    deployment = by_kind.get("Deployment", {}).get(PROXY)
+    config_map = by_kind.get("ConfigMap", {}).get(PROXY)
+    if deployment is None or config_map is None or PROXY not in by_kind.get("Service", {}):
+        report.error("proxy.yaml", f"needs Deployment, Service and ConfigMap {PROXY}")
+        return
+    with open(ENTRYPOINT, encoding="utf-8") as f:
+        entrypoint = f.read()
+    default_conf = re.search(r'\$\{AR3L_PROXY_CONF:-([^}]+)\}', entrypoint).group(1)
+    run_dir = re.search(r"^run=(\S+)$", entrypoint, flags=re.MULTILINE).group(1)
+    container = deployment["spec"]["template"]["spec"]["containers"][0]
+    proxy_port = next(p["containerPort"] for p in container["ports"] if p["name"] == "grpc")
+    text = config_map["data"].get("nginx.conf.in", "")
+
+    with tempfile.TemporaryDirectory() as tmp:
+        rendered_path = os.path.join(tmp, "nginx.conf.in")
+        command = [PYTHON, RENDERER, "--listen", f"0.0.0.0:{proxy_port}", "--resolver",
+                   "@NAMESERVER@", "--run-dir", run_dir, "--out", rendered_path] + expected
+        result = subprocess.run(command, capture_output=True, text=True, timeout=60)
+        if result.returncode != 0:
+            report.error("render-proxy-config", result.stderr.strip())
+            return
+        with open(rendered_path, encoding="utf-8") as f:
+            rendered = f.read()
+        if text != rendered:
+            shown = command[1:]
+            shown[shown.index(rendered_path)] = os.path.join(HERE, "proxy-nginx.conf.in")
+            report.error(f"ConfigMap/{PROXY}", "nginx.conf.in is not what docker/scale/"
+                         "render-proxy-config makes of the StatefulSet's replicas; write it "
+                         f"with\n    {' '.join(shown)}")
+        header = SESSION_HEADER.replace("-", "_")
+        if f'split_clients "${{http_{header}}}"' not in text:
+            report.error(f"ConfigMap/{PROXY}", f"nginx.conf.in must route by split_clients "
+                         f"on {SESSION_HEADER}")
+        nginx_note = check_nginx(text, run_dir, tmp, report)
+
+    env = {e["name"]: e.get("value") for e in container.get("env", [])}
+    conf_path = env.get("AR3L_PROXY_CONF") or default_conf
+    spec = deployment["spec"]["template"]["spec"]
+    volumes = {v["name"]: v for v in spec.get("volumes", [])}
+    mounts = container.get("volumeMounts", [])
+    mount = mounted_from(conf_path, mounts, volumes)
+    if mount is None:
+        report.error(f"Deployment/{PROXY}", f"{conf_path} (read by the entrypoint) is not mounted "
+                     f"from ConfigMap {PROXY} key nginx.conf.in")
+    if container.get("securityContext", {}).get("readOnlyRootFilesystem"):
+        writable = [m for m in mounts if "emptyDir" in volumes.get(m["name"], {})
+                    and (run_dir + "/").startswith(m["mountPath"].rstrip("/") + "/")]
+        if not writable:
+            report.error(f"Deployment/{PROXY}", f"read-only root filesystem but the entrypoint's "
+                         f"{run_dir} is on no emptyDir")
     report.note(f"topology checked: {replicas} reward replicas in the StatefulSet, labeler.conf "
-                "and Envoy's endpoints; Envoy's route, hash header and timeout")
+                f"and ConfigMap/{PROXY} (render-proxy-config's output, split_clients on "
+                f"{SESSION_HEADER}), mounted at {conf_path} with {run_dir} writable")
+    report.note(nginx_note)
+
+
+def mounted_from(path, mounts, volumes):
+    """The (ConfigMap name, key) mounted at `path`, if a ConfigMap volume is."""
+    for mount in mounts:
+        prefix = mount["mountPath"].rstrip("/") + "/"
+        source = volumes.get(mount["name"], {}).get("configMap")
+        if source is None:
+            continue
+        if mount.get("subPath"):
+            if mount["mountPath"] == path and source["name"] == PROXY:
+                return mount
+            continue
+        if not path.startswith(prefix) or source["name"] != PROXY:
+            continue
+        relative = path[len(prefix):]
+        items = {i["path"]: i["key"] for i in source.get("items", [])}
+        if items.get(relative, relative if not items else None) == "nginx.conf.in":
+            return mount
+    return None
+
+
+def check_nginx(text, run_dir, tmp, report):
+    """nginx -t on the config as the entrypoint fills it in (a local nameserver, the run
+    directory in `tmp`)."""
+    nginx = shutil.which("nginx") or next(
+        (p for p in ("/usr/sbin/nginx",) if os.access(p, os.X_OK)), None)
+    if nginx is None:
+        return ("nginx -t not run: nginx is not installed (nginx-light, "
+                "scripts/scale-packages.txt)")
+    run = os.path.join(tmp, "run")
+    for sub in ("body", "proxy", "fastcgi", "uwsgi", "scgi"):
+        os.makedirs(os.path.join(run, sub))
+    conf = os.path.join(run, "nginx.conf")
+    with open(conf, "w", encoding="utf-8") as f:
+        f.write(text.replace("@NAMESERVER@", "127.0.0.1").replace(run_dir, run))
+    result = subprocess.run([nginx, "-e", "stderr", "-t", "-c", conf], capture_output=True,
+                            text=True, timeout=60)
+    if result.returncode != 0:
+        report.error(f"ConfigMap/{PROXY}", f"nginx -t: {result.stderr.strip()}")
+    version = re.search(r"nginx/(\S+)", subprocess.run(
+        [nginx, "-v"], capture_output=True, text=True).stderr)
+    return f"nginx -t ({nginx} {version.group(1) if version else '?'}) on nginx.conf.in: " \
+        + ("ok" if result.returncode == 0 else "failed")
 
 
 def check_flags(by_kind, reward_server, labeler, report):
@@ -249,14 +360,15 @@ def check_schema(docs, report):
     try:
         from kubernetes import client
     except ImportError:
-        report.note("schema check skipped: python3-kubernetes is not installed")
+        report.error("schema check", "the Kubernetes Python client is not installed "
+                     "(apt-get install python3-kubernetes; scripts/packages.txt)")
         return
     api = client.ApiClient()
     count = 0
     for where, doc in docs:
         model = MODELS.get((doc["apiVersion"], doc["kind"]))
         if model is None:
-            report.note(f"schema check skipped for {where} ({doc['apiVersion']}, a CRD)")
+            report.note(f"no schema check for {where} ({doc['apiVersion']}: a CRD, not in the client)")
             continue
         walk(client, doc, model, where, report)
         try:
@@ -308,31 +420,58 @@ def walk(client, value, type_name, where, report):
         walk(client, item, model.openapi_types[by_json[key]], f"{where}.{key}", report)
 
 
-def check_kustomize(report):
-    kubectl = shutil.which("kubectl")
+def check_kustomize(docs, kubectl, report):
+    import yaml
+    kubectl = kubectl or shutil.which("kubectl")
     if kubectl is None:
-        report.note("kubectl kustomize skipped: kubectl is not installed")
+        report.error("kubectl kustomize", "kubectl is not installed (apt-get install "
+                     "kubernetes-client; scripts/packages.txt)")
         return
     env = dict(os.environ, KUBECONFIG=os.devnull)
+    version = subprocess.run([kubectl, "version", "--client", "-o", "json"], capture_output=True,
+                             text=True, env=env, timeout=60)
+    try:
+        info = json.loads(version.stdout)
+        version = info["clientVersion"]["gitVersion"]
+        if "kustomizeVersion" in info:
+            version += f", kustomize {info['kustomizeVersion']}"
+    except (ValueError, KeyError):
+        version = "version ?"
     result = subprocess.run([kubectl, "kustomize", HERE], capture_output=True, text=True,
                             env=env, timeout=120)
     if result.returncode != 0:
         report.error("kustomization.yaml", f"kubectl kustomize failed: {result.stderr.strip()}")
         return
-    objects = len(re.findall(r"^kind: ", result.stdout, flags=re.MULTILINE))
-    report.note(f"kubectl kustomize ({kubectl}) rendered {objects} objects")
+    rendered = {(d["kind"], d["metadata"]["name"]): d
+                for d in yaml.safe_load_all(result.stdout) if d}
+    resources = set(kustomization().get("resources", []))
+    wanted = {(d["kind"], d["metadata"]["name"]): d for where, d in docs
+              if where.split(":")[0] in resources or where.startswith("kustomization.yaml")}
+    if set(rendered) != set(wanted):
+        report.error("kubectl kustomize", f"renders {sorted(rendered)}, the manifests are "
+                     f"{sorted(wanted)}")
+    for key, doc in wanted.items():
+        if doc["kind"] == "ConfigMap" and key in rendered and \
+                rendered[key].get("data") != doc.get("data"):
+            report.error("kubectl kustomize", f"ConfigMap/{key[1]}: rendered data differ from "
+                         "the files")
+    report.note(f"kubectl kustomize ({kubectl}, {version}) rendered {len(rendered)} objects, "
+                "the manifests' and the generated ConfigMap's")
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--reward-server", help="ar3l-reward-server binary, to check config keys")
     parser.add_argument("--labeler", help="ar3l-labeler binary, to check config keys")
+    parser.add_argument("--kubectl", help="kubectl to run `kubectl kustomize` with (default: "
+                        "the one on PATH)")
     args = parser.parse_args()
 
     yamllint = shutil.which("yamllint")
     if yamllint is None:
-        print("validate: skipped: yamllint is not installed (apt-get install yamllint)")
-        return SKIP
+        print("validate: yamllint is not installed (apt-get install yamllint; "
+              "scripts/packages.txt)", file=sys.stderr)
+        return 1
     lint = subprocess.run([yamllint, "--strict", "-c", os.path.join(HERE, ".yamllint"), HERE])
     if lint.returncode != 0:
         print("validate: yamllint failed", file=sys.stderr)
@@ -345,7 +484,7 @@ def main():
     if args.reward_server and args.labeler:
         check_flags(by_kind, args.reward_server, args.labeler, report)
     check_schema(docs, report)
-    check_kustomize(report)
+    check_kustomize(docs, args.kubectl, report)
     for note in report.notes:
         print("validate:", note)
     if report.errors:

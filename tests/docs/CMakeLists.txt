@@ -4,8 +4,11 @@
 #                            is named in docs/configuration.md
 #   docs_example_python/cpp  the examples of docs/api.md run against a real reward server
 #   docs_k8s_manifests       docker/k8s/validate.py: yamllint, cross-references, config keys,
-#                            schema (python3-kubernetes), kubectl kustomize; skipped (exit 77)
-#                            when yamllint is not installed
+#                            the proxy's nginx config = render-proxy-config's output for the
+#                            StatefulSet's replicas (and `nginx -t` when nginx is installed),
+#                            schema (python3-kubernetes), kubectl kustomize; fails, never skips,
+#                            when yamllint, python3-kubernetes or kubectl (kubernetes-client) is
+#                            missing: all three are in scripts/packages.txt
 set(docs_python /usr/bin/python3)
 get_target_property(docs_descriptor_set ar3l_proto AR3L_DESCRIPTOR_SET)
 set(docs_server $<TARGET_FILE:ar3l-reward-server>)
@@ -45,6 +48,5 @@ add_test(NAME docs_example_cpp
 add_test(NAME docs_k8s_manifests
          COMMAND ${docs_python} ${PROJECT_SOURCE_DIR}/docker/k8s/validate.py
                  --reward-server ${docs_server} --labeler $<TARGET_FILE:ar3l-labeler>)
-set_tests_properties(docs_k8s_manifests PROPERTIES SKIP_RETURN_CODE 77)
 set_tests_properties(docs_api_up_to_date docs_configuration_flags docs_example_python
                      docs_example_cpp docs_k8s_manifests PROPERTIES TIMEOUT 300)
