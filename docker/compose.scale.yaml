@@ -1,19 +1,22 @@
 # The scaled AR3L stack (docs/scaling.md): three reward-server replicas, each with its own
-# volume and database, behind HAProxy routing every call about a session to the replica that
-# owns it (crc32 of the ar3l-session-id metadata mod 3), and one labeler pulling queries from
-# all three replicas directly. From the repository root, with the images of docker/Dockerfile
-# (scripts/container-test builds reward-server and labeler; the proxy target adds haproxy):
+# volume and database, behind nginx routing every call about a session to the replica that
+# owns it (split_clients on the ar3l-session-id metadata, docker/scale/nginx.conf.in), and one
+# labeler pulling queries from all three replicas directly. From the repository root, with the
+# images of docker/Dockerfile (scripts/container-test builds reward-server and labeler; the
+# target proxy is the nginx image):
 #
 #   podman-compose -f docker/compose.scale.yaml up -d     # or: docker compose -f ...
 #
 # Trainers connect to the proxy (AR3L_BIND:AR3L_SCALE_PORT, default 127.0.0.1:50051) and must
 # name their sessions in the client (the Python and C++ clients do when given no id). The
-# replicas' own ports (AR3L_SCALE_PORT + 1..3, metrics + 11..13) are published for the
-# per-replica view of ListSessions and GetStats, and for `make scale-test`.
+# replicas' own ports (AR3L_SCALE_PORT_0..2, default 50052-50054; metrics AR3L_SCALE_METRICS_PORT_0..2,
+# default 9470-9472) are published for the per-replica view of ListSessions and GetStats, and
+# for `make scale-test` (scripts/scale-test), which runs this stack.
 #
-# docker/scale/haproxy-compose.cfg is docker/scale/render-haproxy-cfg's output for the names
+# docker/scale/nginx-compose.conf is docker/scale/render-proxy-config's output for the names
 # below (tests/python/test_scale_config.py keeps it so). Adding a replica means a new service
-# here, a new line there, and remapping sessions (docs/scaling.md#changing-the-replica-count).
+# here, a new name there, a new --reward-server for the labeler, and remapping sessions
+# (docs/scaling.md, "Changing the replica count").
 
 x-reward-server: &reward-server
   image: ar3l-reward-server:latest

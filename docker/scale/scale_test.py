@@ -480,7 +480,9 @@ def run(stack: Any, args: argparse.Namespace, timeline: List[Dict[str, Any]],
     # 4. kill
     kill_at = time.monotonic()
     stack.kill(VICTIM)
-    mark(f"SIGKILL replica {VICTIM}", sessions=victims)
+    # The kill returns once the process is reaped: its sockets close during that teardown.
+    mark(f"SIGKILL replica {VICTIM}", sessions=victims,
+         reaped_after_s=round(time.monotonic() - kill_at, 3))  # fmt: skip
     time.sleep(args.down_s)
     first_error = {}
     for s in victims:
