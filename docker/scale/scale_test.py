@@ -140,6 +140,12 @@ def serving(address: str) -> bool:
         return client.health_check("ar3l.v1.RewardService") == "SERVING"
 
 
+def process_cpu_seconds(pid: int) -> float:
+    """utime + stime of a process (its threads included) from /proc."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 # ---- the stack ------------------------------------------------------------------------------
 class HostStack:
     """The stack as processes on this machine."""
@@ -210,11 +216,11 @@ class HostStack:
         self.start_replica(i)
 
     def cpu_seconds(self) -> List[float]:
-        ticks = os.sysconf("SC_CLK_TCK")
-        result = []
-        for process in self.replicas:
-            fields = Path(f"/proc/{process.pid}/stat").read_text().rsplit(")", 1)[1].split()
-            result.append((int(fields[11]) + int(fields[12])) / ticks)  # utime + stime
+        """CPU seconds of the replicas, then of the proxy (nginx's master and its worker)."""
+        pids = [p.pid for p in self.replicas] + [self.others[0].pid]
+        result = [process_cpu_seconds(pid) for pid in pids]
+        children = Path(f"/proc/{pids[-1]}/task/{pids[-1]}/children").read_text().split()
+        result[-1] += sum(process_cpu_seconds(int(c)) for c in children)
         return result
 
     def alive(self) -> List[str]:
@@ -299,14 +305,13 @@ class PodmanStack:
                        stdout=subprocess.DEVNULL)  # fmt: skip
 
     def cpu_seconds(self) -> List[float]:
-        ticks = os.sysconf("SC_CLK_TCK")
+        """CPU seconds of the replicas' server processes (the containers' PID 1)."""
         result = []
         for i in range(REPLICAS):
             pid = subprocess.run(["podman", "inspect", "--format", "{{.State.Pid}}",
                                   self.container(f"reward-{i}")], capture_output=True,
                                  text=True, check=True).stdout.strip()  # fmt: skip
-            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-            result.append((int(fields[11]) + int(fields[12])) / ticks)
+            result.append(process_cpu_seconds(int(pid)))
         return result
 
     def alive(self) -> List[str]:
@@ -613,8 +618,11 @@ def throughput(stack: Any, steps: int, mark: Callable[..., None]) -> Dict[str, A
         with ar3l.RewardClient(stack.proxy, timeout=30.0) as client:
             for session_id in sessions:
                 client.delete_session(session_id)
+        proxy_cpu = cpu[REPLICAS:]
+        cpu = cpu[:REPLICAS]
         run = {"variant": name, "frames_per_s": round(frames / elapsed, 1),
                "seconds": round(elapsed, 2), "replica_cpu_s": [round(c, 2) for c in cpu],
+               "proxy_cpu_s": round(proxy_cpu[0], 2) if proxy_cpu else None,
                "replica_cpu_ms_per_frame_served": [
                    round(1000 * c / (steps * 16), 3) if any(r == i for _, r in targets) else None
                    for i, c in enumerate(cpu)]}  # fmt: skip
@@ -658,6 +666,7 @@ def main() -> int:
                    help="steps of 16 envs per trainer in the throughput phase (0 = skip it)")
     p.add_argument("--keep", action="store_true", help="keep the work directory")
     args = p.parse_args()
+    args.build = args.build.resolve()  # the processes run in the work directory
 
     work = Path(tempfile.mkdtemp(prefix="ar3l-scale-"))
     stack = (HostStack(args.build, work) if args.mode == "host"
