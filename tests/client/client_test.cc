@@ -329,7 +329,8 @@ TEST_F(ClientTest, LeaseAndIngestRoundTripWithTheScriptedTeacher) {
     labels.push_back({query.id,
                       RingWorldLabel(static_cast<int>(*query.ground_truth_first),
                                      static_cast<int>(*query.ground_truth_second)),
-                      {}});
+                      {},
+                      query.session_id});
   }
 
   auto outcomes = client().IngestLabels(labels);
@@ -342,7 +343,7 @@ TEST_F(ClientTest, LeaseAndIngestRoundTripWithTheScriptedTeacher) {
 
   // Idempotent by query id; bad values and unknown ids are rejected per item.
   std::vector<client::QueryLabel> resent = {
-      labels[0], {labels[1].query_id, 7, {}}, {987654321, 1, {}}};
+      labels[0], {labels[1].query_id, 7, {}, ""}, {987654321, 1, {}, ""}};
   auto second = client().IngestLabels(resent);
   ASSERT_TRUE(second.ok()) << second.error().ToString();
   ASSERT_EQ(second->size(), 3u);

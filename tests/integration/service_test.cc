@@ -83,7 +83,8 @@ class ServiceTest : public ::testing::Test {
         labels.push_back({q.id,
                           RingWorldLabel(static_cast<int>(*q.ground_truth_first),
                                          static_cast<int>(*q.ground_truth_second)),
-                          {}});
+                          {},
+                          q.session_id});
       }
       auto outcomes = client_->IngestLabels(labels);
       EXPECT_TRUE(outcomes.ok());
@@ -351,7 +352,8 @@ TEST_F(ServiceTest, BadInputTableOverEveryRpc) {
               std::string::npos)
         << rewards->items[i].error->message;
   }
-  auto labels = client_->IngestLabels(std::vector<client::QueryLabel>{{123456, 1, {}}, {1, 7, {}}});
+  auto labels =
+      client_->IngestLabels(std::vector<client::QueryLabel>{{123456, 1, {}, ""}, {1, 7, {}, ""}});
   ASSERT_TRUE(labels.ok());
   EXPECT_EQ((*labels)[0].kind, client::LabelOutcome::Kind::kRejected);
   EXPECT_EQ((*labels)[1].kind, client::LabelOutcome::Kind::kRejected);
