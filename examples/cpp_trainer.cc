@@ -182,7 +182,10 @@ int TeachBatch(const RewardClient& client, const std::string& session_id, int* a
     if (label < 0) {
       failures.push_back({query.id, "scripted teacher: no ground truth"});
     } else {
-      labels.push_back({query.id, label, {}, query.session_id});
+      QueryLabel& item = labels.emplace_back();
+      item.query_id = query.id;
+      item.label = label;
+      item.session_id = query.session_id;  // routes the call through a session proxy
     }
   }
   if (!failures.empty()) (void)client.FailQueries(failures, kLabelerId);
