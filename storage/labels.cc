@@ -259,13 +259,7 @@ StatusOr<std::vector<LabelOutcome>> LabelRepository::Ingest(
 
 StatusOr<StoredLabel> LabelRepository::Get(int64_t label_id) {
   internal::LockedConnection conn = shared_.Lock();
-  AR3L_ASSIGN_OR_RETURN(
-      Statement stmt,
-      conn->Prepare("SELECT " AR3L_STORAGE_LABEL_COLUMNS("l") " FROM labels l WHERE l.id = ?1"));
-  stmt.BindInt64(1, label_id);
-  AR3L_ASSIGN_OR_RETURN(bool found, stmt.Step());
-  if (!found) return NotFoundError("label " + std::to_string(label_id) + " not found");
-  return internal::ReadLabelColumns(stmt, 0);
+  return internal::LoadLabel(*conn, label_id);
 }
 
 StatusOr<std::vector<LabelledPair>> LabelRepository::ListForSession(const std::string& session_id,
@@ -333,37 +327,13 @@ StatusOr<int64_t> LabelRepository::CountForSession(const std::string& session_id
   return has_row ? stmt.ColumnInt64(0) : 0;
 }
 
-namespace {
-
-StatusOr<StoredLabel> LoadLabel(Connection& conn, int64_t label_id) {
-  AR3L_ASSIGN_OR_RETURN(
-      Statement stmt,
-      conn.Prepare("SELECT " AR3L_STORAGE_LABEL_COLUMNS("l") " FROM labels l WHERE l.id = ?1"));
-  stmt.BindInt64(1, label_id);
-  AR3L_ASSIGN_OR_RETURN(bool found, stmt.Step());
-  if (!found) return NotFoundError("label " + std::to_string(label_id) + " not found");
-  return internal::ReadLabelColumns(stmt, 0);
-}
-
-StatusOr<Query> LoadQueryRow(Connection& conn, int64_t query_id) {
-  AR3L_ASSIGN_OR_RETURN(
-      Statement stmt,
-      conn.Prepare("SELECT " AR3L_STORAGE_QUERY_COLUMNS("q") " FROM queries q WHERE q.id = ?1"));
-  stmt.BindInt64(1, query_id);
-  AR3L_ASSIGN_OR_RETURN(bool found, stmt.Step());
-  if (!found) return NotFoundError("unknown query id " + std::to_string(query_id));
-  return internal::ReadQueryColumns(stmt, 0);
-}
-
-}  // namespace
-
 StatusOr<StoredLabel> LabelRepository::InsertHuman(int64_t query_id, const LabelRecord& record,
                                                    const std::string& holder, int64_t now_ms) {
   internal::LockedConnection conn = shared_.Lock();
   AR3L_RETURN_IF_ERROR(internal::ValidateLabelRecord(record, shared_.options().limits));
   internal::Transaction transaction(*conn);
   AR3L_RETURN_IF_ERROR(transaction.Begin());
-  AR3L_ASSIGN_OR_RETURN(Query query, LoadQueryRow(*conn, query_id));
+  AR3L_ASSIGN_OR_RETURN(Query query, internal::LoadQuery(*conn, query_id));
   AR3L_ASSIGN_OR_RETURN(std::optional<int64_t> existing, ExistingLabelId(*conn, query_id));
   if (existing.has_value()) {
     return FailedPreconditionError("query " + std::to_string(query_id) +
@@ -380,7 +350,7 @@ StatusOr<StoredLabel> LabelRepository::InsertHuman(int64_t query_id, const Label
   AR3L_ASSIGN_OR_RETURN(LabelTarget target, LoadQueryTarget(*conn, query_id));
   AR3L_ASSIGN_OR_RETURN(int64_t label_id, InsertLabelRow(*conn, target, record, now_ms));
   AR3L_RETURN_IF_ERROR(MarkLabelled(*conn, query_id, now_ms));
-  AR3L_ASSIGN_OR_RETURN(StoredLabel stored, LoadLabel(*conn, label_id));
+  AR3L_ASSIGN_OR_RETURN(StoredLabel stored, internal::LoadLabel(*conn, label_id));
   AR3L_RETURN_IF_ERROR(transaction.Commit());
   return stored;
 }
@@ -399,7 +369,7 @@ StatusOr<StoredLabel> LabelRepository::InsertOverrule(int64_t query_id, const La
   }
   target.query_id.reset();  // the query's own label stays its only one
   AR3L_ASSIGN_OR_RETURN(int64_t label_id, InsertLabelRow(*conn, target, record, now_ms, *existing));
-  AR3L_ASSIGN_OR_RETURN(StoredLabel stored, LoadLabel(*conn, label_id));
+  AR3L_ASSIGN_OR_RETURN(StoredLabel stored, internal::LoadLabel(*conn, label_id));
   AR3L_RETURN_IF_ERROR(transaction.Commit());
   return stored;
 }

@@ -10,10 +10,8 @@ namespace ar3l::storage {
 namespace {
 
 using internal::Connection;
+using internal::LoadQuery;
 using internal::Statement;
-
-constexpr char kSelectQuery[] =
-    "SELECT " AR3L_STORAGE_QUERY_COLUMNS("q") " FROM queries q WHERE q.id = ?1";
 
 // A query with its goal and both frames; LoadLeasedQuery reads its row.
 // clang-format off
@@ -48,14 +46,6 @@ Status ValidateLeaseRequest(const LeaseRequest& request, int64_t now_ms,
     return InvalidArgumentError("now_ms out of range: " + std::to_string(now_ms));
   }
   return internal::ValidateLength("labeler_id", request.labeler_id, limits.max_id_bytes);
-}
-
-StatusOr<Query> LoadQuery(Connection& conn, int64_t query_id) {
-  AR3L_ASSIGN_OR_RETURN(Statement stmt, conn.Prepare(kSelectQuery));
-  stmt.BindInt64(1, query_id);
-  AR3L_ASSIGN_OR_RETURN(bool found, stmt.Step());
-  if (!found) return NotFoundError("query " + std::to_string(query_id) + " not found");
-  return internal::ReadQueryColumns(stmt, 0);
 }
 
 // Expired leases go back to pending with one more attempt, or to failed at the cap; then

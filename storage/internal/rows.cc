@@ -147,6 +147,26 @@ StatusOr<StoredFrame> LoadFrame(Connection& conn, int64_t frame_id) {
   return ReadFrameColumns(stmt, 0);
 }
 
+StatusOr<Query> LoadQuery(Connection& conn, int64_t query_id) {
+  AR3L_ASSIGN_OR_RETURN(
+      Statement stmt,
+      conn.Prepare("SELECT " AR3L_STORAGE_QUERY_COLUMNS("q") " FROM queries q WHERE q.id = ?1"));
+  stmt.BindInt64(1, query_id);
+  AR3L_ASSIGN_OR_RETURN(bool found, stmt.Step());
+  if (!found) return NotFoundError("query " + std::to_string(query_id) + " not found");
+  return ReadQueryColumns(stmt, 0);
+}
+
+StatusOr<StoredLabel> LoadLabel(Connection& conn, int64_t label_id) {
+  AR3L_ASSIGN_OR_RETURN(
+      Statement stmt,
+      conn.Prepare("SELECT " AR3L_STORAGE_LABEL_COLUMNS("l") " FROM labels l WHERE l.id = ?1"));
+  stmt.BindInt64(1, label_id);
+  AR3L_ASSIGN_OR_RETURN(bool found, stmt.Step());
+  if (!found) return NotFoundError("label " + std::to_string(label_id) + " not found");
+  return ReadLabelColumns(stmt, 0);
+}
+
 StatusOr<StoredFrame> ReadFrameColumns(const Statement& stmt, int first_column) {
   const int c = first_column;
   StoredFrame stored;

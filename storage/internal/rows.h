@@ -51,7 +51,10 @@ Status RequireSession(Connection& conn, const std::string& session_id);
 // Inserts a validated frame; NOT_FOUND when the session does not exist.
 StatusOr<int64_t> InsertFrameRow(Connection& conn, const std::string& session_id,
                                  const Frame& frame, int64_t now_ms);
+// One row by id; NOT_FOUND ("frame N not found", "query N not found", "label N not found").
 StatusOr<StoredFrame> LoadFrame(Connection& conn, int64_t frame_id);
+StatusOr<Query> LoadQuery(Connection& conn, int64_t query_id);
+StatusOr<StoredLabel> LoadLabel(Connection& conn, int64_t label_id);
 
 StatusOr<StoredFrame> ReadFrameColumns(const Statement& stmt, int first_column);
 StatusOr<Query> ReadQueryColumns(const Statement& stmt, int first_column);

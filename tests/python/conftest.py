@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
+import subprocess
 import sys
 import uuid
 from pathlib import Path
@@ -81,6 +83,25 @@ class ServerProcess(RewardServerProcess):
         except ServerStartError as error:
             pytest.fail(str(error), pytrace=False)
         return self
+
+
+def make_test_certificates(directory: Path) -> Path:
+    """A test CA (ca.pem, ca.key) and a server certificate for 127.0.0.1 / localhost signed by
+    it (server.pem, server.key) in `directory`; skips the test without an openssl command."""
+    if shutil.which("openssl") is None:
+        pytest.skip("no openssl command to make test certificates")
+    commands = [
+        "openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes "
+        "-keyout ca.key -out ca.pem -days 2 -subj /CN=ar3l-test-ca",
+        "openssl req -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes "
+        "-keyout server.key -out server.csr -subj /CN=server",
+        "printf 'subjectAltName=IP:127.0.0.1,DNS:localhost\\n' > server.ext",
+        "openssl x509 -req -in server.csr -CA ca.pem -CAkey ca.key -CAcreateserial "
+        "-out server.pem -days 2 -extfile server.ext",
+    ]
+    for command in commands:
+        subprocess.run(command, shell=True, cwd=directory, check=True, capture_output=True)
+    return directory
 
 
 @contextlib.contextmanager

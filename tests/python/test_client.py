@@ -5,8 +5,6 @@ from __future__ import annotations
 import concurrent.futures
 import pickle
 import re
-import shutil
-import subprocess
 import threading
 import time
 from pathlib import Path
@@ -18,7 +16,13 @@ import pytest
 
 import ar3l
 from ar3l_pb.v1 import reward_service_pb2, reward_service_pb2_grpc
-from conftest import AUTH_TOKEN, SMALL_MODELS, ServerProcess, running_server
+from conftest import (
+    AUTH_TOKEN,
+    SMALL_MODELS,
+    ServerProcess,
+    make_test_certificates,
+    running_server,
+)
 from toy_envs import dot_frame, png_bytes
 
 
@@ -609,21 +613,7 @@ def test_bearer_token(auth_server: ServerProcess) -> None:
 
 @pytest.fixture(scope="module")
 def certificates(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    if shutil.which("openssl") is None:
-        pytest.skip("no openssl command to make test certificates")
-    directory = tmp_path_factory.mktemp("tls")
-    commands = [
-        "openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes "
-        "-keyout ca.key -out ca.pem -days 2 -subj /CN=ar3l-test-ca",
-        "openssl req -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes "
-        "-keyout server.key -out server.csr -subj /CN=server",
-        "printf 'subjectAltName=IP:127.0.0.1,DNS:localhost\\n' > server.ext",
-        "openssl x509 -req -in server.csr -CA ca.pem -CAkey ca.key -CAcreateserial "
-        "-out server.pem -days 2 -extfile server.ext",
-    ]
-    for command in commands:
-        subprocess.run(command, shell=True, cwd=directory, check=True, capture_output=True)
-    return directory
+    return make_test_certificates(tmp_path_factory.mktemp("tls"))
 
 
 def test_tls(tmp_path: Path, certificates: Path) -> None:

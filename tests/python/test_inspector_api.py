@@ -8,7 +8,6 @@ import json
 import re
 import ssl
 import subprocess
-import shutil
 import time
 import urllib.error
 import urllib.parse
@@ -20,7 +19,7 @@ import numpy as np
 import pytest
 
 import ar3l
-from conftest import SMALL_MODELS, running_server, ServerProcess
+from conftest import SMALL_MODELS, ServerProcess, make_test_certificates, running_server
 
 MARKUP_GOAL = '<script>window.__pwned=1</script><b>x</b> & "reach" the goal'
 
@@ -247,19 +246,7 @@ def test_bearer_token_guards_every_api_call(tmp_path: Path) -> None:
 
 
 def test_tls_when_the_server_has_tls(tmp_path: Path) -> None:
-    if shutil.which("openssl") is None:
-        pytest.skip("no openssl command to make test certificates")
-    commands = [
-        "openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes "
-        "-keyout ca.key -out ca.pem -days 2 -subj /CN=ar3l-test-ca",
-        "openssl req -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes "
-        "-keyout server.key -out server.csr -subj /CN=server",
-        "printf 'subjectAltName=IP:127.0.0.1,DNS:localhost\\n' > server.ext",
-        "openssl x509 -req -in server.csr -CA ca.pem -CAkey ca.key -CAcreateserial "
-        "-out server.pem -days 2 -extfile server.ext",
-    ]
-    for command in commands:
-        subprocess.run(command, shell=True, cwd=tmp_path, check=True, capture_output=True)
+    make_test_certificates(tmp_path)
     args = ["--tls-cert", str(tmp_path / "server.pem"), "--tls-key", str(tmp_path / "server.key"),
             "--ui-listen", "127.0.0.1:0"]
     with running_server(tmp_path / "server", args) as server:
