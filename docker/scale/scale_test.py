@@ -65,6 +65,9 @@ SESSIONS = 12
 VICTIM = 1
 GOAL = "Keep moving clockwise around the ring."
 SIDE = 84
+# How long a SIGKILLed replica may take to be gone (reaped, its sockets closed). The kernel's
+# teardown, not the product: 0.05-0.8 s here typically, 4.6 s once on this loaded 2-core VM.
+REAP_TIMEOUT_S = 30.0
 
 
 class Failed(Exception):
@@ -210,7 +213,10 @@ class HostStack:
         process = self.replicas[i]
         assert process is not None
         process.send_signal(signal.SIGKILL)
-        process.wait()
+        try:
+            process.wait(timeout=REAP_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            raise Failed(f"replica {i} not gone {REAP_TIMEOUT_S} s after SIGKILL") from None
 
     def restart(self, i: int) -> None:
         self.start_replica(i)
@@ -298,7 +304,8 @@ class PodmanStack:
         name = self.container(f"reward-{i}")
         subprocess.run(["podman", "kill", "--signal", "KILL", name], check=True,
                        stdout=subprocess.DEVNULL)  # fmt: skip
-        subprocess.run(["podman", "wait", name], check=True, stdout=subprocess.DEVNULL)
+        subprocess.run(["podman", "wait", name], check=True, stdout=subprocess.DEVNULL,
+                       timeout=REAP_TIMEOUT_S)  # fmt: skip
 
     def restart(self, i: int) -> None:
         subprocess.run(["podman", "start", self.container(f"reward-{i}")], check=True,
@@ -363,6 +370,7 @@ class Trainer(threading.Thread):
         self.lock = threading.Lock()
         self.frames = 0
         self.ok_calls: List[float] = []  # end times
+        self.ok_starts: List[float] = []
         self.ok_latency: List[float] = []
         self.errors: List[Dict[str, Any]] = []  # {"start", "end", "code", "message"}
 
@@ -385,6 +393,7 @@ class Trainer(threading.Thread):
                 end = time.monotonic()
                 with self.lock:
                     self.ok_calls.append(end)
+                    self.ok_starts.append(start)
                     self.ok_latency.append(end - start)
                     self.frames += len(batch.dual)
             except ar3l.AR3LError as error:
@@ -485,32 +494,41 @@ def run(stack: Any, args: argparse.Namespace, timeline: List[Dict[str, Any]],
     # 4. kill
     kill_at = time.monotonic()
     stack.kill(VICTIM)
-    # The kill returns once the process is reaped: its sockets close during that teardown.
+    # The kill returns once the process is reaped: its sockets close during that teardown, and
+    # until then a call to it waits like a call to a slow server. The fail-fast bound is on
+    # what follows: how long a call waits once the replica is gone.
+    gone_at = time.monotonic()
     mark(f"SIGKILL replica {VICTIM}", sessions=victims,
-         reaped_after_s=round(time.monotonic() - kill_at, 3))  # fmt: skip
+         reaped_after_s=round(gone_at - kill_at, 3))  # fmt: skip
     time.sleep(args.down_s)
     first_error = {}
     for s in victims:
         with trainers[s].lock:
             errs = [e for e in trainers[s].errors if e["end"] >= kill_at]
-            ok_after = [t for t in trainers[s].ok_calls if t > kill_at + 0.5]
+            ok_after = [t for t in trainers[s].ok_starts if t > gone_at]
         check(errs, f"session {s} of the dead replica got no error in {args.down_s} s")
         codes = sorted({e["code"] for e in errs})
         check(codes == ["UNAVAILABLE"], f"session {s}: errors {codes}, want UNAVAILABLE only: "
                                         f"{[e for e in errs if e['code'] != 'UNAVAILABLE'][:2]}")
-        worst = max(errs, key=lambda e: e["end"] - e["start"])
-        slowest = worst["end"] - worst["start"]
+        worst = max(errs, key=lambda e: e["end"] - max(e["start"], gone_at))
+        slowest = worst["end"] - max(worst["start"], gone_at)
         check(slowest <= args.fail_fast_s,
-              f"session {s}: a failing call took {slowest:.2f} s (> {args.fail_fast_s} s), "
-              f"from {worst['start'] - kill_at:+.3f} s after the kill: {worst['message']}")
+              f"session {s}: a failing call waited {slowest:.2f} s (> {args.fail_fast_s} s) "
+              f"after the replica was gone, sent {worst['start'] - kill_at:+.3f} s after the "
+              f"kill: {worst['message']}")  # fmt: skip
         check(not ok_after, f"session {s} got rewards while its replica was dead")
         first_error[s] = {"after_kill_s": round(errs[0]["end"] - kill_at, 3),
-                          "slowest_failing_call_s": round(slowest, 3), "errors": len(errs),
-                          "message": errs[0]["message"]}  # fmt: skip
+                          "after_gone_s": round(errs[0]["end"] - gone_at, 3),
+                          "slowest_failing_call_after_gone_s": round(slowest, 3),
+                          "slowest_failing_call_s": round(max(e["end"] - e["start"]
+                                                              for e in errs), 3),
+                          "errors": len(errs), "message": errs[0]["message"]}  # fmt: skip
     figures["dead_replica_sessions"] = first_error
     mark("the dead replica's sessions fail fast with UNAVAILABLE",
          first_error_after_kill_s=max(v["after_kill_s"] for v in first_error.values()),
-         slowest_failing_call_s=max(v["slowest_failing_call_s"] for v in first_error.values()))
+         slowest_failing_call_s=max(v["slowest_failing_call_s"] for v in first_error.values()),
+         slowest_failing_call_after_gone_s=max(
+             v["slowest_failing_call_after_gone_s"] for v in first_error.values()))
     for s in survivors:
         with trainers[s].lock:
             errs = trainers[s].errors[errors_before[s]:]
@@ -657,10 +675,10 @@ def main() -> int:
     p.add_argument("--load-timeout", type=float, default=240.0)
     p.add_argument("--steady-s", type=float, default=3.0)
     p.add_argument("--down-s", type=float, default=4.0, help="how long replica 1 stays dead")
-    # The bound of a failing call: a call in flight at the kill fails when the proxy sees the
-    # connection reset, one connecting then within nginx's grpc_connect_timeout (1 s); on this
-    # loaded 2-core machine 0.07-0.6 s typically, 4.1 s once in 9 runs (docs/scaling.md). A
-    # hang would run into the call's 10 s deadline (DEADLINE_EXCEEDED, which fails the check).
+    # The bound of a failing call once the killed replica is gone (reaped): a call in flight
+    # fails when the proxy sees the connection reset, one connecting then within nginx's
+    # grpc_connect_timeout (1 s); 0.01-0.6 s here (docs/scaling.md). A hang would run into the
+    # call's 10 s deadline (DEADLINE_EXCEEDED, which fails the check).
     p.add_argument("--fail-fast-s", type=float, default=5.0)
     p.add_argument("--throughput-steps", type=int, default=1000,
                    help="steps of 16 envs per trainer in the throughput phase (0 = skip it)")
