@@ -85,6 +85,15 @@ std::string Exchange(uint16_t port, std::string_view bytes) {
   timeval timeout{5, 0};
   ::setsockopt(fd, SOL_SOCKET, SO_RCVTIMEO, &timeout, sizeof(timeout));
   ::setsockopt(fd, SOL_SOCKET, SO_SNDTIMEO, &timeout, sizeof(timeout));
+  // Each exchange leaves a TIME_WAIT entry for its (source, destination) pair for 60 s: at
+  // ~2,000 exchanges a second one source address runs out of its ~28,000 ephemeral ports
+  // within the smoke run (connect fails with EADDRNOTAVAIL; it did in CI). Loopback is a /8,
+  // so the exchanges take turns over 250 source addresses.
+  static uint32_t exchanges = 0;
+  sockaddr_in source{};
+  source.sin_family = AF_INET;
+  source.sin_addr.s_addr = htonl((127u << 24) | (2u + exchanges++ % 250u));
+  FUZZ_CHECK(::bind(fd, reinterpret_cast<sockaddr*>(&source), sizeof(source)) == 0);
   sockaddr_in address{};
   address.sin_family = AF_INET;
   address.sin_port = htons(port);
