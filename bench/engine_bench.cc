@@ -4,6 +4,7 @@
 #include <ATen/ATen.h>
 #include <ATen/Parallel.h>
 #include <benchmark/benchmark.h>
+#include <immintrin.h>
 
 #include <fstream>
 #include <map>
@@ -43,11 +44,22 @@ double MflopPerFrame(const ModelConfig& c) {
   return c.ensemble_size * (absolute + relative) / 1e6;
 }
 
+ModelConfig ConfigIn(InferencePrecision precision) {
+  ModelConfig config;
+  config.inference_precision = precision;
+  return config;
+}
+
 // One env step for a batch of envs: encode x_t once per member, compare with the cached
 // embeddings of x_{t-k} in both orders, apply the tau rule and the dual mix.
+template <InferencePrecision kPrecision>
 void BM_DualReward(benchmark::State& state) {
   const int batch = static_cast<int>(state.range(0));
-  auto models = RewardModels::Create(ModelConfig{});
+  if (!InferencePrecisionSupported(kPrecision)) {
+    state.SkipWithError("precision not available on this CPU");
+    return;
+  }
+  auto models = RewardModels::Create(ConfigIn(kPrecision));
   const RewardRule rule;
   const auto frames = RandomFrames(batch, (*models)->frame_floats(), 1);
   const auto earlier =
@@ -67,7 +79,21 @@ void BM_DualReward(benchmark::State& state) {
   state.SetItemsProcessed(state.iterations() * batch);
   state.counters["mflop_per_frame"] = MflopPerFrame(ModelConfig{});
 }
-BENCHMARK(BM_DualReward)->Arg(1)->Arg(16)->Arg(32)->Arg(64)->MinTime(3.0)->UseRealTime();
+BENCHMARK_TEMPLATE(BM_DualReward, InferencePrecision::kFp32)
+    ->Name("BM_DualReward")
+    ->Arg(1)
+    ->Arg(16)
+    ->Arg(32)
+    ->Arg(64)
+    ->MinTime(3.0)
+    ->UseRealTime();
+BENCHMARK_TEMPLATE(BM_DualReward, InferencePrecision::kBf16)
+    ->Name("BM_DualRewardBf16")
+    ->Arg(1)
+    ->Arg(16)
+    ->Arg(64)
+    ->MinTime(3.0)
+    ->UseRealTime();
 
 // Where the time of one step goes: the encoders, then the comparison heads.
 void BM_EncodeOnly(benchmark::State& state) {
@@ -101,11 +127,12 @@ struct BenchSession {
   std::unique_ptr<Session> session;
   std::vector<uint8_t> frame = std::vector<uint8_t>(84 * 84 * 3);
 
-  BenchSession() {
+  explicit BenchSession(InferencePrecision precision = InferencePrecision::kFp32) {
     auto opened = storage::Database::Open(":memory:");
     db = std::move(*opened);
     SessionSettings settings;
     settings.goal = "bench";
+    settings.model.inference_precision = precision;
     (void)db->sessions().Create({"bench", "bench", settings.ToText()}, 0);
     EngineLimits limits;
     limits.compute_pool = compute_pool;
@@ -139,9 +166,14 @@ std::vector<std::string> EnvIds(int count) {
 
 // The engine's session path in process (decode, encoders, rings, replay, no network): what
 // the service adds on top of BM_DualReward before gRPC.
+template <InferencePrecision kPrecision>
 void BM_SessionStep(benchmark::State& state) {
   const int envs = static_cast<int>(state.range(0));
-  const BenchSession bench;
+  if (!InferencePrecisionSupported(kPrecision)) {
+    state.SkipWithError("precision not available on this CPU");
+    return;
+  }
+  const BenchSession bench(kPrecision);
   const std::vector<std::string> env_ids = EnvIds(envs);
   uint64_t step = 0;
   for (auto _ : state) {
@@ -151,14 +183,30 @@ void BM_SessionStep(benchmark::State& state) {
   }
   state.SetItemsProcessed(state.iterations() * envs);
 }
-BENCHMARK(BM_SessionStep)->Arg(1)->Arg(16)->Arg(64)->MinTime(2.0)->UseRealTime();
+BENCHMARK_TEMPLATE(BM_SessionStep, InferencePrecision::kFp32)
+    ->Name("BM_SessionStep")
+    ->Arg(1)
+    ->Arg(16)
+    ->Arg(64)
+    ->MinTime(2.0)
+    ->UseRealTime();
+BENCHMARK_TEMPLATE(BM_SessionStep, InferencePrecision::kBf16)
+    ->Name("BM_SessionStepBf16")
+    ->Arg(64)
+    ->MinTime(2.0)
+    ->UseRealTime();
 
 // The in-process counterpart of the service's 4 streams x 16 envs: 4 threads stepping 16 envs
 // each through one session at once (dynamic batching merges their requests).
+template <InferencePrecision kPrecision>
 void BM_SessionConcurrentCallers(benchmark::State& state) {
   const int callers = static_cast<int>(state.range(0));
   constexpr int kEnvs = 16, kSteps = 20;
-  const BenchSession bench;
+  if (!InferencePrecisionSupported(kPrecision)) {
+    state.SkipWithError("precision not available on this CPU");
+    return;
+  }
+  const BenchSession bench(kPrecision);
   const std::vector<std::string> env_ids = EnvIds(callers * kEnvs);
   uint64_t first_step = 0;
   for (auto _ : state) {
@@ -176,7 +224,16 @@ void BM_SessionConcurrentCallers(benchmark::State& state) {
   }
   state.SetItemsProcessed(state.iterations() * callers * kEnvs * kSteps);
 }
-BENCHMARK(BM_SessionConcurrentCallers)->Arg(4)->MinTime(3.0)->UseRealTime();
+BENCHMARK_TEMPLATE(BM_SessionConcurrentCallers, InferencePrecision::kFp32)
+    ->Name("BM_SessionConcurrentCallers")
+    ->Arg(4)
+    ->MinTime(3.0)
+    ->UseRealTime();
+BENCHMARK_TEMPLATE(BM_SessionConcurrentCallers, InferencePrecision::kBf16)
+    ->Name("BM_SessionConcurrentCallersBf16")
+    ->Arg(4)
+    ->MinTime(3.0)
+    ->UseRealTime();
 
 // Raw 256x256 RGB8 (a typical render) -> 84x84 CHW float, the per-frame input cost.
 void BM_PrepareRawFrame(benchmark::State& state) {
@@ -203,6 +260,67 @@ void BM_TrainUpdate(benchmark::State& state) {
   state.SetItemsProcessed(state.iterations());
 }
 BENCHMARK(BM_TrainUpdate)->Arg(32)->MinTime(5.0)->UseRealTime()->Unit(benchmark::kMillisecond);
+
+// The fp32 FMA peak of all cores: on each core a thread runs kChains independent chains of
+// 512-bit (else 256-bit) fused multiply-adds, enough in flight to cover the FMA latency of
+// every pipe (Zen 4/5 and recent Intel: 2 pipes x 4 cycles = 8; 16 leaves margin). This is
+// the real compute limit; OpenBLAS's GEMM rate is below it (the engine beats that).
+constexpr int kChains = 16;
+constexpr int64_t kFmaRounds = 1 << 22;
+
+__attribute__((target("avx512f"))) double FmaChainsAvx512(float seed) {
+  __m512 acc[kChains];
+  for (int c = 0; c < kChains; ++c) acc[c] = _mm512_set1_ps(seed + c);
+  const __m512 a = _mm512_set1_ps(0.999999f), b = _mm512_set1_ps(1e-7f);
+  for (int64_t r = 0; r < kFmaRounds; ++r) {
+    for (int c = 0; c < kChains; ++c) acc[c] = _mm512_fmadd_ps(acc[c], a, b);
+  }
+  // Stored, not _mm512_reduce_add_ps (GCC 12 warns inside its own header for that one).
+  alignas(64) float lanes[16];
+  float out = 0;
+  for (int c = 0; c < kChains; ++c) {
+    _mm512_store_ps(lanes, acc[c]);
+    for (float v : lanes) out += v;
+  }
+  benchmark::DoNotOptimize(out);
+  return 2.0 * 16 * kChains * kFmaRounds;  // FLOPs
+}
+
+__attribute__((target("avx2,fma"))) double FmaChainsAvx2(float seed) {
+  __m256 acc[kChains];
+  for (int c = 0; c < kChains; ++c) acc[c] = _mm256_set1_ps(seed + c);
+  const __m256 a = _mm256_set1_ps(0.999999f), b = _mm256_set1_ps(1e-7f);
+  for (int64_t r = 0; r < kFmaRounds; ++r) {
+    for (int c = 0; c < kChains; ++c) acc[c] = _mm256_fmadd_ps(acc[c], a, b);
+  }
+  alignas(32) float lanes[8];
+  float out = 0;
+  for (int c = 0; c < kChains; ++c) {
+    _mm256_store_ps(lanes, acc[c]);
+    for (float v : lanes) out += v;
+  }
+  benchmark::DoNotOptimize(out);
+  return 2.0 * 8 * kChains * kFmaRounds;
+}
+
+void BM_FmaPeak(benchmark::State& state) {
+  const int cores = static_cast<int>(std::thread::hardware_concurrency());
+  const bool avx512 = __builtin_cpu_supports("avx512f");
+  double flops = 0;
+  for (auto _ : state) {
+    std::vector<std::thread> threads;
+    std::vector<double> done(cores);
+    for (int t = 0; t < cores; ++t) {
+      threads.emplace_back(
+          [&, t] { done[t] = avx512 ? FmaChainsAvx512(1.0f + t) : FmaChainsAvx2(1.0f + t); });
+    }
+    for (auto& thread : threads) thread.join();
+    for (double d : done) flops += d;
+  }
+  state.counters["gflops"] = benchmark::Counter(flops / 1e9, benchmark::Counter::kIsRate);
+  state.counters["vector_bits"] = avx512 ? 512 : 256;
+}
+BENCHMARK(BM_FmaPeak)->MinTime(2.0)->UseRealTime();
 
 // The machine's matrix-product rate on all cores: the FLOP ceiling the engine is compared to.
 void BM_Gemm(benchmark::State& state) {
@@ -232,6 +350,16 @@ class FlatJsonReporter : public benchmark::ConsoleReporter {
       if (name.rfind("BM_DualReward/", 0) == 0) {
         const std::string batch = name.substr(14, name.find('/', 14) - 14);
         figures["engine_frames_per_s_b" + batch] = rate;
+      } else if (name.rfind("BM_DualRewardBf16/", 0) == 0) {
+        const std::string batch = name.substr(18, name.find('/', 18) - 18);
+        figures["engine_frames_per_s_b" + batch + "_bf16"] = rate;
+      } else if (name.rfind("BM_SessionStepBf16/", 0) == 0) {
+        const std::string batch = name.substr(19, name.find('/', 19) - 19);
+        figures["engine_session_frames_per_s_b" + batch + "_bf16"] = rate;
+      } else if (name.rfind("BM_SessionConcurrentCallersBf16/4/", 0) == 0) {
+        figures["engine_session_frames_per_s_4x16_bf16"] = rate;
+      } else if (name.rfind("BM_FmaPeak", 0) == 0) {
+        figures["fma_peak_gflops"] = run.counters.at("gflops");
 
       } else if (name.rfind("BM_SessionStep/", 0) == 0) {
         const std::string batch = name.substr(15, name.find('/', 15) - 15);
@@ -279,6 +407,18 @@ int main(int argc, char** argv) {
   if (f.count("engine_frames_per_s_b64") && f.count("gemm_gflops") && f["gemm_gflops"] > 0) {
     f["engine_gflops_b64"] = f["engine_frames_per_s_b64"] * mflop / 1e3;
     f["engine_fraction_of_gemm_peak_b64"] = f["engine_gflops_b64"] / f["gemm_gflops"];
+  }
+  if (f.count("fma_peak_gflops") && f["fma_peak_gflops"] > 0) {
+    for (const std::string suffix : {"", "_bf16"}) {
+      if (!f.count("engine_frames_per_s_b64" + suffix)) continue;
+      f["engine_gflops_b64" + suffix] = f["engine_frames_per_s_b64" + suffix] * mflop / 1e3;
+      f["engine_fraction_of_fma_peak_b64" + suffix] =
+          f["engine_gflops_b64" + suffix] / f["fma_peak_gflops"];
+    }
+  }
+  if (f.count("engine_frames_per_s_b64") && f.count("engine_frames_per_s_b64_bf16")) {
+    f["engine_bf16_over_fp32_b64"] =
+        f["engine_frames_per_s_b64_bf16"] / f["engine_frames_per_s_b64"];
   }
   f["engine_mflop_per_frame"] = mflop;
   ar3l::bench::WriteFlatJson(flat_json, f);

@@ -4,9 +4,10 @@
 // --pipeline-depth (2) requests in flight per stream (Send/Receive, *_pipelined); single-env
 // step latency (p50/p99); the server's RSS after a 100k-step run; RelabelRewards of 100k
 // frames and the single-env latency while relabels run.
-// Writes a flat JSON object (name -> number) with --flat_json=FILE; --only=SUBSTRING runs just
-// the figures whose names contain it (e.g. --only=4x16_raw84); --server-arg=FLAG (repeated)
-// passes more flags to the server (bench/inspector_load.py turns the inspector on with it).
+// Writes a flat JSON object (name -> number) with --flat_json=FILE; --only=SUBSTRING[,...] runs
+// just the figures whose names contain one of them (e.g. --only=4x16_raw84); --server-arg=FLAG
+// (repeated) passes more flags to the server (bench/inspector_load.py turns the inspector on with
+// it).
 #include <malloc.h>
 #include <signal.h>
 #include <sys/wait.h>
@@ -183,7 +184,19 @@ int main(int argc, char** argv) {
     if (arg.rfind("--relabel-per-message=", 0) == 0) per_message = std::stoul(arg.substr(22));
     if (arg.rfind("--server-arg=", 0) == 0) server_args.push_back(arg.substr(13));
   }
-  auto wanted = [&](const std::string& name) { return name.find(only) != std::string::npos; };
+  // --only=A,B: the figures whose names contain A or B.
+  std::vector<std::string> only_any;
+  for (size_t begin = 0, comma; begin <= only.size(); begin = comma + 1) {
+    comma = only.find(',', begin);
+    if (comma == std::string::npos) comma = only.size();
+    only_any.push_back(only.substr(begin, comma - begin));
+  }
+  auto wanted = [&](const std::string& name) {
+    for (const std::string& part : only_any) {
+      if (name.find(part) != std::string::npos) return true;
+    }
+    return false;
+  };
   // A trainer sending ~340 KB messages at kHz rates should keep them in the heap: with glibc's
   // adaptive thresholds every serialized request was a fresh mapping (page faults were ~7% of
   // the machine's cycles, half the client's). The server does the same at start-up.

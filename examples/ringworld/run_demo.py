@@ -114,6 +114,7 @@ class DemoConfig:
     ensemble_size: int = 3
     tau: float = 0.52
     reward_learning_rate: float = 1e-3  # Adam lr of the reward models (server default 3e-4)
+    inference_precision: str = ""  # "" = the server's default (fp32); "bf16"
     pairs_per_1000_steps: int = 50
     updates_per_1000_steps: int = 50
     eval_every: int = 1_000  # env steps between greedy evaluations
@@ -208,6 +209,8 @@ def train(run: Run, client: Any, config: DemoConfig, stop: threading.Event) -> N
             seed=run.seed,
             **absolute_term_fields(run),
             **selection_fields(config),
+            **({"inference_precision": config.inference_precision}
+               if config.inference_precision else {}),
         )
         run.session_id = session.id
         check_effective_config(session, run)
@@ -887,6 +890,8 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     p.add_argument("--reward-lr", type=float, default=d.reward_learning_rate,
                    help="Adam learning rate of the reward models")
     p.add_argument("--eval-every", type=int, default=d.eval_every)
+    p.add_argument("--inference-precision", default="", choices=["", "fp32", "bf16"],
+                   help="the sessions' inference encoders (default: the server's, fp32)")
     p.add_argument("--out", default=str(REPO / "demo-results"))
     p.add_argument("--build", default=os.environ.get("AR3L_BUILD_DIR", str(REPO / "build")))
     p.add_argument("--progress-every", type=float, default=5.0, help="seconds")
@@ -904,6 +909,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         n_step=args.n_step,
         input_side=args.input_side,
         reward_learning_rate=args.reward_lr,
+        inference_precision=args.inference_precision,
         eval_every=args.eval_every,
         **labeler_fields(args),
     )

@@ -53,6 +53,17 @@ StatusOr<Backbone> ParseBackbone(const std::string& name) {
   return InvalidArgumentError("backbone '" + name + "' is unknown (expected cnn or resnet18)");
 }
 
+const char* InferencePrecisionName(InferencePrecision precision) {
+  return precision == InferencePrecision::kBf16 ? "bf16" : "fp32";
+}
+
+StatusOr<InferencePrecision> ParseInferencePrecision(const std::string& name) {
+  if (name == "fp32" || name.empty()) return InferencePrecision::kFp32;
+  if (name == "bf16") return InferencePrecision::kBf16;
+  return InvalidArgumentError("inference precision '" + name +
+                              "' is unknown (expected fp32 or bf16)");
+}
+
 int CnnOutputSide(int side) {
   // Conv(k5, s3), then three Conv(k3, s2), no padding.
   side = (side - 5) / 3 + 1;
@@ -95,6 +106,10 @@ Status ModelConfig::Validate() const {
     return outside("learning_rate", learning_rate, "(0, 1)");
   }
   if (batch_size < 1 || batch_size > 4096) return outside("batch_size", batch_size, "1..4096");
+  if (inference_precision == InferencePrecision::kBf16 && backbone != Backbone::kCnn) {
+    return InvalidArgumentError(
+        "inference_precision: bf16 needs the cnn backbone (resnet18 infers in fp32)");
+  }
   if (!(noise_filter_quantile >= 0.0 && noise_filter_quantile <= 0.5)) {
     return outside("noise_filter_quantile", noise_filter_quantile, "[0, 0.5]");
   }
@@ -138,6 +153,9 @@ std::string ModelConfig::ToText() const {
     fraction.precision(17);
     fraction << relative_equal_fraction;
     fields["relative_equal_fraction"] = fraction.str();
+  }
+  if (inference_precision != InferencePrecision::kFp32) {
+    fields["inference_precision"] = InferencePrecisionName(inference_precision);
   }
   return Join(fields);
 }
@@ -184,6 +202,8 @@ StatusOr<ModelConfig> ModelConfig::FromText(const std::string& text) {
       AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.relative_shift_pixels));
     } else if (key == "relative_equal_fraction") {
       AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.relative_equal_fraction));
+    } else if (key == "inference_precision") {
+      AR3L_ASSIGN_OR_RETURN(config.inference_precision, ParseInferencePrecision(value));
     } else if (key == "seed") {  // uint64, as in the proto: ToText writes all 64 bits
       AR3L_RETURN_IF_ERROR(ParseField(key, value, &config.seed));
     } else {

@@ -13,6 +13,14 @@ enum class Backbone { kCnn, kResNet18 };
 const char* BackboneName(Backbone backbone);  // "cnn" | "resnet18"
 StatusOr<Backbone> ParseBackbone(const std::string& name);
 
+// The number format of a snapshot's inference encoders (training is always fp32). kBf16: the
+// CNN encoders' convolutions in bfloat16 through oneDNN (weights packed once per snapshot,
+// activations bf16 between layers, accumulation in fp32 as oneDNN does it), the heads and
+// comparisons in fp32; measured in docs/benchmarks.md ("Inference precision").
+enum class InferencePrecision { kFp32, kBf16 };
+const char* InferencePrecisionName(InferencePrecision precision);               // "fp32" | "bf16"
+StatusOr<InferencePrecision> ParseInferencePrecision(const std::string& name);  // "" = fp32
+
 struct ModelConfig {
   // Architecture: a checkpoint only loads into a model whose architecture fields match.
   Backbone backbone = Backbone::kCnn;
@@ -42,6 +50,10 @@ struct ModelConfig {
   // the symmetric check fire on noise (milk_cow accuracy 0.73 -> 0.62), shifts hid the rope.
   bool relative_swap_orders = false;  // each pair in a random order, label flipped
   int relative_shift_pixels = 0;      // random shift of each image, 0..16 pixels
+
+  // Inference. Not architecture: a checkpoint loads whatever the session infers with, and a
+  // restored snapshot follows the session's setting. Written to ToText only when not fp32.
+  InferencePrecision inference_precision = InferencePrecision::kFp32;
 
   Status Validate() const;
   // Canonical "key=value;..." text of the architecture fields, used to check checkpoints.

@@ -47,7 +47,10 @@ torch::Tensor BatchInvariantLinear(const torch::nn::Linear& layer, const torch::
     torch::Tensor chunk = x.slice(0, begin, begin + rows);
     if (rows < kRows)
       chunk = torch::cat({chunk, torch::zeros({kRows - rows, x.size(1)}, x.options())});
-    parts.push_back(torch::linear(chunk, layer->weight, layer->bias).slice(0, 0, rows));
+    // W x^T, not x W^T: BLAS then has the 16 frames along M, one vector block whose lanes do
+    // the same arithmetic, where along N they fell into register blocks of different kernels
+    // (rows 6-15 of a chunk differed from rows 0-5 in the last bits, measured).
+    parts.push_back((torch::mm(layer->weight, chunk.t()).t() + layer->bias).slice(0, 0, rows));
   }
   return torch::cat(parts);
 }
@@ -154,18 +157,40 @@ void ModelSet::SetTraining(bool training) {
   relative->train(training);
 }
 
-// Pre-packed copies of every member's CNN encoder, built once per immutable snapshot.
+// Pre-packed copies of every member's CNN encoder, built once per immutable snapshot (when the
+// trainer publishes it, on the training thread: packing is off the inference path), in the
+// config's inference precision where this machine has it, else in fp32.
+// fp32: one packed encoder per member, run as a task each. bf16: every member of both
+// ensembles fused into one network (FusedCnnEncoders: bf16's first layer is slow alone), run as
+// a task per share of the frames.
 struct PackedEncoders {
+  InferencePrecision precision = InferencePrecision::kFp32;
   std::vector<PackedCnnEncoder> absolute, relative;
+  std::unique_ptr<FusedCnnEncoders> fused;  // absolute members, then relative ones
 
   static std::unique_ptr<PackedEncoders> For(const ModelSet& nets) {
     if (nets.config.backbone != Backbone::kCnn || !PackedCnnEncoder::Supported()) return nullptr;
     auto packed = std::make_unique<PackedEncoders>();
+    if (PackedCnnEncoder::Supported(nets.config.inference_precision))
+      packed->precision = nets.config.inference_precision;
+    if (packed->precision == InferencePrecision::kBf16) {
+      std::vector<const CnnEncoderImpl*> members;
+      for (size_t i = 0; i < nets.absolute->size(); ++i)
+        members.push_back(
+            &dynamic_cast<const CnnEncoderImpl&>(nets.absolute->member(i)->encoder()));
+      for (size_t i = 0; i < nets.relative->size(); ++i)
+        members.push_back(
+            &dynamic_cast<const CnnEncoderImpl&>(nets.relative->member(i)->encoder()));
+      packed->fused = std::make_unique<FusedCnnEncoders>(members, packed->precision);
+      return packed;
+    }
     for (size_t i = 0; i < nets.absolute->size(); ++i) {
       packed->absolute.emplace_back(
-          dynamic_cast<const CnnEncoderImpl&>(nets.absolute->member(i)->encoder()));
+          dynamic_cast<const CnnEncoderImpl&>(nets.absolute->member(i)->encoder()),
+          packed->precision);
       packed->relative.emplace_back(
-          dynamic_cast<const CnnEncoderImpl&>(nets.relative->member(i)->encoder()));
+          dynamic_cast<const CnnEncoderImpl&>(nets.relative->member(i)->encoder()),
+          packed->precision);
     }
     return packed;
   }
@@ -224,6 +249,14 @@ StatusOr<std::unique_ptr<RewardModels>> RewardModels::Create(const ModelConfig& 
 
 const ModelConfig& RewardModels::config() const { return nets_->config; }
 
+InferencePrecision RewardModels::inference_precision() const {
+  return packed_ ? packed_->precision : InferencePrecision::kFp32;
+}
+
+bool InferencePrecisionSupported(InferencePrecision precision) {
+  return precision == InferencePrecision::kFp32 || nn::PackedCnnEncoder::Supported(precision);
+}
+
 int RewardModels::frame_floats() const { return 3 * config().input_height * config().input_width; }
 
 int RewardModels::embedding_width() const {
@@ -242,10 +275,14 @@ struct EncoderPass::State {
   int count = 0;
   int members = 0;
   int embedding_width = 0;
-  // Task m < M: absolute member m's scores [N]; task M + m: relative member m's embeddings
-  // [N, E]. Members share nothing, so they run on the pool's cores at once.
+  // Per member: task m < M: absolute member m's scores [N]; task M + m: relative member m's
+  // embeddings [N, E]. Members share nothing, so they run on the pool's cores at once.
+  // Fused (bf16): task c runs every member on the c-th share of the frames and fills
+  // chunk_outputs[c * 2M + j] with output j's rows of that share.
+  int tasks = 0;
   std::function<void(int)> task;
-  std::vector<torch::Tensor> outputs;             // [2 M], filled by the tasks
+  std::vector<torch::Tensor> outputs;             // [2 M], filled by the tasks (or Finish)
+  std::vector<torch::Tensor> chunk_outputs;       // fused: [tasks * 2 M]
   std::unique_ptr<ComputePool::Started> started;  // null without a pool
   int next_unpooled = 0;                          // without a pool: Help runs them all
   std::string error;  // a member's exception without a pool (Wait rethrows the pool's)
@@ -262,7 +299,7 @@ void EncoderPass::Help() {
 
 bool EncoderPass::HelpOnce() {
   if (state_->started) return state_->started->HelpOnce();
-  if (state_->next_unpooled == 2 * state_->members) return false;
+  if (state_->next_unpooled == state_->tasks) return false;
   try {
     state_->task(state_->next_unpooled++);
   } catch (const std::exception& e) {
@@ -273,7 +310,7 @@ bool EncoderPass::HelpOnce() {
 
 bool EncoderPass::Finished() const {
   if (state_->started) return state_->started->Finished();
-  return state_->next_unpooled == 2 * state_->members;
+  return state_->next_unpooled == state_->tasks;
 }
 
 StatusOr<EncodedFrames> EncoderPass::Finish() {
@@ -290,6 +327,14 @@ StatusOr<EncodedFrames> EncoderPass::Finish() {
     if (!st.error.empty()) return InternalError("encode: " + st.error);
     if (st.count == 0) return out;
     c10::InferenceMode inference;
+    if (!st.chunk_outputs.empty()) {
+      const int outputs = 2 * st.members;
+      for (int j = 0; j < outputs; ++j) {
+        std::vector<torch::Tensor> rows;
+        for (int c = 0; c < st.tasks; ++c) rows.push_back(st.chunk_outputs[c * outputs + j]);
+        st.outputs[j] = rows.size() == 1 ? rows[0] : torch::cat(rows);
+      }
+    }
     torch::Tensor absolute = st.outputs[0].clone();
     for (int m = 1; m < st.members; ++m) absolute += st.outputs[m];
     absolute = (absolute / static_cast<double>(st.members)).contiguous();  // [N]
@@ -333,32 +378,61 @@ StatusOr<std::unique_ptr<EncoderPass>> RewardModels::StartEncode(
   try {
     c10::InferenceMode inference;
     images = FramesTensor(frames, count, config());
-    if (packed_) packed_images = nn::PackedCnnEncoder::ToPacked(images);
+    if (packed_ && !packed_->fused)
+      packed_images = nn::PackedCnnEncoder::ToPacked(images, packed_->precision);
   } catch (const std::exception& e) {
     return InternalError(std::string("encode: ") + e.what());
   }
   const int members = state->members;
-  std::vector<torch::Tensor>* outputs = &state->outputs;
-  state->task = [this, members, outputs, images, packed_images](int task) {
-    c10::InferenceMode member_inference;  // thread-local: each worker sets its own
-    const int m = task % members;
-    if (task < members) {
-      auto net = nets_->absolute->member(m);
-      (*outputs)[task] =
-          packed_ ? torch::tanh(BatchInvariantLinear(net->head_layer(),
-                                                     packed_->absolute[m].forward(packed_images)))
-                        .squeeze(1)
-                  : net->forward(images);
-    } else {
-      auto net = nets_->relative->member(m);
-      (*outputs)[task] =
-          packed_ ? torch::tanh(BatchInvariantLinear(net->embedding_layer(),
-                                                     packed_->relative[m].forward(packed_images)))
-                  : net->embed(images);
-    }
-  };
-  if (pool != nullptr && pool->threads() > 1)
-    state->started = pool->Start(2 * members, state->task, priority);
+  if (packed_ && packed_->fused) {
+    // Fused: a share of the frames per pool thread, at least kMinFusedRows each (below that a
+    // share's fixed costs outweigh the second core).
+    constexpr int kMinFusedRows = 8;
+    const int threads = pool != nullptr ? pool->threads() : 1;
+    const int tasks = std::max(1, std::min(threads, count / kMinFusedRows));
+    state->tasks = tasks;
+    state->chunk_outputs.resize(size_t(tasks) * 2 * members);
+    std::vector<torch::Tensor>* chunk_outputs = &state->chunk_outputs;
+    state->task = [this, members, tasks, count, chunk_outputs, images](int task) {
+      c10::InferenceMode member_inference;
+      const int64_t begin = int64_t(count) * task / tasks,
+                    end = int64_t(count) * (task + 1) / tasks;
+      const torch::Tensor features = packed_->fused->forward(nn::PackedCnnEncoder::ToPacked(
+          images.slice(0, begin, end), packed_->precision));  // [n, 2M * 128, h, w]
+      torch::Tensor* out = chunk_outputs->data() + size_t(task) * 2 * members;
+      for (int m = 0; m < members; ++m) {
+        out[m] = torch::tanh(BatchInvariantLinear(nets_->absolute->member(m)->head_layer(),
+                                                  packed_->fused->MemberFeatures(features, m)))
+                     .squeeze(1);
+        out[members + m] = torch::tanh(
+            BatchInvariantLinear(nets_->relative->member(m)->embedding_layer(),
+                                 packed_->fused->MemberFeatures(features, members + m)));
+      }
+    };
+  } else {
+    state->tasks = 2 * members;
+    std::vector<torch::Tensor>* outputs = &state->outputs;
+    state->task = [this, members, outputs, images, packed_images](int task) {
+      c10::InferenceMode member_inference;  // thread-local: each worker sets its own
+      const int m = task % members;
+      if (task < members) {
+        auto net = nets_->absolute->member(m);
+        (*outputs)[task] =
+            packed_ ? torch::tanh(BatchInvariantLinear(net->head_layer(),
+                                                       packed_->absolute[m].forward(packed_images)))
+                          .squeeze(1)
+                    : net->forward(images);
+      } else {
+        auto net = nets_->relative->member(m);
+        (*outputs)[task] =
+            packed_ ? torch::tanh(BatchInvariantLinear(net->embedding_layer(),
+                                                       packed_->relative[m].forward(packed_images)))
+                    : net->embed(images);
+      }
+    };
+  }
+  if (pool != nullptr && pool->threads() > 1 && state->tasks > 1)
+    state->started = pool->Start(state->tasks, state->task, priority);
   return std::unique_ptr<EncoderPass>(new EncoderPass(std::move(state)));
 }
 
@@ -461,6 +535,7 @@ StatusOr<std::unique_ptr<RewardModels>> RewardModels::Deserialize(const std::str
     model_config.learning_rate = expected->learning_rate;
     model_config.batch_size = expected->batch_size;
     model_config.seed = expected->seed;
+    model_config.inference_precision = expected->inference_precision;
   }
   try {
     auto nets = std::make_unique<nn::ModelSet>(model_config);

@@ -96,6 +96,9 @@ class RewardModels {
                                                              const ModelConfig* expected);
 
   const ModelConfig& config() const;
+  // What Encode computes in: config().inference_precision, or fp32 where this machine lacks it
+  // (a session restored on another CPU) or the backbone has no packed path.
+  InferencePrecision inference_precision() const;
   uint64_t version() const { return version_; }
   const TrainingMetrics& metrics() const { return metrics_; }
   int frame_floats() const;     // 3 * input_height * input_width
@@ -135,6 +138,10 @@ class RewardModels {
   uint64_t version_ = 0;
   TrainingMetrics metrics_;
 };
+
+// Whether this machine runs `precision` natively (bf16: LibTorch with oneDNN and the CPU's
+// AVX-512 BF16 instructions). Sessions asking for one it lacks are refused at creation.
+bool InferencePrecisionSupported(InferencePrecision precision);
 
 // Gives LibTorch's intra-op pool `intra_op_threads` threads and OpenBLAS `blas_threads`
 // (default 1), so the two pools do not oversubscribe the cores, and keeps large activation

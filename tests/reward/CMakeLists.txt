@@ -9,5 +9,5 @@ ar3l_add_test(reward_model_tests TORCH_MAIN
   LIBS ar3l_reward_models ar3l_torch ar3l_test_support)
 
 ar3l_add_test(reward_learning_tests TORCH_MAIN
-  SOURCES learning_test.cc
+  SOURCES learning_test.cc precision_agreement_test.cc
   LIBS ar3l_reward_models ar3l_test_support)

@@ -3,6 +3,8 @@
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
+#include <cstring>
+
 #include "services/reward/nn/model_set.h"
 #include "services/reward/reward_models.h"
 
@@ -40,10 +42,11 @@ TEST(CnnEncoderTest, PackedInferenceCopyMatchesTheEagerEncoder) {
   torch::NoGradGuard no_grad;
   nn::CnnEncoderImpl encoder(84, 84);
   nn::ResetParameters(encoder, 11);
-  const nn::PackedCnnEncoder packed(encoder);
+  const nn::PackedCnnEncoder packed(encoder, InferencePrecision::kFp32);
   for (int64_t batch : {1, 5, 64}) {
     const torch::Tensor x = RandomImages(batch, 84, 84, 12);
-    const torch::Tensor got = packed.forward(nn::PackedCnnEncoder::ToPacked(x));
+    const torch::Tensor got =
+        packed.forward(nn::PackedCnnEncoder::ToPacked(x, InferencePrecision::kFp32));
     EXPECT_EQ(got.sizes(), (std::vector<int64_t>{batch, 512}));
     EXPECT_TRUE(torch::allclose(got, encoder.forward(x), 1e-4, 1e-5)) << batch;
   }
@@ -64,6 +67,57 @@ TEST(RewardModelsTest, EncodeMatchesTheEagerEnsembles) {
   const torch::Tensor embeddings = torch::from_blob(encoded->embeddings.data(), {6, 3, 128});
   EXPECT_TRUE(torch::allclose(absolute, nets.absolute->forward(x), 1e-4, 1e-5));
   EXPECT_TRUE(torch::allclose(embeddings, nets.relative->embed(x).permute({1, 0, 2}), 1e-4, 1e-5));
+}
+
+// bf16 snapshots: the fused encoders give fp32's answers to bf16's precision. In both
+// precisions a frame's outputs do not depend on the pass it is in (how many frames, where in
+// the pass, how they are split over the pool's threads), so a relabelled frame gets the bits
+// it got live (relabeler_test.cc).
+TEST(RewardModelsTest, Bf16EncodeIsCloseToFp32AndBatchIndependent) {
+  if (!InferencePrecisionSupported(InferencePrecision::kBf16))
+    GTEST_SKIP() << "no AVX-512 BF16 on this CPU";
+  ModelConfig config;
+  config.seed = 23;
+  auto fp32 = RewardModels::Create(config);
+  config.inference_precision = InferencePrecision::kBf16;
+  auto bf16 = RewardModels::Create(config);
+  ASSERT_TRUE(fp32.ok() && bf16.ok());
+  ASSERT_EQ((*bf16)->inference_precision(), InferencePrecision::kBf16);
+  constexpr int kFrames = 70;
+  const torch::Tensor x = RandomImages(kFrames, 84, 84, 14).contiguous();
+  const float* frames = x.data_ptr<float>();
+  const int floats = (*bf16)->frame_floats();
+  auto reference = (*fp32)->Encode(frames, kFrames);
+  ComputePool pool(2);
+  auto all = (*bf16)->Encode(frames, kFrames, &pool);
+  ASSERT_TRUE(reference.ok() && all.ok());
+  for (int i = 0; i < kFrames; ++i) {
+    EXPECT_NEAR(all->absolute[i], reference->absolute[i], 0.01) << i;
+  }
+  const int width = all->embedding_width;
+  for (size_t j = 0; j < all->embeddings.size(); ++j) {
+    ASSERT_NEAR(all->embeddings[j], reference->embeddings[j], 0.02) << j;
+  }
+  // The same frames in passes of other sizes, with and without the pool, in both precisions.
+  for (const RewardModels* models : {fp32->get(), bf16->get()}) {
+    auto whole = models->Encode(frames, kFrames, &pool);
+    ASSERT_TRUE(whole.ok());
+    for (int batch : {1, 3, 16, 33}) {
+      for (ComputePool* p : {static_cast<ComputePool*>(nullptr), &pool}) {
+        for (int begin = 0; begin + batch <= kFrames; begin += batch) {
+          auto part = models->Encode(frames + size_t(begin) * floats, batch, p);
+          ASSERT_TRUE(part.ok());
+          for (int i = 0; i < batch; ++i) {
+            ASSERT_EQ(part->absolute[i], whole->absolute[begin + i]) << batch << " " << begin + i;
+            ASSERT_EQ(0, std::memcmp(part->embedding(i), whole->embedding(begin + i),
+                                     sizeof(float) * width))
+                << InferencePrecisionName(models->inference_precision()) << ", batch " << batch
+                << ", frame " << begin + i;
+          }
+        }
+      }
+    }
+  }
 }
 
 TEST(ResNet18EncoderTest, GivesA512WideFeature) {

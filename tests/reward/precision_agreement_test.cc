@@ -37,7 +37,7 @@ struct Agreement {
   int frames = 0;
   int pairs = 0;
   int relative_same = 0;
-  int relative_nonzero = 0;  // pairs where fp32's relative reward is +1 or -1
+  int relative_nonzero = 0;    // pairs where fp32's relative reward is +1 or -1
   double max_flip_margin = 0;  // of the pairs that differ: fp32's largest |P - tau| among them
   double relative_share() const { return pairs ? double(relative_same) / pairs : 1.0; }
 };
@@ -79,9 +79,9 @@ Agreement Measure(const RewardModels& fp32, const RewardModels& bf16,
     out.relative_same += ra == rb;
     if (ra != rb) {  // how close to tau the pair was: the rule's own borderline
       const auto& f = (*ca)[i];
-      const float margin = std::min(
-          {std::abs(f.forward.better - tau), std::abs(f.backward.not_better - tau),
-           std::abs(f.forward.not_better - tau), std::abs(f.backward.better - tau)});
+      const float margin =
+          std::min({std::abs(f.forward.better - tau), std::abs(f.backward.not_better - tau),
+                    std::abs(f.forward.not_better - tau), std::abs(f.backward.better - tau)});
       out.max_flip_margin = std::max(out.max_flip_margin, double(margin));
     }
     out.relative_nonzero += ra != 0;
@@ -127,8 +127,8 @@ std::unique_ptr<RewardModels> Bf16Twin(const RewardModels& fp32) {
 }
 
 std::unique_ptr<RewardModels> Train(uint64_t seed, const std::vector<float>& first,
-                                    const std::vector<float>& second, const std::vector<int>& labels,
-                                    int updates) {
+                                    const std::vector<float>& second,
+                                    const std::vector<int>& labels, int updates) {
   ModelConfig config;
   config.seed = seed;
   auto trainer = PreferenceTrainer::Create(config);
@@ -141,12 +141,10 @@ std::unique_ptr<RewardModels> Train(uint64_t seed, const std::vector<float>& fir
   return (*trainer)->Snapshot();
 }
 
-bool Bf16Here() {
-  return InferencePrecisionSupported(InferencePrecision::kBf16);
-}
+bool Bf16Here() { return InferencePrecisionSupported(InferencePrecision::kBf16); }
 
-#define SKIP_WITHOUT_BF16()                                                            \
-  if (!Bf16Here())                                                                     \
+#define SKIP_WITHOUT_BF16()                                                               \
+  if (!Bf16Here())                                                                        \
   GTEST_SKIP() << "this CPU has no AVX-512 BF16 (or LibTorch no oneDNN): bf16 inference " \
                   "is refused here, so there is nothing to compare"
 
@@ -231,8 +229,7 @@ void RealPairsOfTask(const std::string& task, uint64_t seed) {
   }
   auto load = [](const fs::path& path) {
     std::ifstream in(path, std::ios::binary);
-    const std::string bytes((std::istreambuf_iterator<char>(in)),
-                            std::istreambuf_iterator<char>());
+    const std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
     std::vector<float> out(3 * 84 * 84);
     const ImageView view{ImageEncoding::kPng, reinterpret_cast<const uint8_t*>(bytes.data()),
                          bytes.size(), 0, 0};

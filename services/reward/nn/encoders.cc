@@ -84,19 +84,37 @@ torch::Tensor ResNet18EncoderImpl::forward(torch::Tensor images) {
 
 bool PackedCnnEncoder::Supported() { return at::hasMKLDNN(); }
 
-PackedCnnEncoder::PackedCnnEncoder(const CnnEncoderImpl& encoder) {
+bool PackedCnnEncoder::Supported(InferencePrecision precision) {
+  if (!Supported()) return false;
+  if (precision == InferencePrecision::kFp32) return true;
+  __builtin_cpu_init();
+  return __builtin_cpu_supports("avx512bf16");
+}
+
+namespace {
+
+c10::ScalarType PackedType(InferencePrecision precision) {
+  return precision == InferencePrecision::kBf16 ? torch::kBFloat16 : torch::kFloat32;
+}
+
+}  // namespace
+
+PackedCnnEncoder::PackedCnnEncoder(const CnnEncoderImpl& encoder, InferencePrecision precision) {
   torch::NoGradGuard no_grad;
+  const c10::ScalarType type = PackedType(precision);
   for (const auto& conv : encoder.convs()) {
     const int64_t stride = conv->options.stride()->at(0);
-    torch::Tensor weight = at::mkldnn_reorder_conv2d_weight(conv->weight.detach().to_mkldnn(),
+    torch::Tensor weight = at::mkldnn_reorder_conv2d_weight(conv->weight.detach().to_mkldnn(type),
                                                             /*padding=*/{0, 0}, {stride, stride},
                                                             /*dilation=*/{1, 1}, /*groups=*/1);
+    // The bias stays fp32: oneDNN adds it to its fp32 accumulator before rounding to bf16.
     layers_.push_back({std::move(weight), conv->bias.detach().to_mkldnn(), stride});
   }
 }
 
-torch::Tensor PackedCnnEncoder::ToPacked(const torch::Tensor& images) {
-  return images.contiguous().to_mkldnn();
+torch::Tensor PackedCnnEncoder::ToPacked(const torch::Tensor& images,
+                                         InferencePrecision precision) {
+  return images.contiguous().to_mkldnn(PackedType(precision));
 }
 
 torch::Tensor PackedCnnEncoder::forward(const torch::Tensor& packed_images) const {
@@ -106,7 +124,50 @@ torch::Tensor PackedCnnEncoder::forward(const torch::Tensor& packed_images) cons
                                         {layer.stride, layer.stride}, /*dilation=*/{1, 1},
                                         /*groups=*/1));
   }
-  return x.to_dense().flatten(1);
+  return x.to_dense(torch::kFloat32).flatten(1);
+}
+
+FusedCnnEncoders::FusedCnnEncoders(const std::vector<const CnnEncoderImpl*>& members,
+                                   InferencePrecision precision)
+    : members_(static_cast<int>(members.size())) {
+  torch::NoGradGuard no_grad;
+  const c10::ScalarType type = PackedType(precision);
+  for (size_t layer = 0; layer < 4; ++layer) {
+    std::vector<torch::Tensor> weights, biases;
+    int64_t stride = 1;
+    for (const CnnEncoderImpl* member : members) {
+      const torch::nn::Conv2d conv = member->convs()[layer];  // convs() returns a copy
+      stride = conv->options.stride()->at(0);
+      weights.push_back(conv->weight.detach());
+      biases.push_back(conv->bias.detach());
+    }
+    // Out channels stacked member by member: one conv for the first layer (all members read
+    // the image), grouped convs after it (member m's channels feed only member m's).
+    const int64_t groups = layer == 0 ? 1 : members_;
+    torch::Tensor weight = at::mkldnn_reorder_conv2d_weight(
+        torch::cat(weights).contiguous().to_mkldnn(type), /*padding=*/{0, 0}, {stride, stride},
+        /*dilation=*/{1, 1}, groups);
+    layers_.push_back(
+        {std::move(weight), torch::cat(biases).contiguous().to_mkldnn(), stride, groups});
+  }
+}
+
+torch::Tensor FusedCnnEncoders::forward(const torch::Tensor& packed_images) const {
+  torch::Tensor x = packed_images;
+  for (const Layer& layer : layers_) {
+    x = at::relu(at::mkldnn_convolution(x, layer.weight, layer.bias, /*padding=*/{0, 0},
+                                        {layer.stride, layer.stride}, /*dilation=*/{1, 1},
+                                        layer.groups));
+  }
+  return x.to_dense(torch::kFloat32);
+}
+
+torch::Tensor FusedCnnEncoders::MemberFeatures(const torch::Tensor& fused, int member) const {
+  const int64_t channels = fused.size(1) / members_;
+  // Contiguous: as a view its rows are members x apart, and the GEMM of the heads then took
+  // another path for full 16-row chunks than for padded ones (other bits for the same frame in
+  // passes of other sizes).
+  return fused.slice(1, member * channels, (member + 1) * channels).flatten(1).contiguous();
 }
 
 std::shared_ptr<EncoderImpl> MakeEncoder(const ModelConfig& config) {

@@ -39,13 +39,19 @@ class CnnEncoderImpl : public EncoderImpl {
 // Inference-only copy of a CnnEncoder with its weights pre-packed in oneDNN's blocked layout:
 // activations stay blocked from layer to layer and no weight is reordered per call, which
 // the eager path does for every conv (measured ~20-25% of a step at batch 16-64).
+// With kBf16 the weights and the activations between layers are bfloat16 (biases stay fp32,
+// oneDNN accumulates in fp32), the output is converted back to fp32.
 class PackedCnnEncoder {
  public:
   static bool Supported();  // LibTorch built with oneDNN (MKL-DNN)
-  explicit PackedCnnEncoder(const CnnEncoderImpl& encoder);
-  // images: the oneDNN copy of [N,3,H,W] (ToPacked); returns dense [N, output_dim].
+  // kBf16 also needs the CPU's AVX-512 BF16 instructions (without them oneDNN would emulate
+  // bfloat16 at a fraction of the fp32 rate).
+  static bool Supported(InferencePrecision precision);
+  PackedCnnEncoder(const CnnEncoderImpl& encoder, InferencePrecision precision);
+  // images: the oneDNN copy of [N,3,H,W] (ToPacked, same precision); returns dense fp32
+  // [N, output_dim].
   torch::Tensor forward(const torch::Tensor& packed_images) const;
-  static torch::Tensor ToPacked(const torch::Tensor& images);
+  static torch::Tensor ToPacked(const torch::Tensor& images, InferencePrecision precision);
 
  private:
   struct Layer {
@@ -53,6 +59,31 @@ class PackedCnnEncoder {
     int64_t stride;
   };
   std::vector<Layer> layers_;
+};
+
+// Inference-only copy of several CnnEncoders (of one input size) run as one network: the
+// members' first convolutions as one conv with their output channels side by side, the later
+// ones as grouped convs (group m = member m), so each oneDNN call reads the input once and has
+// members x the channels to block over. Measured at b64 on one core, bf16: the 3-channel first
+// layer alone took 1.01 ms per member (fp32 0.79 ms), as one conv of 6 members 0.45 ms per
+// member; the whole stack 1.29 ms per member against 2.9 ms for fp32 per member.
+class FusedCnnEncoders {
+ public:
+  FusedCnnEncoders(const std::vector<const CnnEncoderImpl*>& members, InferencePrecision precision);
+  int members() const { return members_; }
+  // packed_images: PackedCnnEncoder::ToPacked(images [N,3,H,W], precision); returns dense fp32
+  // [N, members * 128, h, w], member m's channels at [m * 128, (m + 1) * 128).
+  torch::Tensor forward(const torch::Tensor& packed_images) const;
+  // Member m's encoder output [N, 128 * h * w] (its own flatten order) from forward's result.
+  torch::Tensor MemberFeatures(const torch::Tensor& fused, int member) const;
+
+ private:
+  struct Layer {
+    torch::Tensor weight, bias;  // oneDNN tensors: weight in `precision`, bias fp32
+    int64_t stride, groups;
+  };
+  std::vector<Layer> layers_;
+  int members_ = 0;
 };
 
 // ResNet-18 (BasicBlock x [2, 2, 2, 2]) with global average pooling: [N,3,H,W] -> [N,512].

@@ -45,7 +45,8 @@ v1::QueryStrategy QueryStrategyToProto(QueryStrategy strategy) {
   return v1::QUERY_STRATEGY_UNIFORM;
 }
 
-StatusOr<SessionSettings> SettingsFromProto(const v1::SessionConfig& c) {
+StatusOr<SessionSettings> SettingsFromProto(const v1::SessionConfig& c,
+                                            InferencePrecision default_precision) {
   SessionSettings s;
   s.goal = c.goal();
   if (c.has_alpha()) s.rule.alpha = c.alpha();
@@ -116,6 +117,13 @@ StatusOr<SessionSettings> SettingsFromProto(const v1::SessionConfig& c) {
     s.model.noise_filter_warmup_updates =
         static_cast<int>(std::min<uint32_t>(c.noise_filter_warmup_updates(), 1u << 30));
   }
+  s.model.inference_precision = default_precision;
+  if (!c.inference_precision().empty()) {
+    auto precision = ParseInferencePrecision(c.inference_precision());
+    if (!precision.ok())
+      return InvalidArgumentError("config.inference_precision: " + precision.status().message());
+    s.model.inference_precision = *precision;
+  }
   AR3L_RETURN_IF_ERROR(s.Validate());
   return s;
 }
@@ -159,6 +167,7 @@ v1::SessionConfig SettingsToProto(const SessionSettings& s) {
   c.set_relative_equal_fraction(s.model.relative_equal_fraction);
   c.set_noise_filter_quantile(s.model.noise_filter_quantile);
   c.set_noise_filter_warmup_updates(static_cast<uint32_t>(s.model.noise_filter_warmup_updates));
+  c.set_inference_precision(InferencePrecisionName(s.model.inference_precision));
   return c;
 }
 

@@ -30,8 +30,11 @@ Status CheckLabelerId(const std::string& labeler_id);
 StatusOr<QueryStrategy> QueryStrategyFromProto(int value, const std::string& field);
 v1::QueryStrategy QueryStrategyToProto(QueryStrategy strategy);
 
-// Unset fields take the defaults documented in the proto; errors name the field.
-StatusOr<SessionSettings> SettingsFromProto(const v1::SessionConfig& config);
+// Unset fields take the defaults documented in the proto (an empty inference_precision: the
+// server's `default_precision`); errors name the field.
+StatusOr<SessionSettings> SettingsFromProto(
+    const v1::SessionConfig& config,
+    InferencePrecision default_precision = InferencePrecision::kFp32);
 v1::SessionConfig SettingsToProto(const SessionSettings& settings);
 
 StatusOr<storage::Frame> FrameFromProto(const v1::Image& image, const std::string& where);

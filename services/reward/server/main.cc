@@ -110,6 +110,13 @@ int Run(const ServerOptions& options) {
   ServiceOptions service_options;
   service_options.auth_token = *token;
   service_options.max_relabel_frames = options.max_relabel_frames;
+  service_options.default_precision = *ParseInferencePrecision(options.inference_precision);
+  if (!InferencePrecisionSupported(service_options.default_precision)) {
+    Log("error", "start",
+        "\"error\":" + Quoted("--inference-precision " + options.inference_precision +
+                              ": not available on this CPU (needs AVX-512 BF16)"));
+    return 1;
+  }
   RewardServiceImpl service(manager->get(), &metrics, service_options);
 
   grpc::EnableDefaultHealthCheckService(true);

@@ -86,7 +86,15 @@ grpc::Status RewardServiceImpl::CreateSession(grpc::ServerContext* context,
                                               const v1::CreateSessionRequest* request,
                                               v1::Session* response) {
   return Serve("CreateSession", context, [&]() -> Status {
-    AR3L_ASSIGN_OR_RETURN(const SessionSettings settings, SettingsFromProto(request->config()));
+    AR3L_ASSIGN_OR_RETURN(const SessionSettings settings,
+                          SettingsFromProto(request->config(), options_.default_precision));
+    if (!InferencePrecisionSupported(settings.model.inference_precision)) {
+      return FailedPreconditionError(
+          std::string("config.inference_precision: ") +
+          InferencePrecisionName(settings.model.inference_precision) +
+          " is not available on this server's CPU (it needs AVX-512 BF16 and LibTorch with "
+          "oneDNN); use fp32");
+    }
     AR3L_ASSIGN_OR_RETURN(const auto session, manager_->Create(request->session_id(), settings));
     FillSession(*session, response);
     return Status::Ok();

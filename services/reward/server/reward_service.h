@@ -25,6 +25,8 @@ struct ServiceOptions {
   uint32_t max_labels = 1000;                // per IngestLabels / FailQueries call
   uint64_t max_relabel_frames = 1ull << 24;  // observations per RelabelRewards call
   std::string server_version = "0.1.0";
+  // A session config's empty inference_precision means this.
+  InferencePrecision default_precision = InferencePrecision::kFp32;
 };
 
 class RewardServiceImpl final : public v1::RewardService::Service {

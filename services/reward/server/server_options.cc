@@ -76,6 +76,7 @@ StatusOr<ServerOptions> ServerOptions::Parse(const std::vector<std::string>& arg
   set.Add("ui-assets-dir", Text(&o.ui_assets_dir));
   set.Add("ui-trace-steps", Number(&o.ui_trace_steps));
   set.Add("ui-trace-mib", Number(&o.ui_trace_mib));
+  set.Add("inference-precision", Text(&o.inference_precision));
   // The config files first, then the flags, which override them.
   AR3L_RETURN_IF_ERROR(set.Parse(args));
   if (o.tls_cert.empty() != o.tls_key.empty()) {
@@ -101,6 +102,9 @@ StatusOr<ServerOptions> ServerOptions::Parse(const std::vector<std::string>& arg
   }
   if (o.ui_trace_mib < 1 || o.ui_trace_mib > 65536) {
     return InvalidArgumentError("--ui-trace-mib: must be in 1..65536");
+  }
+  if (o.inference_precision != "fp32" && o.inference_precision != "bf16") {
+    return InvalidArgumentError("--inference-precision: expected fp32 or bf16");
   }
   return o;
 }
@@ -132,6 +136,8 @@ std::string ServerOptions::Usage() {
                                 reward trace (default 200; 0 = none)
   --ui-trace-mib N              per session, memory of the reward trace's frames (default 32)
   --ui-assets-dir DIR           serve the inspector's page from DIR instead of the built-in
+  --inference-precision P       fp32|bf16: sessions' inference encoders when their config does
+                                not say (default fp32; bf16 needs AVX-512 BF16)
 )";
 }
 

@@ -33,6 +33,8 @@ struct ServerOptions {
   std::string ui_assets_dir;      // serve the page's files from here (developing it)
   uint64_t ui_trace_steps = 200;  // per env, the recent rewards kept for the reward trace
   uint64_t ui_trace_mib = 32;     // per session, the reward trace's frames at most
+  // Sessions' inference precision when their config leaves it empty: "fp32" | "bf16".
+  std::string inference_precision = "fp32";
 
   // argv minus argv[0]; --config FILE is read first wherever it appears.
   static StatusOr<ServerOptions> Parse(const std::vector<std::string>& args);

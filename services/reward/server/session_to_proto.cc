@@ -26,6 +26,7 @@ void ModelInfoToProto(const Session& session, std::optional<int64_t> labels,
     out->set_latest_checkpoint_version(static_cast<uint64_t>(*latest_checkpoint_version));
   }
   out->set_architecture(models->config().ArchitectureKey());
+  out->set_inference_precision(InferencePrecisionName(models->inference_precision()));
 }
 
 void CheckpointToProto(const storage::Checkpoint& stored, const std::string& architecture,
