@@ -64,19 +64,6 @@ class ReplayQuerySampler : public QuerySampler {
   StatusOr<std::vector<double>> Score(const Candidates& candidates);
   Status WriteQuery(ReplayFrame first, ReplayFrame second,
                     const storage::QuerySelection& selection);
-  // Admitted raw frames wait here for their compression, which the worker does at its next
-  // round (SampleQueries), or whoever reads the replay first (AddCounters), or the caller whose
-  // frame takes the waiting bytes past kPendingBytes; in admission order either way. Measured
-  // in engine_bench's session path at b64 (bf16): 10.0-10.5k frames/s with the compression on
-  // the caller's thread, 12.5k with none; see docs/benchmarks.md ("The session path").
-  struct PendingFrame {
-    ReplayFrame frame;         // everything but the compressed bytes
-    std::vector<uint8_t> rgb;  // HWC RGB8, frame.width x frame.height
-  };
-  static constexpr size_t kPendingBytes = size_t{32} << 20;
-  // Compresses every pending frame and adds it to the replay buffer. Const: it only brings the
-  // buffer up to date with what was admitted (readers call it first).
-  void DrainPending() const;
   // Both frames of a query as the VLM will see them (shrunk to query_image_max_side); false
   // when one cannot be re-encoded.
   bool ToQueryFrames(ReplayFrame& first, ReplayFrame& second, std::vector<storage::Frame>* out);
@@ -94,13 +81,8 @@ class ReplayQuerySampler : public QuerySampler {
   std::atomic<uint64_t> queries_sampled_{0}, queries_sampled_active_{0};
   std::atomic<uint64_t> candidates_scored_{0}, scoring_ns_{0};
 
-  // Lock order: drain_mu_, then pending_mu_ or mu_ (never both of those).
-  mutable Mutex drain_mu_;  // one drain at a time, so frames reach the buffer in order
-  mutable Mutex pending_mu_;
-  mutable std::vector<PendingFrame> pending_ AR3L_GUARDED_BY(pending_mu_);
-  mutable size_t pending_bytes_ AR3L_GUARDED_BY(pending_mu_) = 0;
   mutable Mutex mu_;
-  mutable ReplayBuffer replay_ AR3L_GUARDED_BY(mu_);
+  ReplayBuffer replay_ AR3L_GUARDED_BY(mu_);
   std::mt19937_64 keep_rng_ AR3L_GUARDED_BY(mu_);  // Admit's draws
   std::mt19937_64 pair_rng_ AR3L_GUARDED_BY(mu_);  // SampleQueries' draws
 };
@@ -113,79 +95,42 @@ void ReplayQuerySampler::Admit(const ObservationView& obs, const RewardValues&,
       return;
     }
   }
-  PendingFrame pending;
-  ReplayFrame& frame = pending.frame;
+  ReplayFrame frame;
   frame.env_id = std::string(obs.env_id);
   frame.episode_id = std::string(obs.episode_id);
   frame.step = obs.step;
   frame.ground_truth = obs.ground_truth;
+  if (obs.frame.encoding == ImageEncoding::kRawRgb8) {
+    // Raw frames are compressed once, already as and at the size the VLM will see them (a PNG
+    // of a 256x256 render costs ~1.4 ms here, a JPEG ~0.3 ms: replay_keep_fraction bounds it).
+    const cv::Mat rgb(static_cast<int>(obs.frame.height), static_cast<int>(obs.frame.width),
+                      CV_8UC3, const_cast<uint8_t*>(obs.frame.data));
+    const ImageEncoding encoding = QueryEncoding();
+    auto encoded = EncodeRgb(rgb, encoding, static_cast<int>(settings_.query_image_jpeg_quality),
+                             settings_.query_image_max_side);
+    if (!encoded.ok()) return;
+    frame.encoding = encoding;
+    frame.data = std::move(*encoded);
+  } else {
+    frame.encoding = obs.frame.encoding;  // already compressed: kept as sent
+    frame.data.assign(reinterpret_cast<const char*>(obs.frame.data), obs.frame.size);
+  }
+  auto size = ProbeImageSize(reinterpret_cast<const uint8_t*>(frame.data.data()), frame.data.size(),
+                             frame.encoding);
+  if (!size.ok()) return;
+  frame.width = size->width;
+  frame.height = size->height;
   if (model_rgb != nullptr && settings_.query_strategy != QueryStrategy::kUniform) {
     // 6.9 KB at 48 x 48, 21 KB at 84 x 84: decoding the compressed frame again for every
     // candidate draw cost the worker more than the encoders did (RingWorld, 256 x 256 PNGs).
     frame.model_rgb.assign(reinterpret_cast<const char*>(model_rgb),
                            3ull * settings_.model.input_width * settings_.model.input_height);
   }
-  if (obs.frame.encoding != ImageEncoding::kRawRgb8) {
-    frame.encoding = obs.frame.encoding;  // already compressed: kept as sent
-    frame.data.assign(reinterpret_cast<const char*>(obs.frame.data), obs.frame.size);
-    auto size = ProbeImageSize(reinterpret_cast<const uint8_t*>(frame.data.data()),
-                               frame.data.size(), frame.encoding);
-    if (!size.ok()) return;
-    frame.width = size->width;
-    frame.height = size->height;
-    MutexLock lock(&mu_);
-    replay_.Add(std::move(frame));
-    return;
-  }
-  // Raw frames are compressed later (DrainPending), once, already as and at the size the VLM
-  // will see them (a PNG of a 256x256 render costs ~1.4 ms here, a JPEG ~0.3 ms).
-  frame.width = obs.frame.width;
-  frame.height = obs.frame.height;
-  pending.rgb.assign(obs.frame.data, obs.frame.data + 3ull * obs.frame.width * obs.frame.height);
-  bool drain = false;
-  {
-    MutexLock lock(&pending_mu_);
-    pending_bytes_ += pending.rgb.size() + frame.model_rgb.size();
-    pending_.push_back(std::move(pending));
-    drain = pending_bytes_ > kPendingBytes;  // no worker round came: this caller does it
-  }
-  if (drain) DrainPending();
-}
-
-void ReplayQuerySampler::DrainPending() const {
-  MutexLock drain_lock(&drain_mu_);
-  std::vector<PendingFrame> batch;
-  {
-    MutexLock lock(&pending_mu_);
-    batch.swap(pending_);
-    pending_bytes_ = 0;
-  }
-  if (batch.empty()) return;
-  std::vector<ReplayFrame> ready;
-  ready.reserve(batch.size());
-  const ImageEncoding encoding = QueryEncoding();
-  for (PendingFrame& pending : batch) {
-    ReplayFrame& frame = pending.frame;
-    const cv::Mat rgb(static_cast<int>(frame.height), static_cast<int>(frame.width), CV_8UC3,
-                      pending.rgb.data());
-    auto encoded = EncodeRgb(rgb, encoding, static_cast<int>(settings_.query_image_jpeg_quality),
-                             settings_.query_image_max_side);
-    if (!encoded.ok()) continue;
-    auto size = ProbeImageSize(reinterpret_cast<const uint8_t*>(encoded->data()), encoded->size(),
-                               encoding);
-    if (!size.ok()) continue;
-    frame.encoding = encoding;
-    frame.data = std::move(*encoded);
-    frame.width = size->width;
-    frame.height = size->height;
-    ready.push_back(std::move(frame));
-  }
   MutexLock lock(&mu_);
-  for (ReplayFrame& frame : ready) replay_.Add(std::move(frame));
+  replay_.Add(std::move(frame));
 }
 
 Status ReplayQuerySampler::SampleQueries(uint64_t pairs) {
-  DrainPending();
   uint64_t active = 0;
   if (settings_.query_strategy != QueryStrategy::kUniform) {
     MutexLock lock(&mu_);
@@ -374,7 +319,6 @@ void ReplayQuerySampler::AddCounters(SessionCounters* c) const {
   c->queries_sampled_active = queries_sampled_active_.load();
   c->query_candidates_scored = candidates_scored_.load();
   c->query_scoring_seconds = double(scoring_ns_.load()) * 1e-9;
-  DrainPending();
   MutexLock lock(&mu_);
   c->replay_frames = replay_.frame_count();
   c->replay_episodes = replay_.episode_count();
