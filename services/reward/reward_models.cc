@@ -160,13 +160,16 @@ void ModelSet::SetTraining(bool training) {
 // Pre-packed copies of every member's CNN encoder, built once per immutable snapshot (when the
 // trainer publishes it, on the training thread: packing is off the inference path), in the
 // config's inference precision where this machine has it, else in fp32.
-// fp32: one packed encoder per member, run as a task each. bf16: every member of both
-// ensembles fused into one network (FusedCnnEncoders: bf16's first layer is slow alone), run as
-// a task per share of the frames.
+// fp32: one packed encoder per member, run as a task each. bf16: members fused into one
+// network (FusedCnnEncoders: bf16's first layer is slow alone), twice: all members of both
+// ensembles (`fused`, for passes of 16 frames or more, a task per share of the frames), and
+// each ensemble's (`fused_absolute`, `fused_relative`, for smaller passes: a task each, so
+// both cores work on a single frame). Interleaved engine_bench runs, frames/s: all six fused
+// b1 2.96k / b16 13.1k / b64 14.2k; per ensemble 3.30k / 13.3k / 13.1k.
 struct PackedEncoders {
   InferencePrecision precision = InferencePrecision::kFp32;
   std::vector<PackedCnnEncoder> absolute, relative;
-  std::unique_ptr<FusedCnnEncoders> fused;  // absolute members, then relative ones
+  std::unique_ptr<FusedCnnEncoders> fused, fused_absolute, fused_relative;  // bf16
 
   static std::unique_ptr<PackedEncoders> For(const ModelSet& nets) {
     if (nets.config.backbone != Backbone::kCnn || !PackedCnnEncoder::Supported()) return nullptr;
@@ -174,14 +177,18 @@ struct PackedEncoders {
     if (PackedCnnEncoder::Supported(nets.config.inference_precision))
       packed->precision = nets.config.inference_precision;
     if (packed->precision == InferencePrecision::kBf16) {
-      std::vector<const CnnEncoderImpl*> members;
-      for (size_t i = 0; i < nets.absolute->size(); ++i)
-        members.push_back(
+      std::vector<const CnnEncoderImpl*> absolute, relative;
+      for (size_t i = 0; i < nets.absolute->size(); ++i) {
+        absolute.push_back(
             &dynamic_cast<const CnnEncoderImpl&>(nets.absolute->member(i)->encoder()));
-      for (size_t i = 0; i < nets.relative->size(); ++i)
-        members.push_back(
+        relative.push_back(
             &dynamic_cast<const CnnEncoderImpl&>(nets.relative->member(i)->encoder()));
-      packed->fused = std::make_unique<FusedCnnEncoders>(members, packed->precision);
+      }
+      packed->fused_absolute = std::make_unique<FusedCnnEncoders>(absolute, packed->precision);
+      packed->fused_relative = std::make_unique<FusedCnnEncoders>(relative, packed->precision);
+      std::vector<const CnnEncoderImpl*> all = absolute;
+      all.insert(all.end(), relative.begin(), relative.end());
+      packed->fused = std::make_unique<FusedCnnEncoders>(all, packed->precision);
       return packed;
     }
     for (size_t i = 0; i < nets.absolute->size(); ++i) {
@@ -277,12 +284,13 @@ struct EncoderPass::State {
   int embedding_width = 0;
   // Per member: task m < M: absolute member m's scores [N]; task M + m: relative member m's
   // embeddings [N, E]. Members share nothing, so they run on the pool's cores at once.
-  // Fused (bf16): task c runs every member on the c-th share of the frames and fills
-  // chunk_outputs[c * 2M + j] with output j's rows of that share.
+  // Fused (bf16): task c runs every member on the c-th share of the frames, or (small passes)
+  // task 0 the absolute members and task 1 the relative ones on all frames; chunk_outputs[c *
+  // 2M + j] holds output j's rows of share c.
   int tasks = 0;
   std::function<void(int)> task;
   std::vector<torch::Tensor> outputs;             // [2 M], filled by the tasks (or Finish)
-  std::vector<torch::Tensor> chunk_outputs;       // fused: [tasks * 2 M]
+  std::vector<torch::Tensor> chunk_outputs;       // fused: [chunks * 2 M]
   std::unique_ptr<ComputePool::Started> started;  // null without a pool
   int next_unpooled = 0;                          // without a pool: Help runs them all
   std::string error;  // a member's exception without a pool (Wait rethrows the pool's)
@@ -329,9 +337,10 @@ StatusOr<EncodedFrames> EncoderPass::Finish() {
     c10::InferenceMode inference;
     if (!st.chunk_outputs.empty()) {
       const int outputs = 2 * st.members;
+      const int chunks = static_cast<int>(st.chunk_outputs.size()) / outputs;
       for (int j = 0; j < outputs; ++j) {
         std::vector<torch::Tensor> rows;
-        for (int c = 0; c < st.tasks; ++c) rows.push_back(st.chunk_outputs[c * outputs + j]);
+        for (int c = 0; c < chunks; ++c) rows.push_back(st.chunk_outputs[c * outputs + j]);
         st.outputs[j] = rows.size() == 1 ? rows[0] : torch::cat(rows);
       }
     }
@@ -385,28 +394,40 @@ StatusOr<std::unique_ptr<EncoderPass>> RewardModels::StartEncode(
   }
   const int members = state->members;
   if (packed_ && packed_->fused) {
-    // Fused: a share of the frames per pool thread, at least kMinFusedRows each (below that a
-    // share's fixed costs outweigh the second core).
+    // Fused. Passes of 16 frames or more: every member in one network, a task per pool thread
+    // and share of the frames (at least 8 each). Smaller passes on a pool: a task per ensemble.
     constexpr int kMinFusedRows = 8;
     const int threads = pool != nullptr ? pool->threads() : 1;
-    const int tasks = std::max(1, std::min(threads, count / kMinFusedRows));
-    state->tasks = tasks;
-    state->chunk_outputs.resize(size_t(tasks) * 2 * members);
+    const bool per_ensemble = threads > 1 && count < 2 * kMinFusedRows;
+    const int chunks = per_ensemble ? 1 : std::max(1, std::min(threads, count / kMinFusedRows));
+    state->tasks = per_ensemble ? 2 : chunks;
+    state->chunk_outputs.resize(size_t(chunks) * 2 * members);
     std::vector<torch::Tensor>* chunk_outputs = &state->chunk_outputs;
-    state->task = [this, members, tasks, count, chunk_outputs, images](int task) {
+    state->task = [this, members, chunks, per_ensemble, count, chunk_outputs, images](int task) {
       c10::InferenceMode member_inference;
-      const int64_t begin = int64_t(count) * task / tasks,
-                    end = int64_t(count) * (task + 1) / tasks;
-      const torch::Tensor features = packed_->fused->forward(nn::PackedCnnEncoder::ToPacked(
-          images.slice(0, begin, end), packed_->precision));  // [n, 2M * 128, h, w]
-      torch::Tensor* out = chunk_outputs->data() + size_t(task) * 2 * members;
+      const int chunk = per_ensemble ? 0 : task;
+      const int64_t begin = int64_t(count) * chunk / chunks,
+                    end = int64_t(count) * (chunk + 1) / chunks;
+      // Which members this task runs, and where the first of them is in `fused`'s output.
+      const nn::FusedCnnEncoders& fused =
+          !per_ensemble ? *packed_->fused
+                        : (task == 0 ? *packed_->fused_absolute : *packed_->fused_relative);
+      const bool absolute = !per_ensemble || task == 0, relative = !per_ensemble || task == 1;
+      const int relative_offset = per_ensemble ? 0 : members;
+      const torch::Tensor features = fused.forward(nn::PackedCnnEncoder::ToPacked(
+          images.slice(0, begin, end), packed_->precision));  // [n, members run * 128, h, w]
+      torch::Tensor* out = chunk_outputs->data() + size_t(chunk) * 2 * members;
       for (int m = 0; m < members; ++m) {
-        out[m] = torch::tanh(BatchInvariantLinear(nets_->absolute->member(m)->head_layer(),
-                                                  packed_->fused->MemberFeatures(features, m)))
-                     .squeeze(1);
-        out[members + m] = torch::tanh(
-            BatchInvariantLinear(nets_->relative->member(m)->embedding_layer(),
-                                 packed_->fused->MemberFeatures(features, members + m)));
+        if (absolute) {
+          out[m] = torch::tanh(BatchInvariantLinear(nets_->absolute->member(m)->head_layer(),
+                                                    fused.MemberFeatures(features, m)))
+                       .squeeze(1);
+        }
+        if (relative) {
+          out[members + m] = torch::tanh(
+              BatchInvariantLinear(nets_->relative->member(m)->embedding_layer(),
+                                   fused.MemberFeatures(features, relative_offset + m)));
+        }
       }
     };
   } else {

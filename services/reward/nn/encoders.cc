@@ -155,9 +155,9 @@ FusedCnnEncoders::FusedCnnEncoders(const std::vector<const CnnEncoderImpl*>& mem
 torch::Tensor FusedCnnEncoders::forward(const torch::Tensor& packed_images) const {
   torch::Tensor x = packed_images;
   for (const Layer& layer : layers_) {
-    x = at::relu(at::mkldnn_convolution(x, layer.weight, layer.bias, /*padding=*/{0, 0},
-                                        {layer.stride, layer.stride}, /*dilation=*/{1, 1},
-                                        layer.groups));
+    x = at::mkldnn_convolution(x, layer.weight, layer.bias, /*padding=*/{0, 0},
+                               {layer.stride, layer.stride}, /*dilation=*/{1, 1}, layer.groups);
+    at::relu_(x);
   }
   return x.to_dense(torch::kFloat32);
 }
