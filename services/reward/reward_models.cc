@@ -161,7 +161,7 @@ void ModelSet::SetTraining(bool training) {
 // trainer publishes it, on the training thread: packing is off the inference path), in the
 // config's inference precision where this machine has it, else in fp32.
 // fp32: one packed encoder per member, run as a task each. bf16: members fused into one
-// network (FusedCnnEncoders: bf16's first layer is slow alone), twice: all members of both
+// network (FusedCnnEncoders: bf16's first layer gains nothing alone), twice: all members of both
 // ensembles (`fused`, for passes of 16 frames or more, a task per share of the frames), and
 // each ensemble's (`fused_absolute`, `fused_relative`, for smaller passes: a task each, so
 // both cores work on a single frame). Interleaved engine_bench runs, frames/s: all six fused
