@@ -94,6 +94,7 @@ TEST_F(FlagsTest, ServerOptionsDefaultsConfigAndOverrides) {
   EXPECT_EQ(defaults->listen, "127.0.0.1:50051");
   EXPECT_EQ(defaults->auth_token_env, "AR3L_AUTH_TOKEN");
   EXPECT_EQ(defaults->reflection, "on");
+  EXPECT_EQ(defaults->inference_precision, "fp32");
   const std::string conf =
       File("reward.conf", "listen = 0.0.0.0:1  # c\n\n db=/x.db\nmax-side = 77\n");
   auto set = ServerOptions::Parse({"--listen", "z:2", "--config", conf, "--max-side=5"});
@@ -128,6 +129,8 @@ TEST_F(FlagsTest, ServerOptionsErrorsAreAsBefore) {
   EXPECT_EQ(message({"--config", syntax}), syntax + ":1: expected key = value");
   EXPECT_EQ(message({"--tls-cert", "a"}), "--tls-cert and --tls-key go together");
   EXPECT_EQ(message({"--reflection", "maybe"}), "--reflection: expected on or off");
+  EXPECT_EQ(message({"--inference-precision", "fp16"}),
+            "--inference-precision: expected fp32 or bf16");
   EXPECT_EQ(message({"--max-message-bytes", "100"}),
             "--max-message-bytes: must be in 65536..2147483647");
   EXPECT_NE(ServerOptions::Usage().find("--training-frame-cache-mib N"), std::string::npos);

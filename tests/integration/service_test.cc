@@ -12,6 +12,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstring>
+#include <fstream>
 #include <optional>
 #include <thread>
 
@@ -467,6 +468,52 @@ TEST_F(ServiceTest, StreamRewardsEndsWithAnErrorAtAnUnparseableMessage) {
 // A session whose stored config cannot be read (here: hand-edited) is reported and refused on
 // its own; the server starts and serves the others, including one seeded at 2^63 (a valid
 // CreateSession whose stored config once failed every restart).
+// A bf16 session: its config and GetModelInfo say bf16, its rewards are within bf16's
+// tolerance of an fp32 session with the same seed, and a restart keeps it in bf16.
+TEST_F(ServiceTest, Bf16SessionsInferInBf16AndStaySoOverARestart) {
+  std::ifstream cpuinfo("/proc/cpuinfo");
+  const std::string flags((std::istreambuf_iterator<char>(cpuinfo)),
+                          std::istreambuf_iterator<char>());
+  if (flags.find("avx512_bf16") == std::string::npos) {
+    v1::SessionConfig config;
+    config.set_goal(kRingGoal);
+    config.set_inference_precision("bf16");
+    auto refused = client_->CreateSession("bf16", config);
+    ASSERT_FALSE(refused.ok());
+    EXPECT_EQ(refused.error().code, grpc::StatusCode::FAILED_PRECONDITION);
+    GTEST_SKIP() << "no AVX-512 BF16 here: checked that bf16 is refused";
+  }
+  v1::SessionConfig config;
+  config.set_goal(kRingGoal);
+  config.set_k(1);
+  config.set_seed(5);
+  const std::string fp32 = "fp32", bf16 = "bf16";
+  ASSERT_TRUE(client_->CreateSession(fp32, config).ok());
+  config.set_inference_precision("bf16");
+  ASSERT_TRUE(client_->CreateSession(bf16, config).ok());
+  auto check = [&](const std::string& id, const char* precision) {
+    auto info = client_->GetModelInfo(id);
+    ASSERT_TRUE(info.ok()) << info.error().ToString();
+    EXPECT_EQ(info->inference_precision(), precision) << id;
+    auto session = client_->GetSession(id);
+    ASSERT_TRUE(session.ok());
+    EXPECT_EQ(session->config().inference_precision(), precision) << id;
+  };
+  check(fp32, "fp32");
+  check(bf16, "bf16");
+  for (int position = 0; position < 12; ++position) {
+    const v1::Observation obs = RingObservation("e", "0", position, position);
+    auto a = client_->ComputeRewards(fp32, {obs});
+    auto b = client_->ComputeRewards(bf16, {obs});
+    ASSERT_TRUE(a.ok() && b.ok());
+    EXPECT_NEAR(a->items[0].absolute, b->items[0].absolute, 0.02) << position;
+  }
+  Restart(/*kill=*/false);
+  check(fp32, "fp32");
+  check(bf16, "bf16");
+  EXPECT_TRUE(client_->ComputeRewards(bf16, {RingObservation("e", "1", 0, 3)}).ok());
+}
+
 TEST_F(ServiceTest, ARestartServesEverySessionWhoseConfigReads) {
   v1::SessionConfig config;
   config.set_goal(kRingGoal);
@@ -685,6 +732,12 @@ TEST_F(ServiceTest, EverySessionConfigErrorNamesItsField) {
        [](auto& c) {
          c.set_promotion_gate(true);
          c.set_audit_fraction(0);
+       }},
+      {"inference_precision", [](auto& c) { c.set_inference_precision("fp16"); }},
+      {"inference_precision",
+       [](auto& c) {
+         c.set_backbone("resnet18");
+         c.set_inference_precision("bf16");
        }},
   };
   for (const Case& c : cases) {
