@@ -36,7 +36,10 @@ from ringworld_env import (  # noqa: E402
 
 #: Env steps per run: the relative model orders the ring after ~250-450 updates (5-9k steps
 #: at 50 per 1000; seed 2 in the demo: 5-6k), and the agent needs a few hundred steps more.
-STEPS = 10_000
+#: 10k was too few once in CI (commit 621a48c): dual_potential's session had not ordered the
+#: ring by then (cw/stay/ccw +0.10/-0.01/+0.02 at 10k, progress 0.02) while relative's had by
+#: 5.4k; its online training runs beside the agents, so when it gets there varies run to run.
+STEPS = 14_000
 SEED = 2
 VARIANTS = ["absolute", "relative", "dual_potential"]
 
