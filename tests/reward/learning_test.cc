@@ -4,14 +4,13 @@
 
 #include <algorithm>
 #include <filesystem>
-#include <fstream>
 #include <opencv2/imgcodecs.hpp>
 #include <random>
 
-#include "common/image.h"
 #include "services/reward/reward_models.h"
 #include "services/reward/trainer.h"
 #include "tests/support/synthetic_frames.h"
+#include "tests/support/vlm_pairs.h"
 
 namespace ar3l::reward {
 namespace {
@@ -117,41 +116,10 @@ TEST(LearningTest, CyclicOrderIsLearnedByTheRelativeModelOnly) {
   EXPECT_GE(accuracy.relative - accuracy.absolute, 0.15);
 }
 
-// The paper's CartPole pairs: <label>/<id>0.png is Image 1, <label>/<id>1.png Image 2, label 1
-// when Image 2 is better. Sorted by id, then split 80/20 with a fixed shuffle.
-struct LabelledFile {
-  std::string first, second;
-  int label;
-};
-
-std::vector<LabelledFile> CartPolePairs(const fs::path& task_dir) {
-  std::vector<LabelledFile> pairs;
-  for (int label : {0, 1}) {
-    const fs::path dir = task_dir / std::to_string(label);
-    std::vector<std::string> ids;
-    for (const auto& entry : fs::directory_iterator(dir)) {
-      const std::string name = entry.path().stem().string();
-      if (entry.path().extension() == ".png" && name.back() == '0') {
-        ids.push_back(name.substr(0, name.size() - 1));
-      }
-    }
-    std::sort(ids.begin(), ids.end());
-    for (const auto& id : ids) {
-      pairs.push_back({(dir / (id + "0.png")).string(), (dir / (id + "1.png")).string(), label});
-    }
-  }
-  return pairs;
-}
-
 std::vector<float> LoadFrame(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  const std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-  std::vector<float> out(3 * 84 * 84);
-  const ImageView view{ImageEncoding::kPng, reinterpret_cast<const uint8_t*>(bytes.data()),
-                       bytes.size(), 0, 0};
-  const Status status = PrepareFrame(view, DecodeLimits{}, 84, 84, out.data());
-  EXPECT_TRUE(status.ok()) << path << ": " << status.ToString();
-  return out;
+  auto frame = ar3l::testing::LoadModelInput(path, 84, 84);
+  EXPECT_TRUE(frame.ok()) << frame.status().ToString();
+  return frame.ok() ? *frame : std::vector<float>(3 * 84 * 84);
 }
 
 TEST(LearningTest, RealCartPoleFramesTrainingLossFalls) {
@@ -160,7 +128,7 @@ TEST(LearningTest, RealCartPoleFramesTrainingLossFalls) {
     GTEST_SKIP() << "shared dataset not found at " << task_dir
                  << " (set up ../shared beside the checkout to run this test)";
   }
-  std::vector<LabelledFile> files = CartPolePairs(task_dir);
+  std::vector<ar3l::testing::VlmPairFiles> files = ar3l::testing::VlmPairsOfTask(task_dir);
   ASSERT_EQ(files.size(), 100u);
   std::shuffle(files.begin(), files.end(), std::mt19937(2024));
   PairSet train, held_out;

@@ -13,14 +13,13 @@
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
-#include <fstream>
 #include <random>
 
-#include "common/image.h"
 #include "services/reward/dual_rule.h"
 #include "services/reward/reward_models.h"
 #include "services/reward/trainer.h"
 #include "tests/support/synthetic_frames.h"
+#include "tests/support/vlm_pairs.h"
 
 namespace ar3l::reward {
 namespace {
@@ -141,12 +140,10 @@ std::unique_ptr<RewardModels> Train(uint64_t seed, const std::vector<float>& fir
   return (*trainer)->Snapshot();
 }
 
-bool Bf16Here() { return InferencePrecisionSupported(InferencePrecision::kBf16); }
-
-#define SKIP_WITHOUT_BF16()                                                               \
-  if (!Bf16Here())                                                                        \
-  GTEST_SKIP() << "this CPU has no AVX-512 BF16 (or LibTorch no oneDNN): bf16 inference " \
-                  "is refused here, so there is nothing to compare"
+#define SKIP_WITHOUT_BF16()                                                     \
+  if (!InferencePrecisionSupported(InferencePrecision::kBf16))                  \
+  GTEST_SKIP() << "this CPU has no AVX-512 BF16 (or LibTorch no oneDNN): bf16 " \
+                  "inference is refused here, so there is nothing to compare"
 
 TEST(PrecisionAgreementTest, Bf16IsRefusedForTheResNetBackbone) {
   ModelConfig config;
@@ -227,34 +224,17 @@ void RealPairsOfTask(const std::string& task, uint64_t seed) {
     GTEST_SKIP() << "shared dataset not found at " << dir
                  << " (set up ../shared beside the checkout to run this test)";
   }
-  auto load = [](const fs::path& path) {
-    std::ifstream in(path, std::ios::binary);
-    const std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-    std::vector<float> out(3 * 84 * 84);
-    const ImageView view{ImageEncoding::kPng, reinterpret_cast<const uint8_t*>(bytes.data()),
-                         bytes.size(), 0, 0};
-    EXPECT_TRUE(PrepareFrame(view, DecodeLimits{}, 84, 84, out.data()).ok()) << path;
-    return out;
-  };
   std::vector<float> frames, first, second;
   std::vector<int> labels;
-  for (int label : {0, 1}) {
-    std::vector<std::string> ids;
-    for (const auto& entry : fs::directory_iterator(dir / std::to_string(label))) {
-      const std::string name = entry.path().stem().string();
-      if (entry.path().extension() == ".png" && name.back() == '0')
-        ids.push_back(name.substr(0, name.size() - 1));
-    }
-    std::sort(ids.begin(), ids.end());
-    for (const auto& id : ids) {
-      const auto a = load(dir / std::to_string(label) / (id + "0.png"));
-      const auto b = load(dir / std::to_string(label) / (id + "1.png"));
-      frames.insert(frames.end(), a.begin(), a.end());
-      frames.insert(frames.end(), b.begin(), b.end());
-      first.insert(first.end(), a.begin(), a.end());
-      second.insert(second.end(), b.begin(), b.end());
-      labels.push_back(label);
-    }
+  for (const auto& pair : ar3l::testing::VlmPairsOfTask(dir)) {
+    auto a = ar3l::testing::LoadModelInput(pair.first, 84, 84);
+    auto b = ar3l::testing::LoadModelInput(pair.second, 84, 84);
+    ASSERT_TRUE(a.ok() && b.ok()) << pair.first;
+    frames.insert(frames.end(), a->begin(), a->end());
+    frames.insert(frames.end(), b->begin(), b->end());
+    first.insert(first.end(), a->begin(), a->end());
+    second.insert(second.end(), b->begin(), b->end());
+    labels.push_back(pair.label);
   }
   ASSERT_GE(labels.size(), 100u);
   const auto fp32 = Train(seed, first, second, labels, 200);
